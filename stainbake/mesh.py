@@ -1,0 +1,78 @@
+"""The in-memory model: parts with their geometry, UVs, materials and node transforms.
+
+A :class:`Model` keeps each part in its own local coordinates with its node's world transform,
+so export can write parts, names and transforms back as they came.  ``to_sim`` maps model
+(world) coordinates into the simulation frame (:mod:`stainbake.grid`: z up, metres, centred,
+largest extent ``object_size``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Part:
+    """One mesh of the asset.
+
+    vertices: (N, 3) float64 local coordinates; faces: (M, 3) int64 indices into vertices;
+    transform: (4, 4) float64 local -> model world; uv: (N, 2) float32 or None;
+    base_color: PIL.Image (sRGB) or None; base_color_factor: (4,) float linear RGBA.
+    normals: (N, 3) float64 unit vertex normals from the file, or None (export computes them);
+    base_uv: (N, 2) float32 UVs that look up ``base_color`` when they differ from ``uv`` (after a
+    re-unwrap ``uv`` is the bake layout and ``base_uv`` keeps the file's UVs), else None.
+    UVs follow the OpenGL/trimesh convention: v = 0 at the bottom row of the image.
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    transform: np.ndarray = field(default_factory=lambda: np.eye(4))
+    uv: np.ndarray | None = None
+    base_color: object | None = None
+    base_color_factor: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    material_name: str = ""
+    normals: np.ndarray | None = None
+    base_uv: np.ndarray | None = None
+
+    def world_vertices(self) -> np.ndarray:
+        """(N, 3) float64 vertices in model world coordinates."""
+        v = np.c_[self.vertices, np.ones(len(self.vertices))]
+        return (v @ self.transform.T)[:, :3]
+
+
+@dataclass
+class Model:
+    """A loaded asset: its parts and the map into the simulation frame.
+
+    to_sim: (4, 4) float64, model world -> simulation frame (rotation for the up axis, centring,
+    uniform scale ``scale`` sim metres per model unit).
+    warnings: one-line notes from loading/unwrapping the user may want to see (open mesh, ...).
+    """
+
+    parts: list[Part]
+    to_sim: np.ndarray
+    scale: float
+    up: str = "y"
+    source: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+    def sim_vertices(self, part: Part) -> np.ndarray:
+        """(N, 3) float64 vertices of ``part`` in the simulation frame."""
+        v = np.c_[part.world_vertices(), np.ones(len(part.vertices))]
+        return (v @ self.to_sim.T)[:, :3]
+
+    def sim_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The whole assembly in the simulation frame.
+
+        Returns vertices (V, 3) float64, faces (F, 3) int64 and part_of_face (F,) int32.
+        """
+        verts, faces, owner, base = [], [], [], 0
+        for i, part in enumerate(self.parts):
+            verts.append(self.sim_vertices(part))
+            faces.append(part.faces + base)
+            owner.append(np.full(len(part.faces), i, dtype=np.int32))
+            base += len(part.vertices)
+        return np.concatenate(verts), np.concatenate(faces), np.concatenate(owner)

@@ -1,0 +1,100 @@
+"""Off-screen previews with pyvista (headless: VTK's EGL window, no display needed)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from stainbake.errors import InputError
+
+VIEWS = {  # camera direction (from the object towards the camera) and up, in a y-up frame
+    "front": ((0.0, 0.15, 1.0), (0, 1, 0)),
+    "back": ((0.0, 0.15, -1.0), (0, 1, 0)),
+    "left": ((-1.0, 0.15, 0.0), (0, 1, 0)),
+    "right": ((1.0, 0.15, 0.0), (0, 1, 0)),
+    "iso": ((0.8, 0.5, 1.0), (0, 1, 0)),
+}
+
+
+def _pyvista():
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    return pv
+
+
+def _meshes(path: Path, up: str):
+    """(PolyData, texture image or None, colour) per geometry of a model file, in a y-up frame."""
+    import trimesh
+
+    pv = _pyvista()
+    try:
+        scene = trimesh.load(str(path), force="scene", process=False)
+    except Exception as exc:
+        raise InputError(f"cannot read {path} for preview ({type(exc).__name__}); give a valid model file") from None
+    out = []
+    for geom in scene.dump():
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        v = np.asarray(geom.vertices, dtype=np.float64)
+        if up == "z":
+            v = v[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
+        faces = np.c_[np.full(len(geom.faces), 3), geom.faces].ravel()
+        poly = pv.PolyData(v, faces)
+        image, colour = None, (0.8, 0.8, 0.8)
+        visual = geom.visual
+        uv = getattr(visual, "uv", None)
+        material = getattr(visual, "material", None)
+        tex = None
+        if material is not None:
+            tex = getattr(material, "baseColorTexture", None) or getattr(material, "image", None)
+            factor = getattr(material, "baseColorFactor", None)
+            if factor is not None:
+                colour = tuple(np.asarray(factor[:3], dtype=float) / (255.0 if np.max(factor) > 1 else 1.0))
+        if uv is not None and tex is not None and len(uv) == len(v):
+            poly.active_texture_coordinates = np.asarray(uv, dtype=np.float32)
+            image = np.asarray(tex.convert("RGB"))[::-1].copy()   # VTK's image origin is bottom-left
+        poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
+        out.append((poly, image, colour))
+    if not out:
+        raise InputError(f"{path} has no triangle geometry to preview")
+    return out
+
+
+def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200, 900),
+                   up: str = "y", view: str = "front") -> Path:
+    """Render ``glb`` (and ``compare`` beside it, on the left) to the PNG ``out``."""
+    if not Path(glb).exists():
+        raise InputError(f"{glb} does not exist; give the .glb a bake wrote")
+    if compare is not None and not Path(compare).exists():
+        raise InputError(f"--compare {compare} does not exist; give the original model")
+    pv = _pyvista()
+    models = ([compare] if compare else []) + [glb]
+    plotter = pv.Plotter(off_screen=True, shape=(1, len(models)), border=False,
+                         window_size=(size[0] * len(models), size[1]))
+    titles = ["before", "after"] if compare else [Path(glb).name]
+    direction, cam_up = VIEWS[view]
+    for col, path in enumerate(models):
+        plotter.subplot(0, col)
+        plotter.set_background("white")
+        for poly, image, colour in _meshes(Path(path), up):
+            if image is not None:
+                plotter.add_mesh(poly, texture=pv.Texture(image), smooth_shading=True, specular=0.2)
+            else:
+                plotter.add_mesh(poly, color=colour, smooth_shading=True, specular=0.2)
+        plotter.add_text(titles[col], font_size=14, color="black")
+        plotter.view_vector(direction, viewup=cam_up)
+        plotter.reset_camera()
+        plotter.camera.zoom(1.2)
+    if compare:
+        plotter.link_views()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    plotter.screenshot(str(tmp))
+    plotter.close()
+    os.replace(tmp, out)
+    return out

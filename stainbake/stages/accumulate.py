@@ -1,0 +1,34 @@
+"""accumulate: the simulator's surface ledgers become a normalised stain volume."""
+
+from __future__ import annotations
+
+from stainbake.grid import GridSpec
+from stainbake.pipeline import Stage
+from stainbake.stages.codec import decode_channels, encode_volume
+from stainbake.stain import StainVolume, build_stain_volume, surface_distance
+
+VERSION = 1
+
+
+def _params(job) -> dict:
+    return {"blur": job.preset.accumulate.blur}
+
+
+def _run(job, inputs, progress):
+    sim, wall = inputs["simulate"], inputs["voxelize"]
+    distance = surface_distance(wall, sim.spec, job.device)
+    progress(0.3)
+    blur_cells = job.preset.accumulate.blur * job.preset.simulate.particle_spacing / sim.spec.voxel_size
+    return build_stain_volume(sim.fields, sim.spec, distance, blur_cells)
+
+
+def _encode(volume: StainVolume):
+    return encode_volume(volume.spec, volume.channels)
+
+
+def _decode(arrays, info):
+    return StainVolume(GridSpec.from_dict(info["spec"]), decode_channels(arrays))
+
+
+STAGE = Stage("accumulate", VERSION, ("simulate", "voxelize"), _params, _run, _encode, _decode,
+              label="accumulate")

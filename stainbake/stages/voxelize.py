@@ -1,0 +1,29 @@
+"""voxelize: signed distance and normal grid of the whole assembly, in the simulation frame."""
+
+from __future__ import annotations
+
+from stainbake.params import as_dict
+from stainbake.pipeline import Stage
+from stainbake.sdf import SdfGrid, compute_sdf
+
+VERSION = 1
+
+
+def _params(job) -> dict:
+    return as_dict(job.preset.voxelize)
+
+
+def _run(job, inputs, progress):
+    vertices, faces, _ = inputs["load"].sim_mesh()
+    return compute_sdf(vertices, faces, job.preset.voxelize, job.device, progress)
+
+
+def _encode(grid: SdfGrid):
+    return grid.to_arrays(), {}
+
+
+def _decode(arrays, info):
+    return SdfGrid.from_arrays(arrays)
+
+
+STAGE = Stage("voxelize", VERSION, ("load",), _params, _run, _encode, _decode, label="voxelize")
