@@ -58,7 +58,7 @@ def check_model_path(model: Path) -> None:
 
 def make_job(model: Path, scene: str, preset: str, overrides: dict | None, device: str | None,
              seed: int, up: str, uv_mode: str, base_texture: Path | None) -> Job:
-    from stainbake.cli import resolve_device
+    from stainbake.device import resolve_device
 
     check_model_path(model)
     if base_texture is not None and not base_texture.is_file():

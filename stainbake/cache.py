@@ -64,11 +64,17 @@ def stage_key(stage: str, version: int, params: dict, input_keys: list[str]) -> 
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
+def _c_order(value) -> np.ndarray:
+    """``value`` as a C-contiguous array, keeping 0-d arrays 0-d (np.ascontiguousarray would not)."""
+    a = np.asarray(value)
+    return a if a.flags.c_contiguous else a.copy(order="C")
+
+
 def arrays_checksum(arrays: dict[str, np.ndarray], info: dict) -> str:
     """SHA-256 over every array's name, dtype, shape and bytes (sorted by name) and the info JSON."""
     h = hashlib.sha256()
     for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
+        a = _c_order(arrays[name])
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
         h.update(memoryview(a).cast("B") if a.size else b"")
     h.update(canonical_json(info).encode())
@@ -98,7 +104,7 @@ class Cache:
         """Publish an artifact atomically; returns its path."""
         final = self.path(stage, key)
         final.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+        arrays = {k: _c_order(v) for k, v in arrays.items()}
         if META in arrays:
             raise ValueError(f"array name {META!r} is reserved")
         meta = {"format": FORMAT_VERSION, "stage": stage, "version": version, "key": key,

@@ -88,22 +88,12 @@ def preset_overrides(args) -> dict:
     return overrides
 
 
-def resolve_device(requested: str | None) -> str:
-    """'cuda' when asked for or present, else 'cpu'; ConfigError if CUDA is asked for but absent."""
-    import warp as wp
-
-    wp.config.quiet = True
-    wp.init()
-    if requested == "cuda" and not wp.is_cuda_available():
-        raise ConfigError("--device cuda: no CUDA device found; use --device cpu")
-    if requested:
-        return requested
-    return "cuda" if wp.is_cuda_available() else "cpu"
-
-
 def cmd_bake(argv: list[str]) -> int:
     args = _bake_parser().parse_args(argv)
     from stainbake.bakery import bake
+    from stainbake.device import quiet_warp
+
+    quiet_warp(errors_only=not args.debug)
 
     bake(model=Path(args.model), out_dir=Path(args.out) if args.out else None, scene=args.scene,
          preset=args.preset, overrides=preset_overrides(args), device=args.device,

@@ -82,9 +82,9 @@ def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200
         plotter.set_background("white")
         for poly, image, colour in _meshes(Path(path), up):
             if image is not None:
-                plotter.add_mesh(poly, texture=pv.Texture(image), smooth_shading=True, specular=0.2)
+                plotter.add_mesh(poly, texture=pv.Texture(image), smooth_shading=True, split_sharp_edges=True, specular=0.2)
             else:
-                plotter.add_mesh(poly, color=colour, smooth_shading=True, specular=0.2)
+                plotter.add_mesh(poly, color=colour, smooth_shading=True, split_sharp_edges=True, specular=0.2)
         plotter.add_text(titles[col], font_size=14, color="black")
         plotter.view_vector(direction, viewup=cam_up)
         plotter.reset_camera()

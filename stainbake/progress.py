@@ -15,6 +15,8 @@ class Reporter:
     def __init__(self, quiet: bool = False, stream=None):
         self.quiet = quiet
         self.stream = stream or sys.stderr
+        isatty = getattr(self.stream, "isatty", None)
+        self.interactive = bool(isatty and isatty())
 
     def message(self, text: str) -> None:
         if not self.quiet:
@@ -24,6 +26,11 @@ class Reporter:
     def stage(self, label: str):
         if self.quiet:
             yield lambda fraction, note=None: None
+            return
+        if not self.interactive:   # logs and CI: one line per stage instead of redrawn bars
+            t0 = time.perf_counter()
+            yield lambda fraction, note=None: None
+            print(f"{label:<11} done in {time.perf_counter() - t0:.2f} s", file=self.stream, flush=True)
             return
         bar = tqdm(total=1000, desc=f"{label:<11}", file=self.stream, leave=True,
                    bar_format="{desc} {percentage:3.0f}%|{bar:30}| {elapsed}<{remaining} {postfix}")
@@ -37,10 +44,8 @@ class Reporter:
             if note:
                 bar.set_postfix_str(note, refresh=False)
 
-        t0 = time.perf_counter()
         try:
             yield progress
             progress(1.0)
         finally:
             bar.close()
-            del t0

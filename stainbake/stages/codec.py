@@ -14,6 +14,10 @@ from stainbake.grid import GridSpec
 from stainbake.mesh import Model, Part
 
 
+#: Part arrays that may be absent (None): UVs, vertex normals, the file's UVs kept for the base texture.
+OPTIONAL_PART_ARRAYS = ("uv", "normals", "base_uv")
+
+
 def image_to_array(image: Image.Image) -> np.ndarray:
     buf = io.BytesIO()
     image.save(buf, format="PNG")
@@ -33,8 +37,10 @@ def encode_model(model: Model) -> tuple[dict, dict]:
         arrays[f"p{i}.vertices"] = part.vertices
         arrays[f"p{i}.faces"] = part.faces
         arrays[f"p{i}.transform"] = part.transform
-        if part.uv is not None:
-            arrays[f"p{i}.uv"] = part.uv
+        for name in OPTIONAL_PART_ARRAYS:
+            value = getattr(part, name, None)
+            if value is not None:
+                arrays[f"p{i}.{name}"] = value
         if part.base_color is not None:
             arrays[f"p{i}.base_color"] = image_to_array(part.base_color)
         parts.append({"name": part.name, "factor": list(part.base_color_factor),
@@ -50,13 +56,13 @@ def decode_model(arrays: dict, info: dict) -> Model:
         base = arrays.get(f"p{i}.base_color")
         parts.append(Part(
             name=p["name"], vertices=arrays[f"p{i}.vertices"], faces=arrays[f"p{i}.faces"],
-            transform=arrays[f"p{i}.transform"], uv=arrays.get(f"p{i}.uv"),
+            transform=arrays[f"p{i}.transform"],
             base_color=None if base is None else array_to_image(base),
-            base_color_factor=tuple(p["factor"]), material_name=p["material"]))
+            base_color_factor=tuple(p["factor"]), material_name=p["material"],
+            **{name: arrays.get(f"p{i}.{name}") for name in OPTIONAL_PART_ARRAYS}))
     model = Model(parts=parts, to_sim=arrays["to_sim"], scale=info["scale"], up=info["up"],
                   source=info["source"])
-    if hasattr(model, "warnings"):
-        model.warnings = list(info.get("warnings", []))
+    model.warnings = list(info.get("warnings", []))
     return model
 
 

@@ -6,16 +6,24 @@ from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_model, encode_model
 
 VERSION = 1
+PACK_REFERENCE_SIZE = 1024   # px: padding_px is given at this size (BakeSettings.padding_px)
 
 
 def _params(job) -> dict:
-    return {"uv_mode": job.uv_mode, "atlas": job.preset.bake.atlas}
+    bake = job.preset.bake
+    return {"uv_mode": job.uv_mode, "atlas": bake.atlas, "padding_px": bake.padding_px,
+            "pack_size": PACK_REFERENCE_SIZE}
 
 
 def _run(job, inputs, progress):
     from stainbake.asset.unwrap import unwrap_model
 
-    return unwrap_model(inputs["load"], mode=job.uv_mode, progress=progress)
+    # Charts are packed for a fixed reference size with padding scaled to it, so the layout (and
+    # this stage's key) does not depend on the texture size: changing it reruns resample only.
+    bake = job.preset.bake
+    return unwrap_model(inputs["load"], mode=job.uv_mode, progress=progress,
+                        texture_size=PACK_REFERENCE_SIZE, padding_px=bake.padding_px,
+                        atlas=bake.atlas)
 
 
 STAGE = Stage("unwrap", VERSION, ("load",), _params, _run, encode_model, decode_model, label="unwrap")

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from stainbake.params import as_dict
 from stainbake.pipeline import Stage
-from stainbake.sdf import SdfGrid, compute_sdf
+from stainbake.sdf import SdfGrid, compute_sdf, sdf_cache_params
 
 VERSION = 1
 
 
 def _params(job) -> dict:
-    return as_dict(job.preset.voxelize)
+    return sdf_cache_params(job.preset.voxelize)
 
 
 def _run(job, inputs, progress):

@@ -1,0 +1,4 @@
+"""The asset side of stainbake: load a model file, unwrap it, export the baked glTF.
+
+Submodules: :mod:`.load` (load_model), :mod:`.unwrap` (unwrap_model), :mod:`.export` (build_glb).
+"""

@@ -1,0 +1,401 @@
+"""Read a model file (OBJ+MTL, PLY, STL, glTF, GLB) into a validated :class:`~stainbake.mesh.Model`.
+
+Every part (mesh instance of the file's scene) keeps its local vertices, its node's world
+transform, its UVs and its base colour (texture + factor).  ``Model.to_sim`` maps model world
+coordinates into the simulation frame (:mod:`stainbake.grid`: z up, centred, largest extent
+``object_size`` m).  Bad files raise a one-line :class:`~stainbake.errors.InputError`; anything
+the user may want to know but that does not stop the bake goes to ``Model.warnings``.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings as pywarnings
+from pathlib import Path
+
+import numpy as np
+
+from stainbake.asset.color import srgb_to_linear
+from stainbake.errors import InputError
+from stainbake.mesh import Model, Part
+
+#: File extensions load_model reads (lower case, with the dot).
+SUPPORTED = (".obj", ".ply", ".stl", ".gltf", ".glb")
+
+#: Model extents (model units) outside this range are normalised but reported.
+EXTENT_WARN = (1e-6, 1e6)
+
+UV_MODES = ("keep", "auto")
+
+#: Base colour (linear RGBA) of parts whose file gives no material: a light neutral grey.
+DEFAULT_BASE_COLOR = (0.8, 0.8, 0.8, 1.0)
+
+#: trimesh's stand-in texture for "UVs but no material" (a 2x2 image of this RGBA).
+_TRIMESH_PLACEHOLDER = (100, 100, 100, 255)
+
+
+def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=None,
+               uv_mode: str = "keep") -> Model:
+    """Load ``path`` and normalise it into the simulation frame.
+
+    up: the model's up axis, "y" (glTF/OBJ convention) or "z"; it becomes +z in the sim frame.
+    object_size: largest extent of the model in the sim frame, m.
+    base_texture: optional PNG/JPG path, the base colour of an OBJ/PLY with UVs but no material.
+    uv_mode: "keep" keeps the file's UVs; "auto" drops them so :func:`unwrap_model` re-unwraps
+    every part (the base texture is then looked up through ``Part.base_uv``).
+    Returns a :class:`Model` whose ``warnings`` lists non-fatal findings.
+    """
+    path = Path(path)
+    if up not in ("y", "z"):
+        raise InputError(f"up axis {up!r} is not supported; use 'y' or 'z'")
+    if uv_mode not in UV_MODES:
+        raise InputError(f"uv_mode {uv_mode!r} is not supported; use one of {', '.join(UV_MODES)}")
+    if not (object_size > 0 and np.isfinite(object_size)):
+        raise InputError(f"object_size must be a positive number of metres, got {object_size!r}")
+    if not path.exists():
+        raise InputError(f"model file not found: {path}; check the path")
+    if path.is_dir():
+        raise InputError(f"{path} is a folder, not a model file; give the path of a model file")
+    ext = path.suffix.lower()
+    if ext not in SUPPORTED:
+        raise InputError(f"unsupported model format {ext or '(no extension)'!r} for {path.name}; "
+                         f"use one of {', '.join(SUPPORTED)}")
+    if path.stat().st_size == 0:
+        raise InputError(f"model file {path.name} is empty (0 bytes); export the model again")
+
+    notes: list[str] = []
+    scene = _read_scene(path)
+    parts = _parts_from_scene(scene, path, notes)
+    texture = _read_texture(base_texture) if base_texture is not None else None
+    if texture is not None:
+        _apply_base_texture(parts, texture, Path(base_texture).name, notes)
+    if uv_mode == "auto":
+        for part in parts:
+            if part.uv is not None:
+                part.base_uv = part.uv
+                part.uv = None
+    to_sim, scale = _sim_transform(parts, up, object_size, path, notes)
+    return Model(parts=parts, to_sim=to_sim, scale=scale, up=up, source=str(path), warnings=notes)
+
+
+# --- reading -------------------------------------------------------------------------------------
+
+def _read_scene(path: Path):
+    """trimesh Scene of the file, every reader failure turned into an InputError."""
+    import trimesh
+
+    ext = path.suffix.lower()
+    if ext == ".obj":
+        _check_obj_indices(path)
+    elif ext == ".stl":
+        _check_stl_size(path)
+    logger = logging.getLogger("trimesh")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        with pywarnings.catch_warnings():
+            pywarnings.simplefilter("ignore")
+            scene = trimesh.load(str(path), force="scene", process=False)
+    except InputError:
+        raise
+    except Exception as exc:  # trimesh raises many types (ValueError, KeyError, struct.error...)
+        reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
+        raise InputError(f"cannot read {path.name} as {path.suffix.lower()[1:].upper()}: {reason}; "
+                         "the file is corrupt or truncated, export it again") from None
+    finally:
+        logger.setLevel(level)
+    if ext == ".ply":
+        _check_ply_counts(path, scene)
+    return scene
+
+
+def _check_stl_size(path: Path) -> None:
+    """A binary STL's size is fixed by its triangle count: catch truncated files."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(84)
+    if len(head) < 84:
+        if head.lstrip().lower().startswith(b"solid"):
+            return                                  # a (tiny) ASCII STL
+        raise InputError(f"{path.name} is too short to be an STL ({size} bytes); the file is truncated, export it again")
+    count = int.from_bytes(head[80:84], "little")
+    if 84 + 50 * count == size or head.lstrip().lower().startswith(b"solid"):
+        return
+    raise InputError(f"{path.name}: binary STL declares {count} triangles ({84 + 50 * count} bytes) but has "
+                     f"{size} bytes; the file is truncated or corrupt, export it again")
+
+
+def _check_ply_counts(path: Path, scene) -> None:
+    """Fewer vertices/faces than the PLY header declares means the file was cut short."""
+    declared = {}
+    with open(path, "rb") as f:
+        for _ in range(200):
+            line = f.readline(4096)
+            if not line or line.strip() == b"end_header":
+                break
+            words = line.split()
+            if len(words) == 3 and words[0] == b"element" and words[2].isdigit():
+                declared[words[1].decode(errors="replace")] = int(words[2])
+    vertices = sum(len(g.vertices) for g in scene.geometry.values() if hasattr(g, "vertices"))
+    faces = sum(len(g.faces) for g in scene.geometry.values() if hasattr(g, "faces"))
+    if vertices < declared.get("vertex", 0) or faces < declared.get("face", 0):
+        raise InputError(f"{path.name}: header declares {declared.get('vertex', 0)} vertices and "
+                         f"{declared.get('face', 0)} faces but only {vertices} and {faces} could be read; "
+                         "the file is truncated, export it again")
+
+
+def _check_obj_indices(path: Path) -> None:
+    """Reject OBJ faces whose vertex indices point past the vertex list (trimesh may not)."""
+    count, worst = 0, 0
+    try:
+        with open(path, "rb") as f:
+            for raw in f:
+                line = raw.strip()
+                if line.startswith(b"v "):
+                    count += 1
+                elif line.startswith(b"f "):
+                    for token in line.split()[1:]:
+                        head = token.split(b"/")[0]
+                        try:
+                            i = int(head)
+                        except ValueError:
+                            continue
+                        idx = i if i > 0 else count + 1 + i   # negative = relative to the end
+                        if idx < 1 or idx > count:
+                            worst = i
+                            raise InputError(
+                                f"{path.name}: face index {worst} is out of range (only {count} "
+                                "vertices defined before it); the file is corrupt, export it again")
+    except OSError as exc:
+        raise InputError(f"cannot read {path.name}: {exc.strerror}; check the file permissions") from None
+
+
+def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
+    """One Part per mesh instance of the scene graph, validated."""
+    import trimesh
+
+    parts: list[Part] = []
+    skipped_points = 0
+    names_seen: dict[str, int] = {}
+    for node in scene.graph.nodes_geometry:
+        transform, geom_name = scene.graph[node]
+        geom = scene.geometry.get(geom_name)
+        if not isinstance(geom, trimesh.Trimesh):
+            skipped_points += 1
+            continue
+        # Mesh names are what the artist named (trimesh invents node names for unnamed nodes).
+        name = str(geom_name)
+        if name in names_seen:
+            names_seen[name] += 1
+            name = f"{name}.{names_seen[name]}"
+        else:
+            names_seen[name] = 0
+        part = _part_from_mesh(geom, name, np.asarray(transform, dtype=np.float64), path, notes)
+        if part is not None:
+            parts.append(part)
+    if not parts:
+        if skipped_points:
+            raise InputError(f"{path.name} holds only points or lines (a point cloud?), no triangles; "
+                             "give a triangle mesh (reconstruct a surface first)")
+        raise InputError(f"{path.name} contains no triangles (empty or unreadable mesh); "
+                         "export the model again with its faces")
+    if skipped_points:
+        notes.append(f"{path.name}: ignored {skipped_points} point/line geometries (no triangles)")
+    return parts
+
+
+def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: list[str]) -> Part | None:
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces)
+    if faces.size == 0 or len(vertices) == 0:
+        notes.append(f"{path.name}: part {name!r} has no faces and was ignored")
+        return None
+    faces = faces.astype(np.int64).reshape(-1, 3)
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise InputError(f"{path.name}: part {name!r} has face indices out of range "
+                         f"(max {int(faces.max())}, {len(vertices)} vertices); the file is corrupt, export it again")
+    if not np.all(np.isfinite(vertices)):
+        bad = int((~np.isfinite(vertices)).any(axis=1).sum())
+        raise InputError(f"{path.name}: part {name!r} has {bad} vertices with NaN or infinite "
+                         "coordinates; fix or remove them in your modelling tool")
+    if not np.all(np.isfinite(transform)):
+        raise InputError(f"{path.name}: node {name!r} has a NaN or infinite transform; fix the node in your modelling tool")
+
+    uv = None
+    visual = mesh.visual
+    raw_uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
+    if raw_uv is not None and len(raw_uv) == len(vertices):
+        raw_uv = np.asarray(raw_uv, dtype=np.float64)
+        if np.all(np.isfinite(raw_uv)):
+            uv = raw_uv.astype(np.float32)
+        else:
+            notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
+
+    normals = _file_normals(mesh, len(vertices))
+    base_color, factor, material_name = _material(mesh, path, name, notes)
+
+    if uv is None:
+        vertices, faces, merged = _merge_positions(vertices, faces)
+        if merged:
+            normals = None   # unshared (e.g. STL) vertices: normals recomputed after unwrap
+    return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
+                base_color=base_color, base_color_factor=factor, material_name=material_name,
+                normals=normals)
+
+
+def _file_normals(mesh, count: int) -> np.ndarray | None:
+    """Vertex normals stored in the file (not computed by trimesh), or None."""
+    cached = getattr(getattr(mesh, "_cache", None), "cache", {})
+    normals = cached.get("vertex_normals") if isinstance(cached, dict) else None
+    if normals is None:
+        return None
+    normals = np.asarray(normals, dtype=np.float64)
+    if normals.shape != (count, 3) or not np.all(np.isfinite(normals)):
+        return None
+    length = np.linalg.norm(normals, axis=1)
+    if np.any(length < 1e-6):
+        return None
+    return normals / length[:, None]
+
+
+def _merge_positions(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Weld vertices at the same position (STL and unindexed files), so unwrap sees connectivity."""
+    extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+    quantum = extent * 1e-9 if extent > 0 else 1.0
+    keys = np.round(vertices / quantum).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(vertices):
+        return vertices, faces, False
+    return vertices[first], inverse.reshape(-1)[faces], True
+
+
+def _material(mesh, path: Path, name: str, notes: list[str]):
+    """(base colour PIL image or None, linear RGBA factor, material name) of a trimesh mesh."""
+    from trimesh.visual.material import PBRMaterial, SimpleMaterial
+
+    visual = mesh.visual
+    kind = getattr(visual, "kind", None)
+    if kind in ("vertex", "face"):
+        colors = np.asarray(visual.face_colors if kind == "face" else visual.vertex_colors, dtype=np.float64)
+        mean = np.median(colors, axis=0) / 255.0
+        if np.ptp(colors[:, :3], axis=0).max() > 8:
+            notes.append(f"{path.name}: part {name!r} has per-{kind} colours; using their median as its base colour")
+        return None, (*srgb_to_linear(mean[:3]).tolist(), float(mean[3])), ""
+    material = getattr(visual, "material", None)
+    if material is None or _is_placeholder(material):
+        return None, DEFAULT_BASE_COLOR, ""
+    material_name = str(getattr(material, "name", "") or "")
+    image, factor = None, np.ones(4)
+    if isinstance(material, PBRMaterial):
+        image = material.baseColorTexture
+        if material.baseColorFactor is not None:
+            f = np.asarray(material.baseColorFactor, dtype=np.float64)
+            factor = f / 255.0 if f.dtype.kind in "ui" or f.max() > 1.0 else f
+    elif isinstance(material, SimpleMaterial):
+        image = material.image
+        if image is None and material.diffuse is not None:
+            d = np.asarray(material.diffuse, dtype=np.float64) / 255.0
+            factor = np.r_[srgb_to_linear(d[:3]), d[3] if len(d) > 3 else 1.0]
+    if image is not None:
+        try:
+            image = image.convert("RGBA")
+            image.load()
+        except Exception as exc:
+            raise InputError(f"{path.name}: the texture of part {name!r} cannot be decoded ({type(exc).__name__}); "
+                             "re-save it as PNG or JPG") from None
+        pixels = np.asarray(image)
+        if np.ptp(pixels.reshape(-1, 4), axis=0).max() == 0:
+            # A single-colour image (trimesh's placeholder for "no texture", or a flat swatch) is
+            # just a factor: fold it in so no part carries a dummy texture.
+            c = pixels.reshape(-1, 4)[0] / 255.0
+            factor = factor * np.r_[srgb_to_linear(c[:3]), c[3]]
+            image = None
+    return image, tuple(float(v) for v in factor[:4]), material_name
+
+
+def _is_placeholder(material) -> bool:
+    """True for trimesh's default material (a grey 2x2 image it invents when a file has none)."""
+    from trimesh.visual.material import SimpleMaterial
+
+    image = getattr(material, "image", None)
+    if type(material) is not SimpleMaterial or image is None or image.size != (2, 2):
+        return False
+    pixels = np.asarray(image.convert("RGBA")).reshape(-1, 4)
+    return bool(np.all(pixels == np.asarray(_TRIMESH_PLACEHOLDER)))
+
+
+def _read_texture(texture_path) -> object:
+    """Open a PNG/JPG base colour texture as an RGBA PIL image."""
+    from PIL import Image
+
+    texture_path = Path(texture_path)
+    if not texture_path.exists():
+        raise InputError(f"base texture not found: {texture_path}; check the path")
+    try:
+        with Image.open(texture_path) as im:
+            image = im.convert("RGBA")
+            image.load()
+    except Exception as exc:
+        raise InputError(f"cannot read texture {texture_path.name} ({type(exc).__name__}); "
+                         "give a valid PNG or JPG file") from None
+    return image
+
+
+def _apply_base_texture(parts: list[Part], texture, texture_name: str, notes: list[str]) -> None:
+    with_uv = [p for p in parts if p.uv is not None]
+    if not with_uv:
+        raise InputError(f"base texture {texture_name} given but the model has no UVs to map it; "
+                         "export the model with UVs or drop the base texture")
+    for part in with_uv:
+        part.base_color = texture
+        part.base_color_factor = (1.0, 1.0, 1.0, 1.0)
+    if len(with_uv) < len(parts):
+        notes.append(f"base texture {texture_name} applied to {len(with_uv)} of {len(parts)} parts (the others have no UVs)")
+
+
+# --- the simulation frame --------------------------------------------------------------------------
+
+def up_rotation(up: str) -> np.ndarray:
+    """(4, 4) rotation taking the model's ``up`` axis to +z (right-handed, proper rotation)."""
+    r = np.eye(4)
+    if up == "y":   # rotate +90 degrees about x: y -> z, z -> -y
+        r[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    return r
+
+
+def _sim_transform(parts: list[Part], up: str, object_size: float, path: Path,
+                   notes: list[str]) -> tuple[np.ndarray, float]:
+    rotation = up_rotation(up)
+    points = np.concatenate([p.world_vertices() for p in parts])
+    if not np.all(np.isfinite(points)):
+        raise InputError(f"{path.name}: node transforms send vertices to NaN/infinity; fix the node transforms")
+    rotated = points @ rotation[:3, :3].T
+    lo, hi = rotated.min(axis=0), rotated.max(axis=0)
+    extent = float((hi - lo).max())
+    if not extent > 0.0:
+        raise InputError(f"{path.name}: all vertices are at one point (zero extent); "
+                         "the model is degenerate, export it again")
+    if extent < EXTENT_WARN[0] or extent > EXTENT_WARN[1]:
+        notes.append(f"{path.name}: largest extent is {extent:.3g} model units (unusual); "
+                     f"normalised to {object_size:g} m, check the export units")
+    scale = object_size / extent
+    centre = 0.5 * (lo + hi)
+    translate = np.eye(4)
+    translate[:3, 3] = -centre
+    to_sim = np.diag([scale, scale, scale, 1.0]) @ translate @ rotation
+    _note_open_parts(parts, path, notes)
+    return to_sim, scale
+
+
+def _note_open_parts(parts: list[Part], path: Path, notes: list[str]) -> None:
+    import trimesh
+
+    open_parts = []
+    for part in parts:
+        welded, faces, _ = _merge_positions(part.vertices, part.faces)
+        if not trimesh.Trimesh(welded, faces, process=False).is_watertight:
+            open_parts.append(part.name)
+    if open_parts:
+        shown = ", ".join(open_parts[:3]) + (" ..." if len(open_parts) > 3 else "")
+        notes.append(f"{path.name}: {len(open_parts)} part(s) are open meshes (not watertight: {shown}); "
+                     "accepted, stains near holes may be less reliable")

@@ -1,0 +1,215 @@
+"""Orchestration of the resample stage: rasterise parts, sample the stain volume, composite the
+look, pad the charts, encode 8-bit maps.
+
+Colour model (all in linear RGB, amounts clamped to [0, 1]; see docs/maps.md):
+
+* ``a_i`` = strength * insoluble dirt (the combined ``dirt`` channel when the volume has no
+  species), ``a_s`` = strength * soluble deposit, ``w`` = wetness, ``f`` = flow.
+* washed streaks lighten what is not dirty: ``c += wash_lightening * f * (1 - min(a_i + a_s, 1)) * (1 - c)``
+* dirt tints toward its colour: ``c = lerp(c, insoluble_color, a_i)``, then ``lerp(c, soluble_color, a_s)``
+* damp areas darken: ``c *= 1 - wet_darkening * w``
+* roughness: ``r = lerp(roughness_clean, roughness_dirty, min(a_i + a_s, 1))``, then ``lerp(r, roughness_wet, w)``
+The albedo is encoded sRGB; every other map stores its linear value * 255.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from stainbake.asset.color import linear_to_srgb, srgb_to_linear
+from stainbake.bake import BakedMaps, BakeSettings, LookSettings
+from stainbake.bake import raster
+from stainbake.errors import BakeError
+from stainbake.mesh import Model
+from stainbake.stain import CHANNELS, StainVolume
+
+
+@dataclass
+class TexelBuffers:
+    """Per-texel averages of one texture (host arrays), before padding.
+
+    base: (H, W, 4) linear RGBA; stain: (H, W, C) in ``channels`` order; position: (H, W, 3) sim m;
+    count: (H, W) covered sub-samples (0 = background).
+    """
+
+    base: np.ndarray
+    stain: np.ndarray
+    position: np.ndarray
+    count: np.ndarray
+    channels: tuple[str, ...]
+
+    @property
+    def covered(self) -> np.ndarray:
+        return self.count > 0
+
+
+def volume_array(volume: StainVolume) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Stack the volume's channels (CHANNELS order) into (nx, ny, nz, C) float32."""
+    names = tuple(c for c in CHANNELS if c in volume.channels)
+    shape = tuple(volume.spec.shape)
+    for name in names:
+        if volume.channels[name].shape != shape:
+            raise BakeError(f"stain channel {name!r} has shape {volume.channels[name].shape}, grid is {shape}; "
+                            "clear the cache and rerun the accumulate stage")
+    if not names:
+        return np.zeros(shape + (1,), dtype=np.float32), ()
+    return np.ascontiguousarray(np.stack([volume.channels[n] for n in names], axis=-1), dtype=np.float32), names
+
+
+#: uint8 code -> value: sRGB-decoded for colour channels, /255 for alpha.
+_DECODE = np.stack([srgb_to_linear(np.arange(256) / 255.0), np.arange(256) / 255.0]).astype(np.float32)
+
+
+def linear_texture(image) -> np.ndarray:
+    """PIL image (sRGB colour, linear alpha) -> (H, W, 4) float32 linear RGBA."""
+    rgba = np.asarray(image.convert("RGBA"))
+    out = np.empty(rgba.shape, dtype=np.float32)
+    out[..., :3] = _DECODE[0][rgba[..., :3]]
+    out[..., 3] = _DECODE[1][rgba[..., 3]]
+    return out
+
+
+def rasterize(model: Model, parts: list[int], volume: StainVolume, size: int, supersample: int,
+              device: str, texture_cache: dict | None = None) -> TexelBuffers:
+    """Resample ``model.parts[parts]`` (non-overlapping UVs, one shared texture) into texel buffers.
+
+    texture_cache: optional dict reused across calls so a base texture shared by several parts
+    is decoded and uploaded once.
+    """
+    cache = {} if texture_cache is None else texture_cache
+    values, names = volume_array(volume)
+    spec = volume.spec
+    with wp.ScopedDevice(device):
+        volume_wp = wp.array(values, dtype=wp.float32)
+        out_base = wp.zeros((size, size), dtype=wp.vec4)
+        out_stain = wp.zeros((size, size, values.shape[3]), dtype=wp.float32)
+        out_position = wp.zeros((size, size), dtype=wp.vec3)
+        out_count = wp.zeros((size, size), dtype=wp.int32)
+        for index in parts:
+            part = model.parts[index]
+            if part.uv is None:
+                raise BakeError(f"part {part.name!r} has no UVs; run the unwrap stage before baking")
+            if len(part.faces) == 0:
+                continue
+            uv = np.asarray(part.uv, dtype=np.float64)
+            texel_points = np.c_[uv[:, 0] * size, (1.0 - uv[:, 1]) * size, np.zeros(len(uv))]
+            points_wp = wp.array(texel_points.astype(np.float32), dtype=wp.vec3)
+            faces32 = np.ascontiguousarray(part.faces, dtype=np.int32)
+            mesh = wp.Mesh(points=points_wp, indices=wp.array(faces32.reshape(-1), dtype=wp.int32))
+            base_uv = part.base_uv if part.base_uv is not None else part.uv
+            key = (id(part.base_color), str(device))
+            if key not in cache:
+                image = (linear_texture(part.base_color) if part.base_color is not None
+                         else np.ones((1, 1, 4), dtype=np.float32))
+                cache[key] = (part.base_color, wp.array(image, dtype=wp.vec4))   # keeps the PIL alive: id stays unique
+            wp.launch(raster.resample_texels, dim=(size, size), inputs=[
+                mesh.id, wp.array(faces32, dtype=wp.int32),
+                wp.array(model.sim_vertices(part).astype(np.float32), dtype=wp.vec3),
+                wp.array(np.asarray(base_uv, dtype=np.float32), dtype=wp.vec2),
+                cache[key][1],
+                wp.vec4(*[float(v) for v in part.base_color_factor]),
+                volume_wp, wp.vec3(*[float(v) for v in spec.origin]), float(1.0 / spec.voxel_size),
+                int(supersample), out_base, out_stain, out_position, out_count])
+        return TexelBuffers(base=out_base.numpy(), stain=out_stain.numpy(), position=out_position.numpy(),
+                            count=out_count.numpy(), channels=names)
+
+
+def pad_charts(covered: np.ndarray, *maps: np.ndarray) -> list[np.ndarray]:
+    """Fill every background texel with its nearest covered texel's value (Euclidean).
+
+    Filling the whole background (not a few texels) keeps bilinear taps at chart borders and
+    every mip level's averages inside the chart's own colours.  maps: (H, W, ...) arrays.
+    """
+    from scipy import ndimage
+
+    if covered.all() or not covered.any():
+        return [m.copy() for m in maps]
+    _, (iy, ix) = ndimage.distance_transform_edt(~covered, return_distances=True, return_indices=True)
+    return [m[iy, ix] for m in maps]
+
+
+def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Apply the stain look (module docstring) to linear base colours.
+
+    base: (..., 3) linear RGB; amounts: channel name -> (...) in [0, 1].  Returns the albedo
+    (..., 3) linear RGB and the roughness (...) in [0, 1].
+    """
+    zero = np.zeros(base.shape[:-1])
+    if "insoluble" in amounts or "soluble" in amounts:
+        insoluble = amounts.get("insoluble", zero)
+        soluble = amounts.get("soluble", zero)
+    else:
+        insoluble, soluble = amounts.get("dirt", zero), zero
+    a_i = np.clip(look.strength * np.clip(insoluble, 0, 1), 0, 1)[..., None]
+    a_s = np.clip(look.strength * np.clip(soluble, 0, 1), 0, 1)[..., None]
+    dirty = np.minimum(a_i + a_s, 1.0)
+    wet = np.clip(amounts.get("wetness", zero), 0, 1)[..., None]
+    flow = np.clip(amounts.get("flow", zero), 0, 1)[..., None]
+    c = np.clip(base, 0.0, 1.0)
+    c = c + look.wash_lightening * flow * (1.0 - dirty) * (1.0 - c)
+    c = c + (srgb_to_linear(look.insoluble_color) - c) * a_i
+    c = c + (srgb_to_linear(look.soluble_color) - c) * a_s
+    c = c * (1.0 - look.wet_darkening * wet)
+    rough = look.roughness_clean + (look.roughness_dirty - look.roughness_clean) * dirty
+    rough = rough + (look.roughness_wet - rough) * wet
+    return c, rough[..., 0]
+
+
+def to_8bit(values: np.ndarray) -> np.ndarray:
+    """[0, 1] floats -> uint8, rounded to nearest."""
+    return np.clip(np.rint(np.asarray(values) * 255.0), 0, 255).astype(np.uint8)
+
+
+def encode_maps(buffers: TexelBuffers, look: LookSettings) -> tuple[dict[str, object], np.ndarray]:
+    """Pad, composite and encode one texture's maps; returns (name -> PIL image, coverage mask)."""
+    from PIL import Image
+
+    covered = buffers.covered
+    base, stain = pad_charts(covered, buffers.base, buffers.stain)
+    amounts = {name: stain[..., i] for i, name in enumerate(buffers.channels)}
+    albedo, rough = composite(base[..., :3], amounts, look)
+    zero = np.zeros(covered.shape)
+    maps = {
+        "albedo": Image.fromarray(to_8bit(linear_to_srgb(albedo)), "RGB"),
+        "roughness": Image.fromarray(to_8bit(rough), "L"),
+        "metallic_roughness": Image.fromarray(np.dstack([np.zeros_like(to_8bit(rough)), to_8bit(rough),
+                                                         np.zeros_like(to_8bit(rough))]), "RGB"),
+        "dirt": Image.fromarray(to_8bit(amounts.get("dirt", np.clip(amounts.get("soluble", zero)
+                                                                    + amounts.get("insoluble", zero), 0, 1))), "L"),
+        "wetness": Image.fromarray(to_8bit(amounts.get("wetness", zero)), "L"),
+        "flow": Image.fromarray(to_8bit(amounts.get("flow", zero)), "L"),
+    }
+    for species in ("soluble", "insoluble"):
+        if species in amounts:
+            maps[f"dirt_{species}"] = Image.fromarray(to_8bit(amounts[species]), "L")
+    return maps, covered
+
+
+def bake_maps(model: Model, volume: StainVolume, bake: BakeSettings, look: LookSettings, device: str,
+              progress=None) -> BakedMaps:
+    """Bake every part (or one shared atlas when ``bake.atlas``) into 8-bit maps.
+
+    The parts' UVs must be bake-ready (:func:`stainbake.asset.unwrap.unwrap_model`): inside
+    [0, 1], not overlapping within one texture.  progress: ``progress(fraction, message)``.
+    """
+    report = progress or (lambda fraction, message: None)
+    groups = [list(range(len(model.parts)))] if bake.atlas else [[i] for i in range(len(model.parts))]
+    images, coverage, part_image = [], [], [0] * len(model.parts)
+    textures: dict = {}
+    for k, group in enumerate(groups):
+        names = ", ".join(model.parts[i].name for i in group[:3]) + (" ..." if len(group) > 3 else "")
+        report(k / len(groups), f"baking {names} at {bake.texture_size} px")
+        buffers = rasterize(model, group, volume, bake.texture_size, bake.supersample, device, textures)
+        maps, covered = encode_maps(buffers, look)
+        images.append(maps)
+        coverage.append(covered)
+        for i in group:
+            part_image[i] = k
+    report(1.0, f"baked {len(images)} texture set(s)")
+    return BakedMaps(images=images, part_image=part_image, coverage=coverage)
+
+
+__all__ = ["TexelBuffers", "bake_maps", "composite", "encode_maps", "pad_charts", "rasterize", "volume_array"]

@@ -1,0 +1,143 @@
+"""Warp kernels of the resample stage: texels -> surface points -> stain-volume samples.
+
+Texel space: texel (x, y) covers ``[x, x+1] x [y, y+1]`` with row y = 0 at the *top* of the image;
+a UV (u, v) (OpenGL convention, v = 0 at the bottom) sits at ``(u * W, (1 - v) * H)``.  The UV
+triangles of a part are a :class:`warp.Mesh` in that space at z = 0; a texel's ``ss x ss``
+sub-samples cast a ray along -z to find their triangle and barycentrics (no overlap is assumed).
+
+Barycentrics follow Warp's convention: ``p = u * p0 + v * p1 + (1 - u - v) * p2``.
+Volume sampling follows :mod:`stainbake.grid` (voxel centres at ``origin + voxel * ijk``,
+zero outside the grid), so :func:`stainbake.grid.trilinear` is its host reference.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.func
+def trilinear_channel(volume: wp.array4d(dtype=wp.float32), origin: wp.vec3, inv_voxel: float,
+                      x: wp.vec3, c: int) -> float:
+    """Channel ``c`` of ``volume`` (nx, ny, nz, C) at x (sim m); 0 outside the grid."""
+    q = (x - origin) * inv_voxel
+    nx = volume.shape[0]
+    ny = volume.shape[1]
+    nz = volume.shape[2]
+    if q[0] < 0.0 or q[1] < 0.0 or q[2] < 0.0:
+        return 0.0
+    if q[0] > float(nx - 1) or q[1] > float(ny - 1) or q[2] > float(nz - 1):
+        return 0.0
+    i = wp.min(int(q[0]), nx - 2)
+    j = wp.min(int(q[1]), ny - 2)
+    k = wp.min(int(q[2]), nz - 2)
+    fx = q[0] - float(i)
+    fy = q[1] - float(j)
+    fz = q[2] - float(k)
+    value = float(0.0)
+    for corner in range(8):
+        dx = corner & 1
+        dy = (corner >> 1) & 1
+        dz = (corner >> 2) & 1
+        w = wp.where(dx == 1, fx, 1.0 - fx) * wp.where(dy == 1, fy, 1.0 - fy) * wp.where(dz == 1, fz, 1.0 - fz)
+        value += w * volume[i + dx, j + dy, k + dz, c]
+    return value
+
+
+@wp.func
+def texel_wrap(i: int, n: int) -> int:
+    """Repeat addressing (the glTF default sampler)."""
+    r = i % n
+    return wp.where(r < 0, r + n, r)
+
+
+@wp.func
+def bilinear_repeat(image: wp.array2d(dtype=wp.vec4), uv: wp.vec2) -> wp.vec4:
+    """Bilinear lookup of ``image`` (H, W) at an OpenGL-convention UV, repeat wrapping."""
+    h = image.shape[0]
+    w = image.shape[1]
+    x = uv[0] * float(w) - 0.5
+    y = (1.0 - uv[1]) * float(h) - 0.5
+    x0 = wp.floor(x)
+    y0 = wp.floor(y)
+    fx = x - x0
+    fy = y - y0
+    ix = int(x0)
+    iy = int(y0)
+    a = image[texel_wrap(iy, h), texel_wrap(ix, w)]
+    b = image[texel_wrap(iy, h), texel_wrap(ix + 1, w)]
+    c = image[texel_wrap(iy + 1, h), texel_wrap(ix, w)]
+    d = image[texel_wrap(iy + 1, h), texel_wrap(ix + 1, w)]
+    return (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy
+
+
+@wp.kernel
+def resample_texels(
+    uv_mesh: wp.uint64,                         # UV triangles in texel space (z = 0)
+    faces: wp.array2d(dtype=wp.int32),          # (M, 3) vertex indices
+    sim_points: wp.array(dtype=wp.vec3),        # (N,) vertices in the sim frame, m
+    base_uv: wp.array(dtype=wp.vec2),           # (N,) UVs into base_image
+    base_image: wp.array2d(dtype=wp.vec4),      # (Hb, Wb) linear RGBA base colour
+    base_factor: wp.vec4,                       # linear RGBA multiplier
+    volume: wp.array4d(dtype=wp.float32),       # (nx, ny, nz, C) stain channels
+    origin: wp.vec3,                            # centre of voxel 0, m
+    inv_voxel: float,                           # 1 / voxel size, 1/m
+    supersample: int,                           # sub-samples per texel per axis
+    out_base: wp.array2d(dtype=wp.vec4),        # (H, W) mean linear base colour
+    out_stain: wp.array3d(dtype=wp.float32),    # (H, W, C) mean stain channels
+    out_position: wp.array2d(dtype=wp.vec3),    # (H, W) mean surface point, m
+    out_count: wp.array2d(dtype=wp.int32),      # (H, W) covered sub-samples (0: background)
+):
+    """One thread per texel: average the covered sub-samples' base colour, stains and position.
+
+    Texels no sub-sample of this part covers are left untouched (other parts of an atlas, or
+    background for the dilation pass).
+    """
+    y, x = wp.tid()
+    channels = volume.shape[3]
+    count = int(0)
+    base_sum = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    position_sum = wp.vec3(0.0, 0.0, 0.0)
+    step = 1.0 / float(supersample)
+    for sy in range(supersample):
+        for sx in range(supersample):
+            px = float(x) + (float(sx) + 0.5) * step
+            py = float(y) + (float(sy) + 0.5) * step
+            hit = wp.mesh_query_ray(uv_mesh, wp.vec3(px, py, 1.0), wp.vec3(0.0, 0.0, -1.0), 2.0)
+            if hit.result:
+                i0 = faces[hit.face, 0]
+                i1 = faces[hit.face, 1]
+                i2 = faces[hit.face, 2]
+                b0 = hit.u
+                b1 = hit.v
+                b2 = 1.0 - hit.u - hit.v
+                p = b0 * sim_points[i0] + b1 * sim_points[i1] + b2 * sim_points[i2]
+                t = b0 * base_uv[i0] + b1 * base_uv[i1] + b2 * base_uv[i2]
+                base_sum += wp.cw_mul(bilinear_repeat(base_image, t), base_factor)
+                position_sum += p
+                if count == 0:
+                    for c in range(channels):
+                        out_stain[y, x, c] = 0.0
+                for c in range(channels):
+                    out_stain[y, x, c] += trilinear_channel(volume, origin, inv_voxel, p, c)
+                count += 1
+    if count > 0:
+        inv = 1.0 / float(count)
+        out_base[y, x] = base_sum * inv
+        out_position[y, x] = position_sum * inv
+        for c in range(channels):
+            out_stain[y, x, c] = out_stain[y, x, c] * inv
+        out_count[y, x] = count
+
+
+@wp.kernel
+def sample_volume_points(
+    volume: wp.array4d(dtype=wp.float32),
+    origin: wp.vec3,
+    inv_voxel: float,
+    points: wp.array(dtype=wp.vec3),
+    out: wp.array2d(dtype=wp.float32),          # (P, C)
+):
+    """Trilinear stain channels at arbitrary points (used by tests against the host reference)."""
+    i = wp.tid()
+    for c in range(volume.shape[3]):
+        out[i, c] = trilinear_channel(volume, origin, inv_voxel, points[i], c)

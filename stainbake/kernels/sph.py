@@ -1,0 +1,637 @@
+"""SPH rain kernels: Müller 2003 kernels, Harada-style wall tables, adhesion, Dorsey exchange.
+
+Pure Warp code.  :func:`make_kernels` builds the per-step kernels for one set of enabled effects;
+each effect's code sits under ``if wp.static(...)`` so a disabled effect leaves nothing in the
+generated module, and each effect's parameters and arrays travel in its own struct, replaced by
+:class:`Disabled` when the effect is off.  Units: SI (m, s, kg); amounts of water and dirt are
+float64 kg so the ledgers close to round-off.
+
+Particle status (``alive``): 0 free slot, 1 live, 2 non-finite (respawned, all it carried lost).
+"""
+
+import functools
+
+import warp as wp
+
+from stainbake.kernels.field import WallField, sample_wall
+
+PI = wp.constant(3.14159265358979)
+
+
+# --- structs ----------------------------------------------------------------------------------
+
+@wp.struct
+class Disabled:
+    """Placeholder for a disabled effect's struct: no fields used, no code generated."""
+
+    unused: int
+
+
+@wp.struct
+class Fluid:
+    """Constants of the SPH fluid."""
+
+    mass: float              # particle mass m, kg
+    h: float                 # kernel support, m
+    rho0: float              # calibrated rest density, kg/m^3
+    tait_b: float            # Tait stiffness B = rho0 c^2 / 7, Pa
+    mu: float                # dynamic viscosity, Pa s
+    gravity: wp.vec3         # m/s^2
+    d_min: float             # projection distance from the wall, m
+    contact: float           # contact distance r_c, m
+    restitution: float       # normal restitution on projection
+    speed_cap: float         # m/s
+    lower: wp.vec3           # domain box (the wall grid), m
+    upper: wp.vec3
+    park: wp.vec3            # where free slots are parked, far from the domain, m
+    max_lifetime: float      # s
+
+
+@wp.struct
+class Tables:
+    """Wall weight tables sampled on d in [0, h] (see stainbake.sim.tables)."""
+
+    density: wp.array(dtype=float)      # kg/m^3
+    pressure: wp.array(dtype=float)     # 1/m
+    viscosity: wp.array(dtype=float)    # 1/m^2
+    adhesion: wp.array(dtype=float)     # dimensionless
+    inv_step: float                     # 1/m
+
+
+@wp.struct
+class Surface:
+    """Surface cells (flattened (nx, ny, nz) C order) and the always-present contact fields."""
+
+    origin: wp.vec3
+    inv_voxel: float
+    nx: int
+    ny: int
+    nz: int
+    wetness: wp.array(dtype=float)      # water mass x contact time, kg s
+    flow: wp.array(dtype=float)         # water mass x distance moved in contact, kg m
+
+
+@wp.struct
+class Rain:
+    """Emitter: a horizontal rectangle at height z, velocity v0, counter-based positions."""
+
+    lo: wp.vec2
+    hi: wp.vec2
+    z: float
+    velocity: wp.vec3
+    seed: int
+    drop_particles: int
+    offsets: wp.array(dtype=wp.vec3)    # cluster offsets of a drop's particles, m
+    drops_per_second: float
+    water: float                        # water per particle at emission, kg
+
+
+@wp.struct
+class Adhesion:
+    k_w: float                          # N/m^3
+
+
+@wp.struct
+class AdhesionMap:
+    multiplier: wp.array(dtype=float)   # per surface cell, dimensionless
+    strength: float
+
+
+@wp.struct
+class Wind:
+    velocity: wp.vec3                   # m/s
+    inv_tau: float                      # 1/s
+
+
+@wp.struct
+class Evaporation:
+    rate: float                         # kg/s per particle
+    w_min: float                        # kg
+    evaporated: wp.array(dtype=wp.float64)  # per particle, kg, booked lost at death
+
+
+@wp.struct
+class Insoluble:
+    carried: wp.array(dtype=wp.float64)     # per particle u_i, kg
+    request: wp.array(dtype=wp.float64)     # per particle transfer this step (cell -> particle), kg
+    deposit: wp.array(dtype=wp.float64)     # per cell U_k, kg
+    demand: wp.array(dtype=wp.float64)      # per cell, sum of positive requests, kg
+    k_up: float                             # pick-up rate, 1/s
+    k_down: float                           # deposit rate at rest, 1/s
+    settle_speed: float                     # m/s
+
+
+@wp.struct
+class Soluble:
+    carried: wp.array(dtype=wp.float64)
+    request: wp.array(dtype=wp.float64)
+    deposit: wp.array(dtype=wp.float64)
+    demand: wp.array(dtype=wp.float64)
+    k_up: float
+    k_down: float
+    settle_speed: float
+    rain_concentration: float               # kg dirt per kg water at emission
+
+
+# Ledger slots of the float64 ``book`` array (host sums the rest from the arrays).
+BOOK_WATER_RAIN = wp.constant(0)
+BOOK_WATER_SURFACE = wp.constant(1)
+BOOK_WATER_LOST = wp.constant(2)
+BOOK_SOLUBLE_RAIN = wp.constant(3)
+BOOK_SOLUBLE_LOST = wp.constant(4)
+BOOK_INSOLUBLE_LOST = wp.constant(5)
+BOOK_SIZE = 6
+
+# Integer counters (diagnostics)
+COUNT_NAN = wp.constant(0)
+COUNT_SPEED_CAPPED = wp.constant(1)
+COUNT_CLAMPED = wp.constant(2)
+COUNT_NOT_EMITTED = wp.constant(3)
+COUNT_EMITTED = wp.constant(4)
+COUNT_DIED = wp.constant(5)
+COUNT_SIZE = 6
+
+# Float stats of one step: max speed, max acceleration
+STAT_SPEED = wp.constant(0)
+STAT_ACCEL = wp.constant(1)
+STAT_SIZE = 2
+
+
+# --- kernel functions -------------------------------------------------------------------------
+
+@wp.func
+def poly6(r2: float, h: float) -> float:
+    """W_poly6 as a function of r^2 (1/m^3)."""
+    q = h * h - r2
+    if q <= 0.0:
+        return 0.0
+    return 315.0 / (64.0 * PI * wp.pow(h, 9.0)) * q * q * q
+
+
+@wp.func
+def spiky_grad(r_vec: wp.vec3, r: float, h: float) -> wp.vec3:
+    """grad W_spiky = -45/(pi h^6) (h - r)^2 r_vec / r (1/m^4); zero for r < 1e-6 h or r >= h."""
+    if r >= h or r < 1.0e-6 * h:
+        return wp.vec3(0.0, 0.0, 0.0)
+    q = h - r
+    return (-45.0 / (PI * wp.pow(h, 6.0)) * q * q / r) * r_vec
+
+
+@wp.func
+def visc_lap(r: float, h: float) -> float:
+    """Laplacian of the viscosity kernel, 45/(pi h^6) (h - r) (1/m^5)."""
+    if r >= h:
+        return 0.0
+    return 45.0 / (PI * wp.pow(h, 6.0)) * (h - r)
+
+
+@wp.func
+def table_lookup(table: wp.array(dtype=float), inv_step: float, d: float) -> float:
+    """Linear interpolation of a wall table at d (m), d clamped to [0, h]: never extrapolates."""
+    last = table.shape[0] - 1
+    f = wp.clamp(d * inv_step, 0.0, float(last))
+    i = wp.min(int(f), last - 1)
+    t = f - float(i)
+    return table[i] * (1.0 - t) + table[i + 1] * t
+
+
+@wp.func
+def tait_pressure(rho: float, rho0: float, b: float) -> float:
+    """p = B ((rho/rho0)^7 - 1), clamped >= 0 (Pa)."""
+    return wp.max(b * (wp.pow(rho / rho0, 7.0) - 1.0), 0.0)
+
+
+@wp.func
+def surface_cell(s: Surface, p: wp.vec3) -> int:
+    """Flat index of the surface cell containing p (voxel-centre convention); -1 outside."""
+    q = (p - s.origin) * s.inv_voxel
+    i = int(wp.floor(q[0] + 0.5))
+    j = int(wp.floor(q[1] + 0.5))
+    k = int(wp.floor(q[2] + 0.5))
+    if i < 0 or j < 0 or k < 0 or i >= s.nx or j >= s.ny or k >= s.nz:
+        return -1
+    return (i * s.ny + j) * s.nz + k
+
+
+@wp.func
+def parked_position(fluid: Fluid, i: int) -> wp.vec3:
+    """A free slot's position: its own hash cell far outside the domain."""
+    step = 2.0 * fluid.h
+    return fluid.park + step * wp.vec3(float(i % 64), float((i // 64) % 64), float(i // 4096))
+
+
+@wp.func
+def exchange_amount(cell_amount: wp.float64, carried: wp.float64, k_up: wp.float64,
+                    k_down: wp.float64, dt: wp.float64) -> wp.float64:
+    """Exact transfer cell -> particle over dt of du/dt = k_up U - k_down u, dU/dt = -du/dt.
+
+    Returns (k_up U - k_down u) / (k_up + k_down) * (1 - exp(-(k_up + k_down) dt)) (kg); it never
+    overshoots the equilibrium, so neither side goes negative.
+    """
+    k = k_up + k_down
+    if k <= wp.float64(0.0):
+        return wp.float64(0.0)
+    return (k_up * cell_amount - k_down * carried) / k * (wp.float64(1.0) - wp.exp(-k * dt))
+
+
+@wp.func
+def in_domain(fluid: Fluid, x: wp.vec3) -> bool:
+    return (x[0] >= fluid.lower[0] and x[1] >= fluid.lower[1] and x[2] >= fluid.lower[2]
+            and x[0] <= fluid.upper[0] and x[1] <= fluid.upper[1] and x[2] <= fluid.upper[2])
+
+
+@wp.func
+def adhesion_accel(k_w: float, z_w: float, n: wp.vec3, rho_water: float) -> wp.vec3:
+    """Adhesion acceleration: per-particle force -k_w V Z_w n divided by m = rho_water V."""
+    return (-k_w * z_w / rho_water) * n
+
+
+@wp.func
+def wind_drag(v: wp.vec3, wind_velocity: wp.vec3, inv_tau: float) -> wp.vec3:
+    """Linear drag of an airborne drop toward the wind velocity (m/s^2)."""
+    return (wind_velocity - v) * inv_tau
+
+
+# --- kernels that do not depend on the effect set ---------------------------------------------
+
+@wp.kernel(enable_backward=False)
+def collect_free(alive: wp.array(dtype=int), free_list: wp.array(dtype=int),
+                 free_count: wp.array(dtype=int)):
+    """Append every free slot to free_list (free_count must be zero on entry)."""
+    i = wp.tid()
+    if alive[i] == 0:
+        slot = wp.atomic_add(free_count, 0, 1)
+        free_list[slot] = i
+
+
+@wp.kernel(enable_backward=False)
+def park_all(fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+             alive: wp.array(dtype=int)):
+    """Initial state: every slot free and parked."""
+    i = wp.tid()
+    x[i] = parked_position(fluid, i)
+    v[i] = wp.vec3(0.0, 0.0, 0.0)
+    alive[i] = 0
+
+
+@wp.kernel(enable_backward=False)
+def count_neighbours(grid: wp.uint64, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+                     h: float, out: wp.array(dtype=int)):
+    """Neighbours within h (self excluded) of each live particle; -1 for free slots."""
+    i = wp.tid()
+    if alive[i] != 1:
+        out[i] = -1
+        return
+    xi = x[i]
+    count = int(0)
+    for j in wp.hash_grid_query(grid, xi, h):
+        if j != i and wp.length_sq(x[j] - xi) < h * h:
+            count += 1
+    out[i] = count
+
+
+@wp.kernel(enable_backward=False)
+def surface_exposure(field: WallField, s: Surface, rain_dir: wp.vec3, reach: float,
+                     shell: wp.array(dtype=float), up: wp.array(dtype=float),
+                     sheltered: wp.array(dtype=float)):
+    """Per surface cell: shell weight max(0, 1 - |d|/voxel), upward component of the normal and
+    whether a ray from the surface point against the rain direction hits the object (sheltered)."""
+    c = wp.tid()
+    k = c % s.nz
+    j = (c // s.nz) % s.ny
+    i = c // (s.nz * s.ny)
+    voxel = 1.0 / s.inv_voxel
+    centre = s.origin + voxel * wp.vec3(float(i), float(j), float(k))
+    w = sample_wall(field, centre)
+    d = w[0]
+    n = wp.vec3(w[1], w[2], w[3])
+    shell[c] = wp.max(0.0, 1.0 - wp.abs(d) / voxel)
+    up[c] = wp.max(n[2], 0.0)
+    sheltered[c] = 0.0
+    if shell[c] <= 0.0 or wp.length(n) < 0.5:
+        return
+    p = centre - d * n + 2.0 * voxel * n
+    t = float(0.0)
+    while t < reach:
+        q = p - t * rain_dir
+        wq = sample_wall(field, q)
+        if wp.length(wp.vec3(wq[1], wq[2], wq[3])) == 0.0 and wq[0] >= field.far:
+            return                                   # left the grid: open sky
+        if wq[0] < 0.25 * voxel:
+            sheltered[c] = 1.0
+            return
+        t += wp.max(wq[0], 0.5 * voxel)
+
+
+# --- kernels specialised on the effect set ----------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def make_kernels(effects: frozenset):
+    """Per-step kernels for the enabled effect names (a frozenset), compiled into one module
+    named after the set.  Returns a dict name -> kernel plus 'module' and the struct types."""
+    adhesion = "adhesion" in effects
+    adhesion_map = "adhesion_map" in effects
+    wind = "wind" in effects
+    evaporation = "evaporation" in effects
+    insoluble = "insoluble_dirt" in effects
+    soluble = "soluble_dirt" in effects
+    dirt = insoluble or soluble
+
+    AdhesionT = Adhesion if adhesion else Disabled
+    AdhesionMapT = AdhesionMap if adhesion_map else Disabled
+    WindT = Wind if wind else Disabled
+    EvaporationT = Evaporation if evaporation else Disabled
+    InsolubleT = Insoluble if insoluble else Disabled
+    SolubleT = Soluble if soluble else Disabled
+
+    module = "stainbake_sim_" + "_".join(sorted(effects))
+    kernel = functools.partial(wp.kernel, enable_backward=False, module=module)
+
+    @kernel
+    def emit(fluid: Fluid, rain: Rain, first_drop: int, first_particle: int, t_end: float,
+             free_list: wp.array(dtype=int), free_count: wp.array(dtype=int),
+             x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+             age: wp.array(dtype=float), water: wp.array(dtype=wp.float64),
+             emission: wp.array(dtype=int), book: wp.array(dtype=wp.float64),
+             counters: wp.array(dtype=int), evap: EvaporationT, ins: InsolubleT, sol: SolubleT):
+        """Emission number first_particle + tid: drop (index // drop_particles) placed by a
+        counter-based generator keyed by (seed, drop index), moved to where it is at t_end."""
+        tid = wp.tid()
+        if tid >= free_count[0]:
+            wp.atomic_add(counters, COUNT_NOT_EMITTED, 1)
+            return
+        i = free_list[tid]
+        n = first_particle + tid
+        drop = n // rain.drop_particles
+        member = n - drop * rain.drop_particles
+        state = wp.rand_init(rain.seed, drop)
+        px = rain.lo[0] + (rain.hi[0] - rain.lo[0]) * wp.randf(state)
+        py = rain.lo[1] + (rain.hi[1] - rain.lo[1]) * wp.randf(state)
+        t_emit = float(drop) / rain.drops_per_second
+        flight = wp.max(t_end - t_emit, 0.0)
+        x[i] = wp.vec3(px, py, rain.z) + rain.offsets[member] + flight * rain.velocity
+        v[i] = rain.velocity
+        alive[i] = 1
+        emission[i] = n
+        age[i] = flight
+        water[i] = wp.float64(rain.water)
+        wp.atomic_add(book, BOOK_WATER_RAIN, wp.float64(rain.water))
+        wp.atomic_add(counters, COUNT_EMITTED, 1)
+        if wp.static(evaporation):
+            evap.evaporated[i] = wp.float64(0.0)
+        if wp.static(insoluble):
+            ins.carried[i] = wp.float64(0.0)
+        if wp.static(soluble):
+            load = wp.float64(rain.water * sol.rain_concentration)
+            sol.carried[i] = load
+            wp.atomic_add(book, BOOK_SOLUBLE_RAIN, load)
+
+    @kernel
+    def density(grid: wp.uint64, fluid: Fluid, tables: Tables, field: WallField,
+                x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+                rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
+                wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int)):
+        """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0."""
+        tid = wp.tid()
+        i = wp.hash_grid_point_id(grid, tid)
+        if alive[i] != 1:
+            return
+        xi = x[i]
+        h = fluid.h
+        r_sum = float(0.0)
+        for j in wp.hash_grid_query(grid, xi, h):
+            r2 = wp.length_sq(x[j] - xi)
+            if r2 < h * h:
+                r_sum += poly6(r2, h)
+        value = fluid.mass * r_sum
+        ws = sample_wall(field, xi)
+        d = ws[0]
+        if d < h and wp.length_sq(wp.vec3(ws[1], ws[2], ws[3])) > 0.0:
+            if d < 0.0:
+                wp.atomic_add(counters, COUNT_CLAMPED, 1)
+            value += table_lookup(tables.density, tables.inv_step, d)
+        rho[i] = value
+        pressure[i] = tait_pressure(value, fluid.rho0, fluid.tait_b)
+        wall[i] = ws
+
+    @kernel
+    def forces(grid: wp.uint64, fluid: Fluid, tables: Tables, field: WallField, surf: Surface,
+               dt: float, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+               alive: wp.array(dtype=int), rho: wp.array(dtype=float),
+               pressure: wp.array(dtype=float), wall: wp.array(dtype=wp.vec4),
+               x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
+               cell: wp.array(dtype=int), stats: wp.array(dtype=float),
+               penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
+               adh: AdhesionT, adh_map: AdhesionMapT, wind_: WindT):
+        """Pressure, viscosity, wall and effect forces; symplectic Euler; speed cap; projection
+        out of the wall; the contact cell (-1 when d >= r_c) at the new position."""
+        tid = wp.tid()
+        i = wp.hash_grid_point_id(grid, tid)
+        if alive[i] != 1:
+            x_out[i] = x[i]
+            v_out[i] = v[i]
+            cell[i] = -1
+            return
+        h = fluid.h
+        xi = x[i]
+        vi = v[i]
+        pi = pressure[i]
+        f_p = wp.vec3(0.0, 0.0, 0.0)
+        f_v = wp.vec3(0.0, 0.0, 0.0)
+        for j in wp.hash_grid_query(grid, xi, h):
+            if j != i:
+                r_vec = xi - x[j]
+                r = wp.length(r_vec)
+                if r < h:
+                    rj = rho[j]
+                    f_p -= fluid.mass * (pi + pressure[j]) / (2.0 * rj) * spiky_grad(r_vec, r, h)
+                    f_v += fluid.mass * visc_lap(r, h) / rj * (v[j] - vi)
+        f_v = fluid.mu * f_v
+        a = wp.vec3(0.0, 0.0, 0.0)
+        ws = wall[i]
+        d = ws[0]
+        n = wp.vec3(ws[1], ws[2], ws[3])
+        has_wall = wp.length_sq(n) > 0.0
+        if has_wall and d < h:
+            f_p += pi * table_lookup(tables.pressure, tables.inv_step, d) * n
+            f_v -= fluid.mu * table_lookup(tables.viscosity, tables.inv_step, d) * vi
+            if wp.static(adhesion):
+                k_w = adh.k_w
+                if wp.static(adhesion_map):
+                    c = surface_cell(surf, xi - d * n)
+                    if c >= 0:
+                        k_w = k_w * (1.0 + adh_map.strength * (adh_map.multiplier[c] - 1.0))
+                a += adhesion_accel(k_w, table_lookup(tables.adhesion, tables.inv_step, d), n, 1000.0)
+        a += (f_p + f_v) / rho[i] + fluid.gravity
+        if wp.static(wind):
+            if not (has_wall and d < fluid.contact):
+                a += wind_drag(vi, wind_.velocity, wind_.inv_tau)
+        v_new = vi + dt * a
+        speed = wp.length(v_new)
+        if speed > fluid.speed_cap:
+            v_new = v_new * (fluid.speed_cap / speed)
+            wp.atomic_add(counters, COUNT_SPEED_CAPPED, 1)
+        x_new = xi + dt * v_new
+        ws = sample_wall(field, x_new)
+        d = ws[0]
+        n = wp.vec3(ws[1], ws[2], ws[3])
+        has_wall = wp.length_sq(n) > 0.0
+        if has_wall and d < fluid.d_min:
+            if d < 0.0:
+                wp.atomic_max(penetration, 0, -d)
+            x_new = x_new + (fluid.d_min - d) * n
+            vn = wp.dot(v_new, n)
+            if vn < 0.0:
+                v_new = v_new - (1.0 + fluid.restitution) * vn * n
+            d = fluid.d_min
+        if not (wp.isfinite(x_new) and wp.isfinite(v_new)):
+            alive[i] = 2
+            x_out[i] = xi
+            v_out[i] = wp.vec3(0.0, 0.0, 0.0)
+            cell[i] = -1
+            return
+        x_out[i] = x_new
+        v_out[i] = v_new
+        c_new = int(-1)
+        if has_wall and d < fluid.contact:
+            c_new = surface_cell(surf, x_new - d * n)
+        cell[i] = c_new
+        wp.atomic_max(stats, STAT_SPEED, wp.length(v_new))
+        wp.atomic_max(stats, STAT_ACCEL, wp.length(a))
+
+    exchange_request = exchange_apply = None
+    if dirt:
+        @kernel
+        def exchange_request(dt: float, v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+                             cell: wp.array(dtype=int), ins: InsolubleT, sol: SolubleT):
+            """Pass 1 of the dirt exchange: each particle in contact computes its exact transfer and
+            adds positive (cell -> particle) requests to its cell's demand."""
+            i = wp.tid()
+            c = cell[i]
+            if alive[i] != 1 or c < 0:
+                if wp.static(insoluble):
+                    ins.request[i] = wp.float64(0.0)
+                if wp.static(soluble):
+                    sol.request[i] = wp.float64(0.0)
+                return
+            speed = wp.length(v[i])
+            if wp.static(insoluble):
+                k_down = ins.k_down * ins.settle_speed / (ins.settle_speed + speed)
+                amount = exchange_amount(ins.deposit[c], ins.carried[i], wp.float64(ins.k_up),
+                                         wp.float64(k_down), wp.float64(dt))
+                amount = wp.max(amount, -ins.carried[i])
+                ins.request[i] = amount
+                if amount > wp.float64(0.0):
+                    wp.atomic_add(ins.demand, c, amount)
+            if wp.static(soluble):
+                k_down_s = sol.k_down * sol.settle_speed / (sol.settle_speed + speed)
+                amount_s = exchange_amount(sol.deposit[c], sol.carried[i], wp.float64(sol.k_up),
+                                           wp.float64(k_down_s), wp.float64(dt))
+                amount_s = wp.max(amount_s, -sol.carried[i])
+                sol.request[i] = amount_s
+                if amount_s > wp.float64(0.0):
+                    wp.atomic_add(sol.demand, c, amount_s)
+
+        @kernel
+        def exchange_apply(alive: wp.array(dtype=int), cell: wp.array(dtype=int),
+                           ins: InsolubleT, sol: SolubleT):
+            """Pass 2: scale positive requests by min(1, U_k / D_k) and update the particle's load
+            (cells are read only here; pass 3 in `finish` writes them)."""
+            i = wp.tid()
+            c = cell[i]
+            if alive[i] != 1 or c < 0:
+                return
+            if wp.static(insoluble):
+                amount = ins.request[i]
+                if amount > wp.float64(0.0):
+                    demand = ins.demand[c]
+                    if demand > ins.deposit[c]:
+                        amount = amount * (ins.deposit[c] / demand)
+                ins.request[i] = amount
+                ins.carried[i] = ins.carried[i] + amount
+            if wp.static(soluble):
+                amount_s = sol.request[i]
+                if amount_s > wp.float64(0.0):
+                    demand_s = sol.demand[c]
+                    if demand_s > sol.deposit[c]:
+                        amount_s = amount_s * (sol.deposit[c] / demand_s)
+                sol.request[i] = amount_s
+                sol.carried[i] = sol.carried[i] + amount_s
+
+    @kernel
+    def finish(fluid: Fluid, surf: Surface, dt: float, x: wp.array(dtype=wp.vec3),
+               v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), age: wp.array(dtype=float),
+               water: wp.array(dtype=wp.float64), cell: wp.array(dtype=int),
+               book: wp.array(dtype=wp.float64), counters: wp.array(dtype=int),
+               evap: EvaporationT, ins: InsolubleT, sol: SolubleT):
+        """Pass 3 of the exchange (cell updates), contact fields, evaporation, ageing, and the end
+        of life: deposit at the contact cell, else book as lost; free the slot."""
+        i = wp.tid()
+        status = alive[i]
+        if status == 0:
+            return
+        c = cell[i]
+        if wp.static(insoluble):
+            if c >= 0:
+                wp.atomic_add(ins.deposit, c, -ins.request[i])
+                ins.demand[c] = wp.float64(0.0)
+        if wp.static(soluble):
+            if c >= 0:
+                wp.atomic_add(sol.deposit, c, -sol.request[i])
+                sol.demand[c] = wp.float64(0.0)
+        w = water[i]
+        if c >= 0:
+            wf = float(w)
+            wp.atomic_add(surf.wetness, c, wf * dt)
+            wp.atomic_add(surf.flow, c, wf * wp.length(v[i]) * dt)
+        dead = status == 2
+        if wp.static(evaporation):
+            loss = wp.min(w, wp.float64(evap.rate * dt))
+            w = w - loss
+            water[i] = w
+            evap.evaporated[i] = evap.evaporated[i] + loss
+            if w < wp.float64(evap.w_min):
+                dead = True
+        a = age[i] + dt
+        age[i] = a
+        if a > fluid.max_lifetime or not in_domain(fluid, x[i]):
+            dead = True
+        if not dead:
+            return
+        wp.atomic_add(counters, COUNT_DIED, 1)
+        if status == 2:
+            wp.atomic_add(counters, COUNT_NAN, 1)
+            c = -1
+        if c >= 0:
+            wp.atomic_add(book, BOOK_WATER_SURFACE, w)
+        else:
+            wp.atomic_add(book, BOOK_WATER_LOST, w)
+        if wp.static(evaporation):
+            wp.atomic_add(book, BOOK_WATER_LOST, evap.evaporated[i])
+            evap.evaporated[i] = wp.float64(0.0)
+        if wp.static(insoluble):
+            if c >= 0:
+                wp.atomic_add(ins.deposit, c, ins.carried[i])
+            else:
+                wp.atomic_add(book, BOOK_INSOLUBLE_LOST, ins.carried[i])
+            ins.carried[i] = wp.float64(0.0)
+        if wp.static(soluble):
+            if c >= 0:
+                wp.atomic_add(sol.deposit, c, sol.carried[i])
+            else:
+                wp.atomic_add(book, BOOK_SOLUBLE_LOST, sol.carried[i])
+            sol.carried[i] = wp.float64(0.0)
+        water[i] = wp.float64(0.0)
+        alive[i] = 0
+        x[i] = parked_position(fluid, i)
+        v[i] = wp.vec3(0.0, 0.0, 0.0)
+
+    return {
+        "emit": emit, "density": density, "forces": forces, "finish": finish,
+        "exchange_request": exchange_request,
+        "exchange_apply": exchange_apply,
+        "module": module,
+        "structs": {"adhesion": AdhesionT, "adhesion_map": AdhesionMapT, "wind": WindT,
+                    "evaporation": EvaporationT, "insoluble_dirt": InsolubleT,
+                    "soluble_dirt": SolubleT},
+    }

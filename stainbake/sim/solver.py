@@ -1,0 +1,532 @@
+"""Orchestration of one rain run: allocation, time step choice, kernel launches, read-back.
+
+The :class:`Solver` owns the device arrays (only those the enabled effects need), launches the
+kernels of :func:`stainbake.kernels.sph.make_kernels` for the enabled effect set, and keeps a
+launch log so tests can check that a disabled effect costs nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from stainbake.grid import GridSpec
+from stainbake.kernels import sph
+from stainbake.sdf import SdfGrid
+from stainbake.sim import tables as tbl
+from stainbake.sim.result import SimResult
+from stainbake.sim.settings import SimSettings
+
+GRAVITY = 9.81  #: m/s^2, along -z
+
+_tables_cache: dict[tuple[float, float], tbl.WallTables] = {}
+
+
+def wall_tables_for(l0: float, h: float) -> tbl.WallTables:
+    """Wall tables for (l0, h), computed once per process and spacing."""
+    key = (round(l0, 12), round(h, 12))
+    if key not in _tables_cache:
+        _tables_cache[key] = tbl.wall_tables(l0, h)
+    return _tables_cache[key]
+
+
+def cluster_offsets(l0: float) -> np.ndarray:
+    """27 offsets of a 3x3x3 lattice (spacing l0), nearest the centre first: (27, 3) m."""
+    grid = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], float)
+    order = np.argsort((grid ** 2).sum(1), kind="stable")
+    return (grid[order] * l0).astype(np.float32)
+
+
+class Solver:
+    """One rain simulation on ``wall`` with fields on ``surface`` (see :func:`stainbake.sim.simulate`)."""
+
+    def __init__(self, wall: SdfGrid, surface: GridSpec, settings: SimSettings,
+                 effects: dict[str, object], seed: int, device: str,
+                 surface_inputs: dict | None = None):
+        if "rain" not in effects:
+            raise ValueError("effects must contain 'rain' (use stainbake.sim.effects.parse_effects)")
+        self.settings = settings
+        self.effects = dict(effects)
+        self.device = device
+        self.seed = int(seed)
+        self.surface = surface
+        self.wall = wall
+        self.kernels = sph.make_kernels(frozenset(self.effects))
+        self.launches: Counter = Counter()
+        self.arrays: dict[str, wp.array] = {}
+        self.time = 0.0
+        self.steps = 0
+        self.dts: list[float] = []
+        self.neighbour_samples: list[float] = []
+        self.live_samples: list[int] = []
+        surface_inputs = dict(surface_inputs or {})
+
+        s = settings
+        l0, h = s.particle_spacing, s.h
+        self.l0, self.h = l0, h
+        self.mass = tbl.RHO_WATER * l0 ** 3
+        self.rho0 = tbl.rest_density(l0, h)
+        c = s.sound_speed
+        self.field = wall.to_warp(device)
+        n = s.max_particles
+        self.n = n
+
+        fluid = sph.Fluid()
+        fluid.mass = self.mass
+        fluid.h = h
+        fluid.rho0 = self.rho0
+        fluid.tait_b = self.rho0 * c * c / 7.0
+        fluid.mu = s.viscosity
+        fluid.gravity = wp.vec3(0.0, 0.0, -GRAVITY)
+        fluid.d_min = 0.5 * l0
+        fluid.contact = s.contact_factor * l0
+        fluid.restitution = s.restitution
+        fluid.speed_cap = s.speed_cap
+        lower, upper = wall.spec.lower, wall.spec.upper
+        fluid.lower = wp.vec3(*lower)
+        fluid.upper = wp.vec3(*upper)
+        fluid.park = wp.vec3(*(lower - 1000.0))
+        fluid.max_lifetime = s.max_lifetime
+        self.fluid = fluid
+
+        table = wall_tables_for(l0, h)
+        self.table_host = table
+        tables = sph.Tables()
+        tables.density = self._alloc("table_density", table.density.astype(np.float32))
+        tables.pressure = self._alloc("table_pressure", table.pressure.astype(np.float32))
+        tables.viscosity = self._alloc("table_viscosity", table.viscosity.astype(np.float32))
+        tables.adhesion = self._alloc("table_adhesion", table.adhesion.astype(np.float32))
+        tables.inv_step = 1.0 / table.step
+        self.tables = tables
+
+        # particles
+        self.x = [self._zeros("x", n, wp.vec3), self._zeros("x_next", n, wp.vec3)]
+        self.v = [self._zeros("v", n, wp.vec3), self._zeros("v_next", n, wp.vec3)]
+        self.alive = self._zeros("alive", n, int)
+        self.age = self._zeros("age", n, float)
+        self.water = self._zeros("water", n, wp.float64)
+        self.emission = self._zeros("emission", n, int)       # emission number (-1: placed)
+        self.rho = self._zeros("rho", n, float)
+        self.pressure = self._zeros("pressure", n, float)
+        self.wall_sample = self._zeros("wall_sample", n, wp.vec4)
+        self.cell = self._zeros("cell", n, int)
+        self.free_list = self._zeros("free_list", n, int)
+        self.free_count = self._zeros("free_count", 1, int)
+        self.book = self._zeros("book", sph.BOOK_SIZE, wp.float64)
+        self.counters = self._zeros("counters", sph.COUNT_SIZE, int)
+        self.step_stats = self._zeros("step_stats", sph.STAT_SIZE, float)
+        self.penetration = self._zeros("penetration", 1, float)
+        self._launch(sph.park_all, n, [fluid, self.x[0], self.v[0], self.alive])
+        self.grid = wp.HashGrid(s.hash_grid_dim, s.hash_grid_dim, s.hash_grid_dim, device=device)
+
+        # surface
+        ncell = int(np.prod(surface.shape))
+        self.ncell = ncell
+        surf = sph.Surface()
+        surf.origin = wp.vec3(*surface.origin)
+        surf.inv_voxel = 1.0 / surface.voxel_size
+        surf.nx, surf.ny, surf.nz = (int(v) for v in surface.shape)
+        surf.wetness = self._zeros("wetness", ncell, float)
+        surf.flow = self._zeros("flow", ncell, float)
+        self.surf = surf
+
+        rain = self.effects["rain"]
+        velocity = np.asarray(rain.direction, float)
+        velocity = velocity / np.linalg.norm(velocity) * rain.speed
+        if "wind" in self.effects:
+            velocity = velocity + np.asarray(self.effects["wind"].velocity, float)
+        if velocity[2] >= -1e-3:
+            velocity[2] = -max(rain.speed, 0.1)
+        speed = float(np.linalg.norm(velocity))
+        if speed > s.speed_cap:
+            velocity *= s.speed_cap / speed
+        self.rain_velocity = velocity
+        shell, up, sheltered, dist = self._exposure(velocity / np.linalg.norm(velocity))
+        self.rain = self._make_rain(rain, velocity, dist)
+
+        self.initial: dict[str, float] = {"water": 0.0}
+        structs = self.kernels["structs"]
+        self.adh = self._disabled()
+        self.adh_map = self._disabled()
+        self.wind = self._disabled()
+        self.evap = self._disabled()
+        self.ins = self._disabled()
+        self.sol = self._disabled()
+        voxel2 = surface.voxel_size ** 2
+        if "adhesion" in self.effects:
+            self.adh = structs["adhesion"]()
+            self.adh.k_w = self.effects["adhesion"].k_w
+        if "adhesion_map" in self.effects:
+            m = surface_inputs.get("kw_multiplier")
+            if m is None:
+                m = np.ones(surface.shape, np.float32)
+            self.adh_map = structs["adhesion_map"]()
+            self.adh_map.multiplier = self._alloc("kw_multiplier", self._cells(m, "kw_multiplier"))
+            self.adh_map.strength = self.effects["adhesion_map"].strength
+        if "wind" in self.effects:
+            self.wind = structs["wind"]()
+            self.wind.velocity = wp.vec3(*self.effects["wind"].velocity)
+            self.wind.inv_tau = 1.0 / self.effects["wind"].drag_time
+        if "evaporation" in self.effects:
+            p = self.effects["evaporation"]
+            self.evap = structs["evaporation"]()
+            self.evap.rate = p.rate * self.mass
+            self.evap.w_min = p.min_fraction * self.mass
+            self.evap.evaporated = self._zeros("evaporated", n, wp.float64)
+        if "insoluble_dirt" in self.effects:
+            p = self.effects["insoluble_dirt"]
+            initial = p.initial_density * voxel2 * shell * (1.0 + p.upward_gain * up
+                                                            + p.shelter_gain * sheltered)
+            self.ins = structs["insoluble_dirt"]()
+            self._fill_dirt(self.ins, "insoluble", initial, p.pickup_rate, p.deposit_rate, p.settle_speed)
+        if "soluble_dirt" in self.effects:
+            p = self.effects["soluble_dirt"]
+            source = surface_inputs.get("soluble_source")
+            source = np.zeros(ncell) if source is None else self._cells(source, "soluble_source")
+            initial = p.source_density * voxel2 * shell * np.clip(source, 0.0, 1.0)
+            self.sol = structs["soluble_dirt"]()
+            self._fill_dirt(self.sol, "soluble", initial, p.dissolve_rate, p.deposit_rate, p.settle_speed)
+            self.sol.rain_concentration = p.rain_concentration
+
+    # --- setup helpers ----------------------------------------------------------------------
+    def _alloc(self, name: str, host: np.ndarray, dtype=None) -> wp.array:
+        if dtype is None:
+            dtype = {np.dtype(np.float32): wp.float32, np.dtype(np.float64): wp.float64,
+                     np.dtype(np.int32): wp.int32}[np.asarray(host).dtype]
+        a = wp.array(host, dtype=dtype, device=self.device)
+        self.arrays[name] = a
+        return a
+
+    def _zeros(self, name: str, n: int, dtype) -> wp.array:
+        a = wp.zeros(n, dtype=dtype, device=self.device)
+        self.arrays[name] = a
+        return a
+
+    @staticmethod
+    def _disabled():
+        d = sph.Disabled()
+        d.unused = 0
+        return d
+
+    def _cells(self, values, name: str) -> np.ndarray:
+        values = np.asarray(values, dtype=np.float32)
+        if values.shape != tuple(self.surface.shape):
+            raise ValueError(f"surface_inputs[{name!r}] has shape {values.shape}, "
+                             f"expected the surface grid's {tuple(self.surface.shape)}")
+        return np.ascontiguousarray(values.reshape(-1))
+
+    def _fill_dirt(self, struct, name: str, initial: np.ndarray, k_up: float, k_down: float,
+                   settle: float) -> None:
+        initial = np.asarray(initial, dtype=np.float64)
+        self.initial[name] = float(initial.sum())
+        self.initial_fields[name] = initial
+        struct.carried = self._zeros(f"{name}_carried", self.n, wp.float64)
+        struct.request = self._zeros(f"{name}_request", self.n, wp.float64)
+        struct.deposit = self._alloc(f"{name}_deposit", initial, dtype=wp.float64)
+        struct.demand = self._zeros(f"{name}_demand", self.ncell, wp.float64)
+        struct.k_up = k_up
+        struct.k_down = k_down
+        struct.settle_speed = settle
+
+    initial_fields: dict
+
+    def _exposure(self, rain_dir: np.ndarray):
+        """Shell weight, upward normal component, sheltered flag and distance per surface cell."""
+        self.initial_fields = {}
+        shell = wp.zeros(self.ncell, dtype=float, device=self.device)
+        up = wp.zeros(self.ncell, dtype=float, device=self.device)
+        sheltered = wp.zeros(self.ncell, dtype=float, device=self.device)
+        reach = float(np.linalg.norm(self.wall.spec.upper - self.wall.spec.lower))
+        self._launch(sph.surface_exposure, self.ncell,
+                     [self.field, self.surf, wp.vec3(*rain_dir), reach, shell, up, sheltered])
+        dist = self._surface_distance()
+        return (shell.numpy().astype(np.float64), up.numpy().astype(np.float64),
+                sheltered.numpy().astype(np.float64), dist)
+
+    def _surface_distance(self) -> np.ndarray:
+        """Wall distance at each surface cell centre, sampled with sample_wall (m)."""
+        pts = self.surface.centres().reshape(-1, 3).astype(np.float32)
+        out = wp.zeros(len(pts), dtype=wp.vec4, device=self.device)
+        self._launch(_sample_points, len(pts), [self.field, wp.array(pts, dtype=wp.vec3, device=self.device), out])
+        return out.numpy()[:, 0]
+
+    def _make_rain(self, params, velocity: np.ndarray, dist: np.ndarray):
+        """Emitter over the object's footprint (+ margin), shifted upwind, inside the grid."""
+        centres = self.surface.centres().reshape(-1, 3)
+        solid = centres[dist <= 0.5 * self.surface.voxel_size]
+        lower, upper = self.wall.spec.lower, self.wall.spec.upper
+        inset = 0.5 * self.l0
+        if len(solid) == 0:
+            lo_xy, hi_xy, z_top, z_mid = lower[:2], upper[:2], upper[2], 0.5 * (lower[2] + upper[2])
+        else:
+            lo_xy, hi_xy = solid[:, :2].min(0), solid[:, :2].max(0)
+            z_top, z_mid = solid[:, 2].max(), 0.5 * (solid[:, 2].max() + solid[:, 2].min())
+        z = min(z_top + params.emit_height, upper[2] - inset)
+        drift = -velocity[:2] / abs(velocity[2]) * max(z - z_mid, 0.0)
+        lo_xy = np.maximum(lo_xy - params.margin + drift, lower[:2] + inset)
+        hi_xy = np.minimum(hi_xy + params.margin + drift, upper[:2] - inset)
+        hi_xy = np.maximum(hi_xy, lo_xy + 1e-6)
+        area = float(np.prod(hi_xy - lo_xy))
+        rain = sph.Rain()
+        rain.lo = wp.vec2(*lo_xy)
+        rain.hi = wp.vec2(*hi_xy)
+        rain.z = float(z)
+        rain.velocity = wp.vec3(*velocity)
+        rain.seed = self.seed
+        rain.drop_particles = params.drop_particles
+        rain.offsets = self._alloc("drop_offsets", cluster_offsets(self.l0), dtype=wp.vec3)
+        self.drops_per_second = params.rate * area / (self.mass * params.drop_particles)
+        rain.drops_per_second = max(self.drops_per_second, 1e-30)
+        rain.water = self.mass
+        self.emitter = {"lo": lo_xy.tolist(), "hi": hi_xy.tolist(), "z": float(z), "area": area,
+                        "velocity": velocity.tolist(), "drops_per_second": self.drops_per_second}
+        return rain
+
+    # --- stepping ---------------------------------------------------------------------------
+    def _launch(self, kernel, dim: int, inputs: list) -> None:
+        wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+        self.launches[kernel.key.split("__")[-1]] += 1
+
+    def dt_bounds(self, v_max: float, a_max: float) -> dict[str, float]:
+        """The time step limits (s) for the current maximum speed and acceleration."""
+        s = self.settings
+        h = self.h
+        nu = s.viscosity / self.rho0
+        voxel = min(self.wall.spec.voxel_size, self.surface.voxel_size, self.l0)
+        bounds = {
+            "max": s.dt_max,
+            "acoustic": s.cfl * h / (s.sound_speed + v_max),
+            "geometric": 0.5 * voxel / s.speed_cap,
+        }
+        if a_max > 0.0:
+            bounds["force"] = 0.25 * math.sqrt(h / a_max)
+        if nu > 0.0:
+            bounds["viscous"] = 0.125 * h * h / nu
+        if "adhesion" in self.effects:
+            a_adh = self.effects["adhesion"].k_w * float(self.table_host.adhesion[0]) / tbl.RHO_WATER
+            if "adhesion_map" in self.effects:
+                a_adh *= max(1.0, float(self.arrays["kw_multiplier"].numpy().max()))
+            if a_adh > 0.0:
+                bounds["adhesion"] = 0.25 * math.sqrt(h / a_adh)
+        return bounds
+
+    def step(self) -> float:
+        """Advance one substep; returns dt (s)."""
+        stats = self.step_stats.numpy()
+        v_max, a_max = float(stats[0]), float(stats[1])
+        dt = min(self.dt_bounds(v_max, a_max).values())
+        k = self.kernels
+        x, v = self.x[0], self.v[0]
+        t_end = self.time + dt
+        # rain: every particle of every drop emitted before t_end
+        rain = self.effects["rain"]
+        n_target = int(math.ceil(t_end * self.drops_per_second - 1e-9)) * rain.drop_particles
+        n_emit = n_target - self.emitted
+        if n_emit > 0:
+            self.free_count.zero_()
+            self._launch(sph.collect_free, self.n, [self.alive, self.free_list, self.free_count])
+            self._launch(k["emit"], n_emit, [self.fluid, self.rain, 0, self.emitted, t_end,
+                                             self.free_list, self.free_count, x, v, self.alive,
+                                             self.age, self.water, self.emission, self.book,
+                                             self.counters,
+                                             self.evap, self.ins, self.sol])
+            self.emitted = n_target
+        self.compute_density()
+        self.step_stats.zero_()
+        x_out, v_out = self.x[1], self.v[1]
+        self._launch(k["forces"], self.n, [self.grid.id, self.fluid, self.tables, self.field,
+                                            self.surf, dt, x, v, self.alive, self.rho, self.pressure,
+                                            self.wall_sample, x_out, v_out, self.cell,
+                                            self.step_stats, self.penetration, self.counters,
+                                            self.adh, self.adh_map, self.wind])
+        self.x.reverse()
+        self.v.reverse()
+        x, v = self.x[0], self.v[0]
+        if k["exchange_request"] is not None:
+            self._launch(k["exchange_request"], self.n, [dt, v, self.alive, self.cell, self.ins, self.sol])
+            self._launch(k["exchange_apply"], self.n, [self.alive, self.cell, self.ins, self.sol])
+        self._launch(k["finish"], self.n, [self.fluid, self.surf, dt, x, v, self.alive, self.age,
+                                            self.water, self.cell, self.book, self.counters,
+                                            self.evap, self.ins, self.sol])
+        self.time = t_end
+        self.steps += 1
+        self.dts.append(dt)
+        return dt
+
+    emitted = 0
+
+    def compute_density(self) -> None:
+        """Hash grid over the current positions, then density, pressure and wall samples."""
+        x = self.x[0]
+        self.grid.build(x, self.h)
+        self.launches["hash_grid_build"] += 1
+        self._launch(self.kernels["density"], self.n, [self.grid.id, self.fluid, self.tables,
+                                                        self.field, x, self.alive, self.rho,
+                                                        self.pressure, self.wall_sample,
+                                                        self.counters])
+
+    def run(self, duration: float, progress=None, sample_every: int = 200) -> None:
+        """Step until ``duration`` simulated seconds; progress(fraction) every ``sample_every``."""
+        end = self.time + duration
+        while self.time < end - 1e-12:
+            self.step()
+            if self.steps % sample_every == 0:
+                self.sample_diagnostics()
+                if progress is not None:
+                    progress(min(1.0, self.time / end))
+        self.sample_diagnostics()
+        if progress is not None:
+            progress(1.0)
+
+    def sample_diagnostics(self) -> None:
+        """Record the live count and the mean neighbour count (a hash-grid pass)."""
+        x = self.x[0]
+        nbr = self.arrays.get("neighbours")
+        if nbr is None:
+            nbr = self._zeros("neighbours", self.n, int)
+        self.grid.build(x, self.h)
+        self._launch(sph.count_neighbours, self.n, [self.grid.id, x, self.alive, self.h, nbr])
+        counts = nbr.numpy()
+        live = counts >= 0
+        self.live_samples.append(int(live.sum()))
+        if live.any():
+            self.neighbour_samples.append(float(counts[live].mean()))
+
+    # --- read-back --------------------------------------------------------------------------
+    def kernel_source(self) -> str:
+        """Generated C++ source of this effect set's step module, as compiled for ``device``
+        (read back from Warp's kernel cache; for tests of the effect specialisation)."""
+        module = self.kernels["emit"].module
+        block_dim = 1 if wp.get_device(self.device).is_cpu else None   # as wp.launch does on CPU
+        module.load(self.device, block_dim)
+        folder = Path(wp.config.kernel_cache_dir) / module.get_module_identifier(block_dim)
+        sources = sorted(folder.glob("*.cpp")) + sorted(folder.glob("*.cu"))
+        if not sources:
+            raise FileNotFoundError(f"no generated source for module {module.name} in {folder}")
+        return sources[0].read_text()
+
+    def ledgers(self) -> dict[str, dict[str, float]]:
+        """Conservation ledgers (kg, float64): surface + particles + lost = initial + rain_borne."""
+        book = self.book.numpy().astype(np.float64)
+        live = self.alive.numpy() == 1
+        out = {}
+        water_particles = float(self.water.numpy()[live].sum())
+        water_lost = float(book[sph.BOOK_WATER_LOST])
+        if "evaporation" in self.effects:
+            water_lost += float(self.evap.evaporated.numpy()[live].sum())
+        out["water"] = _ledger(0.0, float(book[sph.BOOK_WATER_RAIN]), float(book[sph.BOOK_WATER_SURFACE]),
+                               water_particles, water_lost)
+        if "insoluble_dirt" in self.effects:
+            out["insoluble"] = _ledger(self.initial["insoluble"], 0.0,
+                                       float(self.ins.deposit.numpy().sum()),
+                                       float(self.ins.carried.numpy()[live].sum()),
+                                       float(book[sph.BOOK_INSOLUBLE_LOST]))
+        if "soluble_dirt" in self.effects:
+            out["soluble"] = _ledger(self.initial["soluble"], float(book[sph.BOOK_SOLUBLE_RAIN]),
+                                     float(self.sol.deposit.numpy().sum()),
+                                     float(self.sol.carried.numpy()[live].sum()),
+                                     float(book[sph.BOOK_SOLUBLE_LOST]))
+        return out
+
+    def diagnostics(self) -> dict:
+        counters = self.counters.numpy()
+        dts = np.asarray(self.dts) if self.dts else np.zeros(1)
+        return {
+            "steps": self.steps,
+            "simulated_time_s": self.time,
+            "dt_min_s": float(dts.min()), "dt_median_s": float(np.median(dts)),
+            "dt_max_s": float(dts.max()),
+            "particles_live_end": self.live_samples[-1] if self.live_samples else 0,
+            "particles_live_max": max(self.live_samples) if self.live_samples else 0,
+            "particles_emitted": int(counters[sph.COUNT_EMITTED]),
+            "particles_not_emitted_budget": int(counters[sph.COUNT_NOT_EMITTED]),
+            "particles_died": int(counters[sph.COUNT_DIED]),
+            "mean_neighbours": float(np.mean(self.neighbour_samples)) if self.neighbour_samples else 0.0,
+            "nan_respawned": int(counters[sph.COUNT_NAN]),
+            "speed_capped": int(counters[sph.COUNT_SPEED_CAPPED]),
+            "clamped_lookups": int(counters[sph.COUNT_CLAMPED]),
+            "penetration_max_m": float(self.penetration.numpy()[0]),
+            "rest_density": self.rho0, "sound_speed": self.settings.sound_speed,
+            "h": self.h, "particle_mass": self.mass,
+            "emitter": self.emitter,
+            "effects": sorted(self.effects),
+            "launches": dict(self.launches),
+        }
+
+    def result(self) -> SimResult:
+        shape = tuple(self.surface.shape)
+        fields = {
+            "wetness": self.surf.wetness.numpy().reshape(shape).astype(np.float32),
+            "flow": self.surf.flow.numpy().reshape(shape).astype(np.float32),
+        }
+        if "insoluble_dirt" in self.effects:
+            fields["insoluble"] = self.ins.deposit.numpy().reshape(shape).astype(np.float32)
+            fields["insoluble_initial"] = self.initial_fields["insoluble"].reshape(shape).astype(np.float32)
+        if "soluble_dirt" in self.effects:
+            fields["soluble"] = self.sol.deposit.numpy().reshape(shape).astype(np.float32)
+            fields["soluble_initial"] = self.initial_fields["soluble"].reshape(shape).astype(np.float32)
+        return SimResult(spec=self.surface, fields=fields, ledgers=self.ledgers(),
+                         diagnostics=self.diagnostics())
+
+    # --- inspection helpers for tests -------------------------------------------------------
+    def set_surface_amount(self, name: str, amount: np.ndarray) -> None:
+        """Replace the initial deposit of 'insoluble' or 'soluble' (kg per cell, surface.shape);
+        only before the first step (the ledger's initial term follows)."""
+        if self.steps:
+            raise RuntimeError("set_surface_amount is only allowed before the first step")
+        struct = {"insoluble": self.ins, "soluble": self.sol}[name]
+        host = np.asarray(amount, np.float64).reshape(-1)
+        struct.deposit.assign(host)
+        self.initial[name] = float(host.sum())
+        self.initial_fields[name] = host.copy()
+
+    def live_state(self) -> dict[str, np.ndarray]:
+        """Host copies of the live particles' state: x, v (m, m/s), rho, pressure, wall (d, n)."""
+        live = self.alive.numpy() == 1
+        return {"x": self.x[0].numpy()[live], "v": self.v[0].numpy()[live],
+                "rho": self.rho.numpy()[live], "pressure": self.pressure.numpy()[live],
+                "wall": self.wall_sample.numpy()[live], "index": np.nonzero(live)[0],
+                "emission": self.emission.numpy()[live], "age": self.age.numpy()[live]}
+
+    def place(self, x: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Put particles at x (P, 3) with velocity v into the first free slots (tests, tanks)."""
+        x = np.asarray(x, np.float32)
+        v = np.zeros_like(x) if v is None else np.asarray(v, np.float32)
+        alive = self.alive.numpy()
+        free = np.nonzero(alive == 0)[0][: len(x)]
+        if len(free) < len(x):
+            raise ValueError("not enough free particle slots")
+        xs, vs = self.x[0].numpy(), self.v[0].numpy()
+        xs[free], vs[free] = x, v
+        alive[free] = 1
+        water = self.water.numpy()
+        water[free] = self.mass
+        book = self.book.numpy()
+        book[sph.BOOK_WATER_RAIN] += self.mass * len(x)
+        for arr, host in ((self.x[0], xs), (self.v[0], vs), (self.alive, alive), (self.water, water),
+                          (self.book, book)):
+            arr.assign(host)
+        age = self.age.numpy()
+        age[free] = 0.0
+        self.age.assign(age)
+        emission = self.emission.numpy()
+        emission[free] = -1
+        self.emission.assign(emission)
+
+
+@wp.kernel(enable_backward=False)
+def _sample_points(field: sph.WallField, points: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec4)):
+    i = wp.tid()
+    out[i] = sph.sample_wall(field, points[i])
+
+
+def _ledger(initial: float, rain_borne: float, surface: float, particles: float, lost: float) -> dict:
+    total_in = initial + rain_borne
+    total_out = surface + particles + lost
+    scale = max(abs(total_in), 1e-300)
+    return {"initial": initial, "rain_borne": rain_borne, "surface": surface, "particles": particles,
+            "lost": lost, "relative_error": abs(total_out - total_in) / scale if total_in else abs(total_out)}

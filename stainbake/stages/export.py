@@ -1,0 +1,59 @@
+"""export: the textured glTF binary and the maps as PNG, ready to publish.
+
+The artifact is ``{file suffix: bytes}``: ``.glb`` and ``_<map>.png`` for a single texture set,
+``_<part>_<map>.png`` per part when parts have their own textures.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+
+import numpy as np
+
+from stainbake.pipeline import Stage
+
+VERSION = 1
+
+#: Maps written beside the .glb (the glb embeds albedo and metallic_roughness).
+PNG_MAPS = ("albedo", "dirt", "dirt_insoluble", "dirt_soluble", "wetness", "flow", "roughness")
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", name).strip("_") or "part"
+
+
+def _params(job) -> dict:
+    return {}
+
+
+def _run(job, inputs, progress):
+    from stainbake.asset.export import build_glb
+
+    model, maps = inputs["unwrap"], inputs["resample"]
+    files = {".glb": build_glb(model, maps)}
+    progress(0.7)
+    for k, images in enumerate(maps.images):
+        if len(maps.images) == 1:
+            prefix = ""
+        else:
+            owners = [model.parts[i].name for i, img in enumerate(maps.part_image) if img == k]
+            prefix = f"_{_safe(owners[0] if owners else str(k))}"
+        for name in PNG_MAPS:
+            if name in images:
+                buf = io.BytesIO()
+                images[name].save(buf, format="PNG")
+                files[f"{prefix}_{name}.png"] = buf.getvalue()
+    return files
+
+
+def _encode(files: dict):
+    names = sorted(files)
+    return {f"f{i}": np.frombuffer(files[n], dtype=np.uint8) for i, n in enumerate(names)}, {"names": names}
+
+
+def _decode(arrays, info):
+    return {n: arrays[f"f{i}"].tobytes() for i, n in enumerate(info["names"])}
+
+
+STAGE = Stage("export", VERSION, ("unwrap", "resample"), _params, _run, _encode, _decode, label="export")

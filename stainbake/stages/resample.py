@@ -1,0 +1,43 @@
+"""resample: every texel's surface point reads the stain volume; albedo, dirt, wetness... maps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stainbake.bake import BakedMaps, bake_maps
+from stainbake.params import as_dict
+from stainbake.pipeline import Stage
+from stainbake.stages.codec import array_to_image, image_to_array
+
+VERSION = 1
+
+
+def _params(job) -> dict:
+    return {"bake": as_dict(job.preset.bake), "look": as_dict(job.scene.look)}
+
+
+def _run(job, inputs, progress):
+    return bake_maps(inputs["unwrap"], inputs["accumulate"], job.preset.bake, job.scene.look,
+                     job.device, progress)
+
+
+def _encode(maps: BakedMaps):
+    arrays, names = {}, []
+    for k, images in enumerate(maps.images):
+        names.append(sorted(images))
+        for name, image in images.items():
+            arrays[f"img{k}.{name}"] = image_to_array(image)
+    for k, cov in enumerate(maps.coverage):
+        arrays[f"cov{k}"] = np.asarray(cov, dtype=np.uint8)
+    return arrays, {"names": names, "part_image": list(maps.part_image)}
+
+
+def _decode(arrays, info):
+    images = [{name: array_to_image(arrays[f"img{k}.{name}"]) for name in names}
+              for k, names in enumerate(info["names"])]
+    coverage = [arrays[f"cov{k}"].astype(bool) for k in range(len(images)) if f"cov{k}" in arrays]
+    return BakedMaps(images=images, part_image=list(info["part_image"]), coverage=coverage)
+
+
+STAGE = Stage("resample", VERSION, ("unwrap", "accumulate"), _params, _run, _encode, _decode,
+              label="resample")

@@ -1,0 +1,54 @@
+"""Shared fixtures: small meshes made on the fly, the shared assets folder, CUDA detection."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+ASSETS = Path(os.environ.get("STAINBAKE_ASSETS", ROOT.parent / "shared" / "assets"))
+SAMPLES = ROOT / "sample_meshes"
+
+#: A bake small enough for CI: the draft preset with fewer particles and a shorter rain.
+TINY = ["--preset", "draft", "--set", "simulate.duration=0.4", "--set", "bake.texture_size=128",
+        "--set", "voxelize.resolution=48", "--set", "accumulate.resolution=40", "--device", "cpu",
+        "--quiet"]
+
+
+def asset(relative: str) -> Path:
+    """A file under ../shared/assets, or skip the test when the folder is absent."""
+    path = ASSETS / relative
+    if not path.exists():
+        pytest.skip(f"shared asset {relative} not available")
+    return path
+
+
+def ledge_tower(path: Path) -> Path:
+    """A y-up pillar (0.4 x 1.0 x 0.4) with a wide thin slab (a ledge and an overhang) at 70 %."""
+    import trimesh
+
+    pillar = trimesh.creation.box(extents=(0.4, 1.0, 0.4))
+    pillar.apply_translation((0, 0.5, 0))
+    slab = trimesh.creation.box(extents=(0.8, 0.06, 0.8))
+    slab.apply_translation((0, 0.7, 0))
+    mesh = trimesh.util.concatenate([pillar, slab])
+    mesh.export(path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def cuda_device():
+    import warp as wp
+
+    wp.init()
+    if not wp.is_cuda_available():
+        pytest.skip("needs a CUDA device")
+    return "cuda:0"
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

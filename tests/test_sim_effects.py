@@ -1,0 +1,129 @@
+"""Effects compiled by name: registry errors, specialised modules, allocations, launches, ledgers."""
+
+import numpy as np
+import pytest
+
+from stainbake.errors import ConfigError
+from stainbake.sim import EFFECTS, SimSettings, parse_effects, simulate
+from stainbake.sim.analytic import ledge_scene
+from stainbake.sim.solver import Solver
+
+# what each effect leaves in the generated module, allocates, and launches
+MARKERS = {
+    "adhesion": ["adhesion_accel", "Adhesion_"],
+    "adhesion_map": ["AdhesionMap_"],
+    "wind": ["wind_drag", "Wind_"],
+    "evaporation": ["Evaporation_"],
+    "insoluble_dirt": ["Insoluble_", "exchange_amount"],
+    "soluble_dirt": ["Soluble_", "exchange_amount"],
+}
+ARRAYS = {
+    "adhesion_map": ["kw_multiplier"],
+    "evaporation": ["evaporated"],
+    "insoluble_dirt": ["insoluble_carried", "insoluble_request", "insoluble_deposit", "insoluble_demand"],
+    "soluble_dirt": ["soluble_carried", "soluble_request", "soluble_deposit", "soluble_demand"],
+}
+LAUNCHES = {"insoluble_dirt": ["exchange_request", "exchange_apply"],
+            "soluble_dirt": ["exchange_request", "exchange_apply"]}
+# parameters that make each effect act within a short run
+FAST = {"evaporation": {"rate": 6.0}, "rain": {"rate": 60.0}}
+SETTINGS = SimSettings(particle_spacing=0.03, max_particles=2500, duration=0.3)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return ledge_scene(0.05)
+
+
+def _effects(*names):
+    table = {n: dict(FAST.get(n, {})) for n in names}
+    table["rain"] = dict(FAST["rain"])
+    if "adhesion_map" in names:
+        table["adhesion"] = {}
+    return parse_effects(table, "effects")
+
+
+def _source_markers(solver):
+    src = solver.kernel_source()
+    return {m for marks in MARKERS.values() for m in marks if m in src}
+
+
+def test_registry_names():
+    assert set(EFFECTS) == {"rain", "adhesion", "adhesion_map", "insoluble_dirt", "soluble_dirt",
+                            "evaporation", "wind"}
+
+
+def test_parse_effects_defaults_and_errors():
+    out = parse_effects({"adhesion": {"k_w": 100.0}, "wind": True}, "scene.effects")
+    assert list(out) == ["rain", "adhesion", "wind"] and out["adhesion"].k_w == 100.0
+    with pytest.raises(ConfigError, match="valid effects: rain, adhesion"):
+        parse_effects({"glitter": {}}, "scene.effects")
+    with pytest.raises(ConfigError, match="valid keys: k_w"):
+        parse_effects({"adhesion": {"kw": 1.0}}, "scene.effects")
+    with pytest.raises(ConfigError, match="needs effect adhesion"):
+        parse_effects({"adhesion_map": {}}, "scene.effects")
+    with pytest.raises(ConfigError, match="must point downward"):
+        parse_effects({"rain": {"direction": [0.0, 0.0, 1.0]}}, "scene.effects")
+    with pytest.raises(ConfigError, match="out of range"):
+        parse_effects({"evaporation": {"rate": -1.0}}, "scene.effects")
+
+
+def test_rain_only_has_no_effect_code_arrays_or_launches(scene):
+    wall, spec = scene
+    solver = Solver(wall, spec, SETTINGS, _effects(), 0, "cpu")
+    assert _source_markers(solver) == set()
+    for _ in range(20):
+        solver.step()
+    allocated = set(solver.arrays)
+    for names in ARRAYS.values():
+        assert not allocated & set(names)
+    for names in LAUNCHES.values():
+        assert not set(solver.launches) & set(names)
+
+
+@pytest.mark.parametrize("name", ["adhesion", "adhesion_map", "wind", "evaporation",
+                                  "insoluble_dirt", "soluble_dirt"])
+def test_each_effect_alone(scene, name):
+    wall, spec = scene
+    effects = _effects(name)
+    source_inputs = {"kw_multiplier": np.full(spec.shape, 2.0, np.float32),
+                     "soluble_source": (spec.centres()[..., 2] > 0.3).astype(np.float32)}
+    solver = Solver(wall, spec, SETTINGS, effects, 3, "cpu", source_inputs)
+    present = _source_markers(solver)
+    expected = {m for n in effects if n in MARKERS for m in MARKERS[n]}
+    assert present == expected
+    solver.run(SETTINGS.duration)
+    allocated = set(solver.arrays)
+    for other, names in ARRAYS.items():
+        assert (set(names) <= allocated) == (other in effects)
+    launched = set(solver.launches)
+    wanted = {k for n in effects for k in LAUNCHES.get(n, [])}
+    assert wanted <= launched
+    assert not (set().union(*LAUNCHES.values()) - wanted) & launched
+    result = solver.result()
+    result.check_ledgers(1e-9)
+    assert result.fields["wetness"].sum() > 0 and result.fields["flow"].sum() > 0
+    assert result.diagnostics["nan_respawned"] == 0
+    if name == "evaporation":
+        assert result.ledgers["water"]["lost"] > 0.2 * result.ledgers["water"]["rain_borne"]
+    if name == "insoluble_dirt":
+        moved = result.fields["insoluble_initial"] - result.fields["insoluble"]
+        assert moved.max() > 0 and result.fields["insoluble"].min() >= -1e-12
+    if name == "soluble_dirt":
+        assert result.ledgers["soluble"]["rain_borne"] > 0 and result.ledgers["soluble"]["initial"] > 0
+        assert result.fields["soluble"].min() >= -1e-12
+
+
+def test_all_effects_together(scene):
+    wall, spec = scene
+    effects = _effects(*[n for n in EFFECTS if n != "rain"])
+    result = simulate(wall, spec, SETTINGS, effects, 5, "cpu")
+    result.check_ledgers(1e-9)
+    assert set(result.ledgers) == {"water", "insoluble", "soluble"}
+    assert {"wetness", "flow", "insoluble", "insoluble_initial", "soluble"} <= set(result.fields)
+    for v in result.fields.values():
+        assert v.shape == tuple(spec.shape) and v.dtype == np.float32 and np.isfinite(v).all()
+    arrays, meta = result.to_arrays()
+    back = type(result).from_arrays(arrays, meta)
+    assert back.ledgers == result.ledgers and back.spec == result.spec
+    assert all(np.array_equal(back.fields[k], result.fields[k]) for k in result.fields)

@@ -1,0 +1,35 @@
+"""Hash-grid neighbour sums (density) against brute force on random particle sets."""
+
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from stainbake.grid import GridSpec
+from stainbake.sim import SimSettings, parse_effects
+from stainbake.sim.analytic import plane, sdf_grid
+from stainbake.sim.solver import Solver
+from stainbake.sim.tables import poly6
+
+WALL = GridSpec(origin=(-0.2, -0.2, -0.2), voxel_size=0.04, shape=(11, 11, 11))
+NO_WALL = sdf_grid(plane((0, 0, -10.0), (0, 0, 1)), WALL)   # d > h everywhere: no wall terms
+
+
+@settings(max_examples=12, deadline=None)
+@given(n=st.integers(1, 400), extent=st.floats(0.03, 0.35), ratio=st.floats(1.3, 2.8),
+       seed=st.integers(0, 2**31 - 1))
+def test_density_and_counts_match_brute_force(n, extent, ratio, seed):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-extent / 2, extent / 2, size=(n, 3))
+    s = SimSettings(particle_spacing=0.02, smoothing_ratio=ratio, max_particles=n + 7, hash_grid_dim=32)
+    solver = Solver(NO_WALL, WALL, s, parse_effects({"rain": {"rate": 0.0}}, "effects"), 0, "cpu")
+    solver.place(x)
+    solver.compute_density()
+    state = solver.live_state()
+    xs = state["x"].astype(np.float64)
+    r = np.linalg.norm(xs[:, None, :] - xs[None, :, :], axis=-1)
+    expected = solver.mass * poly6(r, solver.h).sum(axis=1)
+    assert np.allclose(state["rho"], expected, rtol=1e-4, atol=1e-6 * expected.max())
+    solver.sample_diagnostics()
+    counts = solver.arrays["neighbours"].numpy()[state["index"]]
+    brute = (r < solver.h).sum(axis=1) - 1
+    close = np.abs(r - solver.h) < 1e-5 * solver.h          # float32 ties at the support edge
+    assert np.all(np.abs(counts - brute) <= close.sum(axis=1))
