@@ -4,7 +4,7 @@
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
-DEMO   ?= sample_meshes/tower.obj
+DEMO   ?= sample_meshes/building.obj
 DEMO_OUT ?= out/demo
 
 .PHONY: demo test test-all venv validator clean

@@ -107,12 +107,11 @@ def _worker_reference(job: dict) -> dict:
 
     from stainbake.kernels.sdf import point_distances
     from stainbake.sdf import SdfGrid, VoxelizeSettings
-    from stainbake.sdf.build import _query_args, make_mesh, orient_outward
+    from stainbake.sdf.build import wall_meshes
 
     wp.config.quiet = True
     data = np.load(job["mesh"])
     v, f = data["vertices"], data["faces"]
-    f = orient_outward(v, f)
     grid = SdfGrid.from_arrays(dict(np.load(job["sparse"])))
     spec = grid.spec
     settings = VoxelizeSettings(resolution=job["resolution"], band=job["band"], pad=job["pad"])
@@ -125,15 +124,14 @@ def _worker_reference(job: dict) -> dict:
     ijk = np.stack(np.unravel_index(index, spec.shape), axis=-1)
     # voxel centres in float32 as the kernels form them: origin + voxel * (i, j, k)
     points = np.float32(spec.lower) + np.float32(spec.voxel_size) * ijk.astype(np.float32)
-    sign_mode, half, accuracy, threshold = _query_args(settings, spec.voxel_size)
     device = job["device"]
     with wp.ScopedDevice(device):
-        mesh = make_mesh(v, f, "winding", device)
+        walls = wall_meshes(v, f.astype(np.int32), settings, spec.voxel_size, device)
         pts = wp.array(points, dtype=wp.vec3)
         d = wp.zeros(len(points), dtype=wp.float32)
         n = wp.zeros(len(points), dtype=wp.vec3)
         wp.launch(point_distances, dim=len(points),
-                  inputs=[mesh.id, pts, sign_mode, half, accuracy, threshold, 1e-4 * spec.voxel_size],
+                  inputs=[*walls.args(), pts, walls.accuracy, walls.threshold, 1e-4 * spec.voxel_size],
                   outputs=[d, n])
         ref_d, ref_n = d.numpy(), n.numpy()
     np.savez(job["result"], index=index, sdf=ref_d, normal=ref_n)

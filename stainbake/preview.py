@@ -56,7 +56,7 @@ def _meshes(path: Path, up: str):
                 colour = tuple(np.asarray(factor[:3], dtype=float) / (255.0 if np.max(factor) > 1 else 1.0))
         if uv is not None and tex is not None and len(uv) == len(v):
             poly.active_texture_coordinates = np.asarray(uv, dtype=np.float32)
-            image = np.asarray(tex.convert("RGB"))[::-1].copy()   # VTK's image origin is bottom-left
+            image = np.asarray(tex.convert("RGB"))
         poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
         out.append((poly, image, colour))
     if not out:
@@ -82,7 +82,7 @@ def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200
         plotter.set_background("white")
         for poly, image, colour in _meshes(Path(path), up):
             if image is not None:
-                plotter.add_mesh(poly, texture=pv.Texture(image), smooth_shading=True, split_sharp_edges=True, specular=0.2)
+                plotter.add_mesh(poly, texture=pv.Texture(image), smooth_shading=True, specular=0.2)
             else:
                 plotter.add_mesh(poly, color=colour, smooth_shading=True, split_sharp_edges=True, specular=0.2)
         plotter.add_text(titles[col], font_size=14, color="black")

@@ -1,0 +1,169 @@
+"""Cost of one simulation substep with every effect on, CPU and CUDA in the same run.
+
+    python benchmarks/bench_sim.py [--sizes 8000,64000,512000,2000000] [--devices cpu,cuda]
+    stainbake bench sim ...
+
+A block of water resting on a plane (particle spacing l0, h = 2 l0: ~30 neighbours in the bulk)
+is stepped with all effects (rain, adhesion, insoluble and soluble dirt, evaporation, wind).
+Each size and device: warm-up steps (compilation), then the median of many synchronised steps.
+Prints ns per particle-substep, the ratio to CPU, and a floor: the bytes the substep's launches
+must move (every per-particle array each launch takes, read or written once) over the card's
+measured copy bandwidth.  Writes benchmarks/results/sim.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from stainbake.grid import GridSpec
+from stainbake.sim.analytic import plane, sdf_grid
+from stainbake.sim.effects import default_effects
+from stainbake.sim.settings import SimSettings
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ALL_EFFECTS = ("adhesion", "insoluble_dirt", "soluble_dirt", "evaporation", "wind")
+
+
+def water_block(n: int, l0: float) -> tuple[np.ndarray, float]:
+    """``n`` particle positions on a cubic lattice of spacing l0 resting on z = 0; (n, 3), side (m)."""
+    side_x = max(1, round((4 * n) ** (1 / 3)))           # a slab twice as wide as it is tall
+    side_z = max(1, math.ceil(n / side_x ** 2))
+    idx = np.arange(n)
+    x = (idx % side_x + 0.5) * l0
+    y = ((idx // side_x) % side_x + 0.5) * l0
+    z = (idx // (side_x * side_x) + 0.6) * l0
+    pos = np.stack([x, y, z], axis=1) - np.array([0.5 * side_x * l0, 0.5 * side_x * l0, 0.0])
+    return pos.astype(np.float32), side_x * l0 + 4 * l0, side_z * l0
+
+
+def make_solver(n: int, device: str, l0: float = 0.01):
+    from stainbake.sim.solver import Solver
+
+    pos, width, height = water_block(n, l0)
+    half = 0.5 * width
+    lo = np.array([-half, -half, -4 * l0])
+    hi = np.array([half, half, height + 8 * l0])
+    voxel = 2 * l0
+    spec = GridSpec.around(lo, hi, int(math.ceil((hi - lo).max() / voxel)) + 1, 0.0)
+    wall = sdf_grid(plane((0, 0, 0), (0, 0, 1)), spec, far=8 * l0)
+    surface = GridSpec.around(lo, hi, int(math.ceil((hi - lo).max() / (2 * voxel))) + 1, 0.0)
+    effects = default_effects(*ALL_EFFECTS)
+    effects["rain"] = type(effects["rain"])(rate=0.0)    # the block is the water: no new rain
+    settings = SimSettings(particle_spacing=l0, max_particles=n, duration=1.0,
+                           hash_grid_dim=min(256, max(32, int(round(width / (2 * l0))))))
+    solver = Solver(wall, surface, settings, effects, seed=0, device=device)
+    solver.place(pos)
+    return solver
+
+
+def count_bytes(solver) -> int:
+    """Bytes one substep's launches must move: each per-particle array argument once."""
+    total = 0
+    original = solver._launch
+
+    def tally(kernel, dim, inputs):
+        nonlocal total
+        for a in inputs:
+            if isinstance(a, wp.array) and a.shape and a.shape[0] == solver.n:
+                total += a.capacity
+            elif hasattr(a, "__dict__"):       # structs carrying per-particle arrays
+                for v in vars(a).values():
+                    if isinstance(v, wp.array) and v.shape and v.shape[0] == solver.n:
+                        total += v.capacity
+        original(kernel, dim, inputs)
+
+    solver._launch = tally
+    solver.step()
+    solver._launch = original
+    return total
+
+
+def copy_bandwidth(device: str) -> float:
+    """Measured device copy bandwidth (bytes read + written per second)."""
+    n = 256 * 1024 * 1024 // 4 if device != "cpu" else 32 * 1024 * 1024 // 4
+    a = wp.zeros(n, dtype=wp.float32, device=device)
+    b = wp.zeros(n, dtype=wp.float32, device=device)
+    wp.copy(b, a)
+    wp.synchronize_device(device)
+    times = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        wp.copy(b, a)
+        wp.synchronize_device(device)
+        times.append(time.perf_counter() - t0)
+    return 2 * 4 * n / statistics.median(times)
+
+
+def time_steps(solver, device: str, repeats: int) -> float:
+    for _ in range(3):
+        solver.step()
+    wp.synchronize_device(device)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        solver.step()
+        wp.synchronize_device(device)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def run(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="stainbake bench sim", description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", default="8000,64000,512000,2000000")
+    p.add_argument("--devices", default=None, help="comma list (default: cpu and cuda when present)")
+    p.add_argument("--cpu-max", type=int, default=64000, help="largest size timed on the CPU")
+    p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--out", default=str(RESULTS / "sim.md"))
+    args = p.parse_args(argv)
+    wp.init()
+    devices = args.devices.split(",") if args.devices else (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
+    sizes = [int(s) for s in args.sizes.split(",")]
+    rows, cpu_ns = [], {}
+    for device in devices:
+        bw = copy_bandwidth(device)
+        for n in sizes:
+            if device == "cpu" and n > args.cpu_max:
+                continue
+            solver = make_solver(n, device)
+            nbytes = count_bytes(solver)
+            repeats = args.repeats if device != "cpu" else max(3, min(args.repeats, int(2e6 // n)))
+            seconds = time_steps(solver, device, repeats)
+            solver.sample_diagnostics()
+            live = solver.live_samples[-1]
+            neighbours = solver.neighbour_samples[-1] if solver.neighbour_samples else float("nan")
+            ns = seconds * 1e9 / max(live, 1)
+            if device == "cpu":
+                cpu_ns[n] = ns
+            floor = nbytes / bw
+            rows.append({"device": device, "particles": live, "neighbours": neighbours,
+                         "ms": seconds * 1e3, "ns_per_particle": ns,
+                         "cpu_ratio": cpu_ns.get(n, float("nan")) / ns,
+                         "floor_ms": floor * 1e3, "above_floor": seconds / floor,
+                         "bandwidth_gbs": bw / 1e9})
+            print(f"{device:7} n={live:>8} nbr={neighbours:5.1f} {seconds * 1e3:9.3f} ms "
+                  f"{ns:8.2f} ns/p  floor {floor * 1e3:.3f} ms", flush=True)
+    name = wp.get_device(devices[-1]).name if devices[-1] != "cpu" else platform.processor() or "cpu"
+    lines = [f"# Simulation substep, all effects ({time.strftime('%Y-%m-%d')}, {name}, warp {wp.__version__})",
+             "", "| device | particles | neighbours | ms / substep | ns / particle-substep | x CPU "
+             "| floor ms | x floor | copy GB/s |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['device']} | {r['particles']} | {r['neighbours']:.1f} | {r['ms']:.3f} | "
+                     f"{r['ns_per_particle']:.2f} | {r['cpu_ratio']:.1f} | {r['floor_ms']:.3f} | "
+                     f"{r['above_floor']:.1f} | {r['bandwidth_gbs']:.0f} |")
+    text = "\n".join(lines) + "\n"
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run())
