@@ -8,7 +8,10 @@ cached rerun only the last stage's artifact is read.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -34,6 +37,9 @@ class Stage:
     encode: Callable[[Any], tuple[dict, dict]]
     decode: Callable[[dict, dict], Any]
     label: str = ""
+    #: run in a worker process, overlapping the stages that do not depend on it (for long
+    #: single-threaded library work that holds the GIL, such as xatlas)
+    background: bool = False
 
 
 @dataclass
@@ -79,7 +85,14 @@ class Pipeline:
     def run(self, job, target: str) -> RunResult:
         keys = self.keys(job)
         result = RunResult(records={n: StageRecord(n, keys[n]) for n in self.order})
-        self._resolve(job, target, keys, result)
+        self._pending: dict[str, tuple[Future, float]] = {}
+        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+            self._start_background(job, target, keys, result, pool)
+            try:
+                self._resolve(job, target, keys, result)
+            finally:
+                for future, _ in self._pending.values():
+                    future.cancel()
         for name in self.order:   # stages not needed this time: say whether they are cached
             rec = result.records[name]
             if rec.status == "pending":
@@ -87,10 +100,39 @@ class Pipeline:
                 rec.status = "cached" if exists else "not needed"
         return result
 
+    def _needed(self, target: str, keys: dict) -> list[str]:
+        """Stages the run will compute: not on disk, and reached from ``target`` through
+        stages that are not on disk either."""
+        out, todo = [], [target]
+        while todo:
+            name = todo.pop()
+            if name in out or (not self.force and self.cache.path(name, keys[name]).exists()):
+                continue
+            out.append(name)
+            todo.extend(self.stages[name].inputs)
+        return out
+
+    def _start_background(self, job, target, keys, result, pool) -> None:
+        for name in self._needed(target, keys):
+            stage = self.stages[name]
+            if stage.background:
+                inputs = {i: self._resolve(job, i, keys, result) for i in stage.inputs}
+                self.reporter.message(f"{stage.label or name:<11} started in the background")
+                self._pending[name] = (pool.submit(run_stage_in_worker, name, job, inputs),
+                                       time.perf_counter())
+
     def _resolve(self, job, name: str, keys: dict, result: RunResult) -> Any:
         if name in result.artifacts:
             return result.artifacts[name]
         stage, rec = self.stages[name], result.records[name]
+        if name in self._pending:
+            future, t0 = self._pending.pop(name)
+            with self.reporter.stage(f"{stage.label or name} (bg)"):
+                try:
+                    artifact = future.result()
+                except BrokenProcessPool as exc:
+                    raise BakeError(f"stage {name} crashed in its worker process; rerun with --debug") from exc
+            return self._publish(name, stage, rec, keys, result, artifact, t0)
         if not self.force:
             t0 = time.perf_counter()
             lookup = self.cache.load(name, stage.version, keys[name])
@@ -114,6 +156,9 @@ class Pipeline:
             except MemoryError as exc:
                 raise BakeError(f"stage {name} ran out of memory; lower the preset's resolution "
                                 f"or particle count (--preset draft)") from exc
+        return self._publish(name, stage, rec, keys, result, artifact, t0)
+
+    def _publish(self, name, stage, rec, keys, result, artifact, t0) -> Any:
         arrays, info = stage.encode(artifact)
         self.cache.save(name, stage.version, keys[name], arrays, info)
         rec.seconds = time.perf_counter() - t0
@@ -125,3 +170,13 @@ class Pipeline:
             rec.status = "miss"
         result.artifacts[name] = artifact
         return artifact
+
+
+def run_stage_in_worker(name: str, job, inputs: dict):
+    """Entry point of a background stage's worker process."""
+    from stainbake.device import quiet_warp
+    from stainbake.stages import all_stages
+
+    quiet_warp()
+    stage = next(s for s in all_stages() if s.name == name)
+    return stage.run(job, inputs, lambda fraction, note=None: None)

@@ -26,4 +26,6 @@ def _run(job, inputs, progress):
                         atlas=bake.atlas)
 
 
-STAGE = Stage("unwrap", VERSION, ("load",), _params, _run, encode_model, decode_model, label="unwrap")
+# xatlas holds the GIL for tens of seconds on large meshes: overlap it with the simulation.
+STAGE = Stage("unwrap", VERSION, ("load",), _params, _run, encode_model, decode_model, label="unwrap",
+              background=True)
