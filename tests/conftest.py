@@ -12,9 +12,13 @@ ROOT = Path(__file__).resolve().parent.parent
 ASSETS = Path(os.environ.get("STAINBAKE_ASSETS", ROOT.parent / "shared" / "assets"))
 SAMPLES = ROOT / "sample_meshes"
 
+#: The Warp device device-dependent tests run on: "cpu" unless STAINBAKE_TEST_DEVICE says
+#: otherwise (e.g. STAINBAKE_TEST_DEVICE=cuda:0 make test on a GPU machine).
+TEST_DEVICE = os.environ.get("STAINBAKE_TEST_DEVICE", "cpu")
+
 #: A bake small enough for CI: the draft preset with fewer particles and a shorter rain.
 TINY = ["--preset", "draft", "--set", "simulate.duration=0.4", "--set", "bake.texture_size=128",
-        "--set", "voxelize.resolution=48", "--set", "accumulate.resolution=40", "--device", "cpu",
+        "--set", "voxelize.resolution=48", "--set", "accumulate.resolution=40", "--device", TEST_DEVICE,
         "--quiet"]
 
 
@@ -52,3 +56,17 @@ def cuda_device():
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+
+@pytest.fixture(scope="session")
+def device():
+    """The device for simulation and SDF tests (see TEST_DEVICE); skips if CUDA is asked for
+    but absent."""
+    if TEST_DEVICE.startswith("cuda"):
+        import warp as wp
+
+        wp.init()
+        if not wp.is_cuda_available():
+            pytest.skip(f"STAINBAKE_TEST_DEVICE={TEST_DEVICE} but no CUDA device")
+    return TEST_DEVICE

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from conftest import TINY, ledge_tower
+from conftest import TEST_DEVICE, TINY, ledge_tower
 from stainbake.cli import main
 
 
@@ -41,7 +41,7 @@ def test_outputs_and_report(first_bake):
     for name in ("tower.glb", "tower_albedo.png", "tower_dirt.png", "tower_wetness.png", "bake.json"):
         assert (out / name).is_file(), name
     assert set(statuses(report).values()) == {"miss"}
-    assert report["device"] == "cpu"
+    assert report["device"] == TEST_DEVICE
     assert report["versions"]["warp-lang"] != "not installed"
     assert all(len(s["key"]) == 32 for s in report["stages"])
     assert not list(out.glob(".stainbake-*")), "no staging folder left behind"
