@@ -102,6 +102,26 @@ def copy_bandwidth(device: str) -> float:
     return 2 * 4 * n / statistics.median(times)
 
 
+@wp.kernel
+def _noop(a: wp.array(dtype=float)):
+    a[wp.tid()] = 0.0
+
+
+def launch_overhead(device: str, launches: int, repeats: int = 50) -> float:
+    """Seconds for ``launches`` trivial launches and one host read-back: the launch-bound floor
+    of a substep made of that many launches."""
+    a = wp.zeros(1, dtype=float, device=device)
+    wp.launch(_noop, dim=1, inputs=[a], device=device)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(launches):
+            wp.launch(_noop, dim=1, inputs=[a], device=device)
+        a.numpy()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def time_steps(solver, device: str, repeats: int) -> float:
     for _ in range(3):
         solver.step()
@@ -133,7 +153,10 @@ def run(argv=None) -> int:
             if device == "cpu" and n > args.cpu_max:
                 continue
             solver = make_solver(n, device)
+            before = sum(solver.launches.values())
             nbytes = count_bytes(solver)
+            launches = sum(solver.launches.values()) - before
+            overhead = launch_overhead(device, launches)
             repeats = args.repeats if device != "cpu" else max(3, min(args.repeats, int(2e6 // n)))
             seconds = time_steps(solver, device, repeats)
             solver.sample_diagnostics()
@@ -147,17 +170,21 @@ def run(argv=None) -> int:
                          "ms": seconds * 1e3, "ns_per_particle": ns,
                          "cpu_ratio": cpu_ns.get(n, float("nan")) / ns,
                          "floor_ms": floor * 1e3, "above_floor": seconds / floor,
+                         "launches": launches, "launch_ms": overhead * 1e3,
                          "bandwidth_gbs": bw / 1e9})
             print(f"{device:7} n={live:>8} nbr={neighbours:5.1f} {seconds * 1e3:9.3f} ms "
-                  f"{ns:8.2f} ns/p  floor {floor * 1e3:.3f} ms", flush=True)
+                  f"{ns:8.2f} ns/p  floor {floor * 1e3:.3f} ms  {launches} launches "
+                  f"{overhead * 1e3:.3f} ms", flush=True)
     name = wp.get_device(devices[-1]).name if devices[-1] != "cpu" else platform.processor() or "cpu"
     lines = [f"# Simulation substep, all effects ({time.strftime('%Y-%m-%d')}, {name}, warp {wp.__version__})",
              "", "| device | particles | neighbours | ms / substep | ns / particle-substep | x CPU "
-             "| floor ms | x floor | copy GB/s |", "|---|---|---|---|---|---|---|---|---|"]
+             "| floor ms | x floor | copy GB/s | launches | empty launches ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['device']} | {r['particles']} | {r['neighbours']:.1f} | {r['ms']:.3f} | "
                      f"{r['ns_per_particle']:.2f} | {r['cpu_ratio']:.1f} | {r['floor_ms']:.3f} | "
-                     f"{r['above_floor']:.1f} | {r['bandwidth_gbs']:.0f} |")
+                     f"{r['above_floor']:.1f} | {r['bandwidth_gbs']:.0f} | {r['launches']} | "
+                     f"{r['launch_ms']:.3f} |")
     text = "\n".join(lines) + "\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)

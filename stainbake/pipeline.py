@@ -146,7 +146,9 @@ class Pipeline:
                     result.artifacts[name] = artifact
                     return artifact
             rec.reason = lookup.reason
-        inputs = {i: self._resolve(job, i, keys, result) for i in stage.inputs}
+        # Inputs still running in the background are joined last, so the others run meanwhile.
+        order = sorted(stage.inputs, key=lambda i: i in self._pending)
+        inputs = {i: self._resolve(job, i, keys, result) for i in order}
         t0 = time.perf_counter()
         with self.reporter.stage(stage.label or name) as progress:
             try:
