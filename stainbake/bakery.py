@@ -16,6 +16,7 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+from stainbake.budget import check_memory
 from stainbake.cache import Cache, default_cache_dir
 from stainbake.config import load_preset, load_scene
 from stainbake.errors import InputError
@@ -63,9 +64,11 @@ def make_job(model: Path, scene: str, preset: str, overrides: dict | None, devic
     check_model_path(model)
     if base_texture is not None and not base_texture.is_file():
         raise InputError(f"--base-texture {base_texture} does not exist; check the path")
-    return Job(model=model, scene=load_scene(scene), preset=load_preset(preset, overrides),
-               device=resolve_device(device), seed=seed, up=up, uv_mode=uv_mode,
-               base_texture=base_texture)
+    job = Job(model=model, scene=load_scene(scene), preset=load_preset(preset, overrides),
+              device=resolve_device(device), seed=seed, up=up, uv_mode=uv_mode,
+              base_texture=base_texture)
+    check_memory(job)
+    return job
 
 
 def bake(model: Path, out_dir: Path | None = None, scene: str = "default", preset: str = "standard",
@@ -73,6 +76,9 @@ def bake(model: Path, out_dir: Path | None = None, scene: str = "default", prese
          force: bool = False, seed: int = 0, up: str = "y", uv_mode: str = "keep",
          base_texture: Path | None = None, quiet: bool = False) -> dict:
     """Bake ``model``; returns the bake report (also written as ``bake.json``)."""
+    from stainbake.device import quiet_warp
+
+    quiet_warp()
     model = Path(model)
     job = make_job(model, scene, preset, overrides, device, seed, up, uv_mode, base_texture)
     out_dir = Path(out_dir) if out_dir else default_out_dir(model)
@@ -111,25 +117,38 @@ def publish(out_dir: Path, stem: str, files: dict[str, bytes]) -> None:
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def _stage_info(result: RunResult, cache: Cache, name: str) -> dict:
+    """The JSON info of a stage's artifact, from the cache (cheap: its __meta__ entry only)."""
+    try:
+        return cache.read_meta(cache.path(name, result.records[name].key)).get("info", {})
+    except Exception:
+        return {}
+
+
 def _sim_summary(result: RunResult, cache: Cache) -> dict:
     """Ledgers and diagnostics of the simulate stage, from memory or the cached artifact's meta."""
     sim = result.artifacts.get("simulate")
     if sim is not None:
         return {"ledgers": sim.ledgers, "diagnostics": sim.diagnostics}
-    rec = result.records["simulate"]
-    try:
-        info = cache.read_meta(cache.path("simulate", rec.key)).get("info", {})
-    except Exception:
-        return {}
+    info = _stage_info(result, cache, "simulate")
     return {"ledgers": info.get("ledgers", {}), "diagnostics": info.get("diagnostics", {})}
+
+
+def _model_warnings(result: RunResult, cache: Cache) -> list[str]:
+    """Warnings of the loaded and unwrapped model (the unwrap stage adds its own to the load's)."""
+    for name in ("unwrap", "load"):
+        model = result.artifacts.get(name)
+        if model is not None:
+            return list(getattr(model, "warnings", []) or [])
+        info = _stage_info(result, cache, name)
+        if "warnings" in info:
+            return list(info["warnings"])
+    return []
 
 
 def bake_report(job: Job, result: RunResult, cache: Cache, seconds: float) -> dict:
     summary = _sim_summary(result, cache)
-    warnings = list(summary.get("diagnostics", {}).get("warnings", []))
-    model = result.artifacts.get("load")
-    if model is not None:
-        warnings += list(getattr(model, "warnings", []) or [])
+    warnings = _model_warnings(result, cache) + list(summary.get("diagnostics", {}).get("warnings", []))
     return {
         "model": str(job.model),
         "scene": {"name": job.scene.name, "source": job.scene.source,
