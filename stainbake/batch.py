@@ -13,16 +13,19 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import functools
 import hashlib
 import json
 import math
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from stainbake.cache import atomic_write_bytes
+from stainbake.errors import ConfigError
 
 SUPPORTED = (".obj", ".ply", ".stl", ".gltf", ".glb")
 PREVIEW_SIZE = (320, 240)      # px per view of a contact-sheet tile (before | after)
@@ -58,10 +61,11 @@ class AssetTask:
 # ------------------------------------------------------------------------------ discovery
 
 
-def find_models(root: Path, out: Path | None = None, pattern: str = "*") -> list[Path]:
+def find_models(root: Path, out: Path | None = None, pattern: str | list[str] = "*") -> list[Path]:
     """Model files under ``root`` (recursively, sorted), skipping ``*_stained`` folders, hidden
-    folders and ``out``; ``pattern`` is a glob matched against the path relative to ``root``
-    or against the file name."""
+    folders and ``out``; ``pattern`` is a glob (or a list of globs, any may match) matched against
+    the path relative to ``root`` or against the file name."""
+    patterns = [pattern] if isinstance(pattern, str) else list(pattern)
     root = Path(root).resolve()
     out = Path(out).resolve() if out is not None else None
     found = []
@@ -74,7 +78,7 @@ def find_models(root: Path, out: Path | None = None, pattern: str = "*") -> list
             if path.suffix.lower() not in SUPPORTED or name.startswith("."):
                 continue
             rel = path.relative_to(root).as_posix()
-            if fnmatch.fnmatch(rel, pattern) or fnmatch.fnmatch(name, pattern):
+            if any(fnmatch.fnmatch(rel, p) or fnmatch.fnmatch(name, p) for p in patterns):
                 found.append(path)
     return sorted(found, key=lambda p: p.relative_to(root).as_posix())
 
@@ -196,7 +200,7 @@ class Batch:
     def add(self, name: str, model: Path, out_dir: Path, **fields) -> dict:
         row = {"asset": name, "model": str(model), "out_dir": str(out_dir), "status": "pending",
                "seconds": None, "cache_hits": None, "stages": {}, "outputs": [], "export_key": "",
-               "reason": "", "error": "", "duplicate_of": None}
+               "reason": "", "error": "", "warnings": [], "duplicate_of": None}
         row.update(fields)
         self.rows[name] = row
         return row
@@ -215,14 +219,14 @@ class Batch:
     def say(self, row: dict) -> None:
         if self.quiet:
             return
-        if row["status"] == "ok":
-            detail = f"{row['seconds']:7.1f} s  cache hits {row['cache_hits']}/{len(row['stages'])}"
-        elif row["status"] == "skipped":
-            detail = "up to date"
-        else:
-            detail = row["error"]
         self.done += 1
-        line = f"[{self.done}/{len(self.rows)}] {row['status']:<8} {row['asset']}  {detail}"
+        head = f"[{self.done}/{len(self.rows)}] {row['status']:<8}"
+        if row["status"] == "ok":
+            line = f"{head} {row['seconds']:6.1f} s, {row['cache_hits']}/{len(row['stages'])} cached  {row['asset']}"
+        elif row["status"] == "skipped":
+            line = f"{head} {'up to date':<19}  {row['asset']}"
+        else:
+            line = f"{head} {row['asset']}: {row['error']}"
         if self.bar is not None:
             self.bar.write(line, file=sys.stderr)
         else:
@@ -271,6 +275,8 @@ def markdown_report(report: dict) -> str:
             glb = [o for o in r["outputs"] if o.endswith(".glb")]
             outputs = f"{glb[0] if glb else r['outputs'][0]} (+{len(r['outputs']) - 1} files)"
         message = r["error"] or r["reason"]
+        if r.get("warnings"):
+            message += "; warnings: " + "; ".join(r["warnings"])
         if r.get("duplicate_of"):
             message = (message + "; " if message else "") + f"same file as {r['duplicate_of']}"
         cells = [r["asset"], r["status"], seconds, hits, outputs, message]
@@ -279,29 +285,47 @@ def markdown_report(report: dict) -> str:
 
 
 def default_jobs(device: str) -> int:
-    """Parallel bakes: one per CPU core on cpu (Warp's CPU kernels are serial), one per GPU on cuda."""
+    """Parallel bakes: one per CPU core on cpu (Warp's CPU kernels are serial), one per GPU on
+    cuda, one on a named GPU (cuda:N)."""
+    if device.startswith("cuda:"):
+        return 1
     if device.startswith("cuda"):
         import warp as wp
 
         return max(1, wp.get_cuda_device_count())
-    return max(1, os.cpu_count() or 1)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))     # the cores this process may use
+    except AttributeError:                              # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
-def gpu_env(slot: int) -> dict[str, str]:
-    """CUDA_VISIBLE_DEVICES for local worker ``slot``: one GPU each, round robin over the GPUs
-    this process may use; the worker then bakes on its cuda:0."""
+def worker_gpus(device: str) -> list[str]:
+    """The GPUs local workers use, as CUDA_VISIBLE_DEVICES entries: all this process may use for
+    'cuda', only the N-th of them for 'cuda:N'."""
     import warp as wp
 
     visible = os.environ.get("CUDA_VISIBLE_DEVICES")
     ids = [v.strip() for v in visible.split(",") if v.strip()] if visible else \
         [str(i) for i in range(max(1, wp.get_cuda_device_count()))]
-    return {"CUDA_VISIBLE_DEVICES": ids[slot % len(ids)]}
+    if device.startswith("cuda:"):
+        n = int(device.split(":", 1)[1])
+        if n >= len(ids):
+            raise ConfigError(f"--device {device}: this machine has {len(ids)} GPU(s), cuda:0 to "
+                              f"cuda:{len(ids) - 1}")
+        return [ids[n]]
+    return ids
+
+
+def _gpu_env(gpus: list[str], slot: int) -> dict[str, str]:
+    """CUDA_VISIBLE_DEVICES of local worker ``slot``: one GPU each, round robin; the worker then
+    bakes on its cuda:0."""
+    return {"CUDA_VISIBLE_DEVICES": gpus[slot % len(gpus)]}
 
 
 def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
               overrides: dict | None = None, device: str | None = None, cache_dir=None,
               jobs: int | None = None, executor: str = "local", address: str | None = None,
-              pattern: str = "*", force: bool = False, seed: int = 0, up: str = "y",
+              pattern: str | list[str] = "*", force: bool = False, seed: int = 0, up: str = "y",
               uv_mode: str = "keep", quiet: bool = False, contact_sheet: bool = True) -> dict:
     """Bake every model under ``root`` into ``out`` (default ``<root>_stained`` beside it).
 
@@ -312,7 +336,7 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
     from stainbake.cache import default_cache_dir
     from stainbake.device import resolve_device
     from stainbake.config import load_preset, load_scene
-    from stainbake.errors import ConfigError, InputError, StainbakeError
+    from stainbake.errors import InputError, StainbakeError
     from stainbake.pipeline import Pipeline
     from stainbake.progress import Reporter
     from stainbake.stages import all_stages
@@ -330,11 +354,16 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
         raise ConfigError(f"--jobs {jobs}: give at least 1")
     load_scene(scene)                                   # bad settings: one error, before any work
     load_preset(preset, overrides)
-    device = resolve_device(device)
+    if executor == "ray" and device and device.startswith("cuda"):
+        plan_device = "cpu"        # the bakes run on the cluster's GPUs: this machine needs none
+    else:
+        device = plan_device = resolve_device(device)
+    gpus = worker_gpus(device) if device.startswith("cuda") and executor == "local" else []
     cache_dir = str(Path(cache_dir).resolve() if cache_dir else default_cache_dir())
     models = find_models(root, out, pattern)
     if not models:
-        raise InputError(f"no models ({', '.join(SUPPORTED)}) matching {pattern!r} under {root}")
+        raise InputError(f"no models ({', '.join(SUPPORTED)}) matching {pattern!r} under {root}; "
+                         f"check DIR and --pattern")
 
     settings = {"scene": scene, "preset": preset, "overrides": overrides or {}, "device": device,
                 "cache_dir": cache_dir, "executor": executor, "address": address, "pattern": pattern,
@@ -350,7 +379,7 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
         first = seen.setdefault(file_digest(model), name)
         row = batch.add(name, model, out_dir, duplicate_of=first if first != name else None)
         try:
-            job = make_job(model, scene, preset, overrides, device, seed, up, uv_mode, None)
+            job = make_job(model, scene, preset, overrides, plan_device, seed, up, uv_mode, None)
             export_key = pipeline.keys(job)["export"]
         except StainbakeError as exc:
             planned.append((name, {"status": "failed", "error": one_line(exc), "seconds": 0.0}))
@@ -382,7 +411,8 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
     batch.write_report()
 
     def on_done(task: AssetTask, result: dict) -> None:
-        fields = {k: v for k, v in result.items() if k in ("status", "seconds", "cache_hits", "stages", "error")}
+        fields = {k: v for k, v in result.items()
+                  if k in ("status", "seconds", "cache_hits", "stages", "error", "warnings")}
         if result.get("export_key"):
             fields["export_key"] = result["export_key"]
         batch.finish(task.name, **fields)
@@ -392,7 +422,7 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
             from stainbake.executors import run_local
 
             run_local(tasks, jobs, on_done, bake_task,
-                      worker_env=gpu_env if device.startswith("cuda") else (lambda slot: {}))
+                      worker_env=functools.partial(_gpu_env, gpus) if gpus else (lambda slot: {}))
         else:
             from stainbake.executors import run_ray
 
@@ -466,6 +496,12 @@ def write_contact_sheet(batch: Batch, up: str) -> tuple[Path | None, str]:
 # ------------------------------------------------------------------------------------ CLI
 
 
+def _device_arg(text: str) -> str:
+    if re.fullmatch(r"cpu|cuda|cuda:\d+", text):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: use cpu, cuda or cuda:N")
+
+
 def _parser() -> argparse.ArgumentParser:
     from stainbake.cli import _Parser
 
@@ -481,15 +517,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", default="default", metavar="NAME|FILE.toml", help="weathering recipe (default: default)")
     p.add_argument("--preset", default="standard", metavar="NAME|FILE.toml",
                    help="quality preset: draft, standard, final (default: standard)")
-    p.add_argument("--device", choices=("cpu", "cuda"), help="where Warp kernels run (default: cuda if present)")
+    p.add_argument("--device", type=_device_arg, metavar="cpu|cuda|cuda:N",
+                   help="where Warp kernels run (default: cuda if present); cuda uses every GPU, "
+                        "cuda:N only GPU N")
     p.add_argument("--cache-dir", metavar="DIR", help="stage cache shared by all bakes (default: ~/.cache/stainbake)")
     p.add_argument("--jobs", "-j", type=int, metavar="N",
                    help="bakes at a time (local executor; default: CPU cores on cpu, GPUs on cuda)")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="local worker processes (default) or tasks on a Ray cluster")
     p.add_argument("--address", metavar="ADDR", help="Ray cluster address, e.g. HEAD:6379 (default: a local Ray instance)")
-    p.add_argument("--pattern", default="*", metavar="GLOB",
-                   help="only models whose relative path or name matches, e.g. '*.glb' or 'props/*'")
+    p.add_argument("--pattern", action="append", metavar="GLOB",
+                   help="only models whose relative path or name matches, e.g. '*.glb' or 'props/*' "
+                        "(repeatable: any may match; default: all)")
     p.add_argument("--force", action="store_true", help="rebake everything, recomputing every stage")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the rain (default: 0)")
     p.add_argument("--up", choices=("y", "z"), default="y", help="the models' up axis (default: y)")
@@ -516,7 +555,7 @@ def main(argv: list[str]) -> int:
     report = run_batch(args.dir, args.out, scene=args.scene, preset=args.preset,
                        overrides=preset_overrides(args), device=args.device, cache_dir=args.cache_dir,
                        jobs=args.jobs, executor=args.executor, address=args.address,
-                       pattern=args.pattern, force=args.force, seed=args.seed, up=args.up,
+                       pattern=args.pattern or "*", force=args.force, seed=args.seed, up=args.up,
                        uv_mode=args.uv_mode, quiet=args.quiet, contact_sheet=not args.no_contact_sheet)
     c = report["counts"]
     if not args.quiet:

@@ -45,7 +45,7 @@ def _bake_parser() -> argparse.ArgumentParser:
                         "`stainbake scenes` lists them)")
     p.add_argument("--preset", default="standard", metavar="NAME|FILE.toml",
                    help="quality preset: draft, standard, final (default: standard)")
-    p.add_argument("--device", choices=("cpu", "cuda"),
+    p.add_argument("--device", type=device_name, metavar="cpu|cuda|cuda:N",
                    help="where Warp kernels run (default: cuda when a GPU is present, else cpu)")
     p.add_argument("--cache-dir", metavar="DIR", help="stage cache folder (default: ~/.cache/stainbake)")
     p.add_argument("--force", action="store_true", help="recompute every stage, ignoring the cache")
@@ -62,6 +62,13 @@ def _bake_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars or table")
     p.add_argument("--debug", action="store_true", help="show tracebacks for failures")
     return p
+
+
+def device_name(text: str) -> str:
+    """argparse type: 'cpu', 'cuda' or 'cuda:N'."""
+    if text in ("cpu", "cuda") or (text.startswith("cuda:") and text[5:].isdigit()):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r} is not cpu, cuda or cuda:N")
 
 
 def _parse_value(text: str):

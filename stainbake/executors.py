@@ -44,22 +44,34 @@ def describe_exit(exitcode: int | None) -> str:
 
 
 def _exit_with_parent() -> None:
-    """Watch the parent process from a daemon thread and exit when it is gone (even SIGKILLed),
-    so no orphan keeps baking after the batch was killed."""
+    """Watch the parent process from a daemon thread and, when it is gone (even SIGKILLed), end
+    this worker and every process it started (its process group), so no orphan keeps baking."""
     parent = mp.parent_process()
     if parent is None:
         return
 
     def watch():
         wait([parent.sentinel])
+        _kill_group(os.getpid(), signal.SIGKILL)
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
+def _kill_group(pgid: int, sig: int) -> None:
+    """Signal a worker's process group (the worker and the processes a bake starts in it)."""
+    if hasattr(os, "killpg"):
+        try:
+            os.killpg(pgid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
 def _worker_main(conn, work: Work, env: dict[str, str]) -> None:
     """A worker: receive a task, run ``work`` on it, send the result back; ``None`` ends it."""
     os.environ.update(env)                          # before Warp initialises CUDA in this process
+    if hasattr(os, "setpgrp"):
+        os.setpgrp()                                # its own group: stopped together with its children
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the parent's to handle
     _exit_with_parent()
     while True:
@@ -78,7 +90,8 @@ class _Worker:
     def __init__(self, ctx, work: Work, env: dict[str, str]):
         self.env = env
         self.conn, child_end = ctx.Pipe()
-        self.process = ctx.Process(target=_worker_main, args=(child_end, work, env), daemon=True,
+        # not a daemon: a bake may start processes of its own (the pipeline's background stages)
+        self.process = ctx.Process(target=_worker_main, args=(child_end, work, env), daemon=False,
                                    name="stainbake-worker")
         self.process.start()
         child_end.close()
@@ -95,9 +108,15 @@ class _Worker:
             pass
         self.process.join(timeout=5)
         if self.process.is_alive():
-            self.process.terminate()
-            self.process.join()
+            self.kill()
         self.conn.close()
+
+    def kill(self) -> None:
+        """End the worker and whatever it started."""
+        _kill_group(self.process.pid, signal.SIGTERM)
+        self.process.terminate()
+        self.process.join()
+        _kill_group(self.process.pid, signal.SIGKILL)
 
 
 def run_local(tasks: list, jobs: int, on_done: OnDone, work: Work,
@@ -133,6 +152,7 @@ def run_local(tasks: list, jobs: int, on_done: OnDone, work: Work,
                     result = None
                 if result is None:                       # the process died mid-task
                     worker.process.join()
+                    _kill_group(worker.process.pid, signal.SIGKILL)   # and its orphans with it
                     result = crash_result(describe_exit(worker.process.exitcode))
                     worker.conn.close()
                     del workers[slot]
@@ -147,8 +167,7 @@ def run_local(tasks: list, jobs: int, on_done: OnDone, work: Work,
                         workers.pop(slot).stop()
     finally:
         for worker in workers.values():
-            worker.process.terminate()
-            worker.process.join()
+            worker.kill()
             worker.conn.close()
 
 
@@ -200,6 +219,12 @@ def run_ray(tasks: list, address: str | None, on_done: OnDone, work: Work, gpus_
             raise ConfigError(f"cannot connect to Ray at {where} ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
                               f"check --address (e.g. HEAD:6379) and that `ray start --head` runs there") from None
         started_here = True
+    gpus = ray.cluster_resources().get("GPU", 0)
+    if gpus_per_task > 0 and gpus < gpus_per_task:   # the tasks would wait forever
+        if started_here:
+            ray.shutdown()
+        raise ConfigError(f"the Ray cluster has {gpus:g} GPUs; bake with --device cpu, or start Ray "
+                          f"on machines with GPUs (ray start --num-gpus N)")
     options = {"num_cpus": 1, "num_gpus": gpus_per_task, "max_retries": 0}
     if gpus_per_task > 0:
         options["max_calls"] = 1

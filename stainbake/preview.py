@@ -65,8 +65,9 @@ def _meshes(path: Path, up: str):
 
 
 def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200, 900),
-                   up: str = "y", view: str = "front") -> Path:
-    """Render ``glb`` (and ``compare`` beside it, on the left) to the PNG ``out``."""
+                   up: str = "y", view: str = "front", title: str | None = None) -> Path:
+    """Render ``glb`` (and ``compare`` beside it, on the left) to the PNG ``out``; ``title``
+    replaces the file name above a single view."""
     if not Path(glb).exists():
         raise InputError(f"{glb} does not exist; give the .glb a bake wrote")
     if compare is not None and not Path(compare).exists():
@@ -75,7 +76,7 @@ def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200
     models = ([compare] if compare else []) + [glb]
     plotter = pv.Plotter(off_screen=True, shape=(1, len(models)), border=False,
                          window_size=(size[0] * len(models), size[1]))
-    titles = ["before", "after"] if compare else [Path(glb).name]
+    titles = ["before", "after"] if compare else [title or Path(glb).name]
     direction, cam_up = VIEWS[view]
     for col, path in enumerate(models):
         plotter.subplot(0, col)

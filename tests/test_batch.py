@@ -16,17 +16,17 @@ import pytest
 import trimesh
 from PIL import Image
 
-from conftest import ROOT, ledge_tower
-from stainbake.batch import find_models, main, output_dirs, run_batch, staleness
+from conftest import ROOT, TEST_DEVICE, ledge_tower
+from stainbake.batch import Batch, find_models, main, output_dirs, run_batch, staleness, write_contact_sheet
 from stainbake.cache import Cache
 from stainbake.cli import main as cli_main
 from stainbake.errors import ConfigError, InputError
-from stainbake.executors import run_local
+from stainbake.executors import run_local, run_ray
 
 #: Bakes of about two seconds each on one CPU core (the draft preset, shrunk further).
 TINY_SET = {"simulate": {"duration": 0.2}, "bake": {"texture_size": 128},
             "voxelize": {"resolution": 32}, "accumulate": {"resolution": 32}}
-TINY = ["--preset", "draft", "--device", "cpu", "--quiet"] + [
+TINY = ["--preset", "draft", "--device", TEST_DEVICE, "--quiet"] + [
     arg for table, values in TINY_SET.items() for key, value in values.items()
     for arg in ("--set", f"{table}.{key}={value}")]
 MAPS = ("albedo", "dirt", "wetness", "flow")
@@ -89,6 +89,7 @@ def test_find_models_skips_outputs_hidden_and_other_files(tmp_path):
                      "tower.obj"]
     assert [p.name for p in find_models(src, out, "*.obj")] == ["garbage.obj", "tower_copy.obj", "tower.obj"]
     assert [p.name for p in find_models(src, out, "sub/*")] == ["block.stl", "tower_copy.obj"]
+    assert [p.name for p in find_models(src, out, ["*.stl", "broken/e*"])] == ["empty.ply", "block.stl"]
 
 
 def test_output_dirs_mirror_the_tree_and_never_collide(tmp_path):
@@ -179,6 +180,21 @@ def test_report_files_and_contact_sheet(baked):
     assert not list((base / "out").glob(".*.tmp*")), "no temporary report files left"
 
 
+def test_contact_sheet_notes_a_preview_that_fails(baked, tmp_path):
+    base, src, _, report = baked
+    sheet_batch = Batch(src, tmp_path, report["settings"], quiet=True)
+    good = rows(report)["tower.obj"]
+    sheet_batch.add("tower.obj", good["model"], good["out_dir"], status="ok", export_key=good["export_key"])
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "bad.glb").write_bytes(GARBAGE)                 # unreadable: no preview
+    sheet_batch.add("bad.obj", ledge_tower(tmp_path / "bad.obj"), tmp_path / "bad", status="ok", export_key="bad")
+    sheet_batch.add("broken.obj", src / "broken" / "garbage.obj", tmp_path / "x", status="failed")
+    path, note = write_contact_sheet(sheet_batch, "y")
+    assert path == tmp_path / "contact_sheet.png"
+    assert note.startswith("1 preview(s) failed: bad.obj: cannot read")   # the glb, not a missing file
+    assert Image.open(path).size == (2 * 640 + 6, 240 + 22), "two tiles: failed assets have none"
+
+
 def test_rerun_skips_what_is_up_to_date(baked):
     base, src, _, _ = baked
     before = {p: p.stat().st_mtime_ns for p in (base / "out").rglob("bake.json")}
@@ -211,17 +227,6 @@ def test_changed_setting_rebakes_from_the_cache(baked, tmp_path):
     assert staleness(out / "tower", "tower", row["export_key"]) == "outputs missing"
 
 
-def test_edited_model_is_rebaked(tmp_path):
-    src = good_assets(tmp_path / "src")
-    code, first = batch(src, tmp_path / "out", tmp_path / "cache", "--pattern", "sub/*", "--no-contact-sheet")
-    assert code == 0 and rows(first)["sub/block.stl"]["status"] == "ok"
-    trimesh.creation.box(extents=(0.6, 0.5, 0.4)).export(src / "sub" / "block.stl")
-    code, second = batch(src, tmp_path / "out", tmp_path / "cache", "--pattern", "sub/*", "--no-contact-sheet")
-    row = rows(second)["sub/block.stl"]
-    assert code == 0 and row["status"] == "ok" and row["reason"] == "inputs or settings changed"
-    assert row["stages"]["load"] == "miss"
-
-
 # -------------------------------------------------------------------------- crash isolation
 
 
@@ -250,13 +255,16 @@ def test_worker_crash_fails_only_its_asset():
 # -------------------------------------------------------------------------- kill and resume
 
 
-def _children(pid: int) -> list[int]:
-    found = []
+def _descendants(pid: int) -> set[int]:
+    """Children, grandchildren, ... of ``pid`` (Linux /proc; empty elsewhere)."""
+    found = set()
     for task in Path(f"/proc/{pid}/task").glob("*"):
         try:
-            found += [int(c) for c in (task / "children").read_text().split()]
+            found |= {int(c) for c in (task / "children").read_text().split()}
         except OSError:
             pass
+    for child in list(found):
+        found |= _descendants(child)
     return found
 
 
@@ -276,13 +284,13 @@ def test_killed_batch_resumes_without_redoing_finished_assets(tmp_path):
     cmd = [sys.executable, "-m", "stainbake.cli", "batch", str(src), "-o", str(out), "--cache-dir", str(cache),
            "--jobs", "1", *TINY]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline, children = time.time() + 120, []
+    deadline, children = time.time() + 120, set()
     while not list(out.rglob("bake.json")):
-        children = children or _children(proc.pid)
+        children |= _descendants(proc.pid)
         assert proc.poll() is None, proc.stderr.read().decode()
         assert time.time() < deadline, "no asset finished in time"
         time.sleep(0.05)
-    children = children or _children(proc.pid)
+    children |= _descendants(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     finished = {p.parent: p.read_bytes() for p in out.rglob("bake.json")}
@@ -301,6 +309,13 @@ def test_killed_batch_resumes_without_redoing_finished_assets(tmp_path):
     assert len(r) == 4
     for folder, data in finished.items():
         assert (folder / "bake.json").read_bytes() == data, "a finished asset was baked again"
+
+    trimesh.creation.box(extents=(0.3, 0.4, 0.9)).export(src / "post.obj")     # edit one model
+    code, report = batch(src, out, cache, "--no-contact-sheet")
+    r = rows(report)
+    assert code == 0 and r["post.obj"]["status"] == "ok"
+    assert r["post.obj"]["reason"] == "inputs or settings changed" and r["post.obj"]["stages"]["load"] == "miss"
+    assert all(row["status"] == "skipped" for n, row in r.items() if n != "post.obj")
 
 
 # --------------------------------------------------------------------- concurrent batches
@@ -337,10 +352,19 @@ def test_ray_executor_gives_the_same_outputs(baked, tmp_path):
     base, src, _, local = baked
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        report = run_batch(src, tmp_path / "out", preset="draft", overrides=TINY_SET, device="cpu",
+        report = run_batch(src, tmp_path / "out", preset="draft", overrides=TINY_SET, device=TEST_DEVICE,
                            cache_dir=tmp_path / "cache", executor="ray", quiet=True, contact_sheet=False)
+        if not ray.cluster_resources().get("GPU"):
+            with pytest.raises(ConfigError, match="0 GPUs"):  # rather than wait forever
+                run_batch(src, tmp_path / "out_gpu", preset="draft", overrides=TINY_SET, device="cuda",
+                          executor="ray", quiet=True, contact_sheet=False)
+        crashes = {}     # a lambda travels to the Ray workers by value (this module is not on their path)
+        run_ray(["segfault", "fine"], None, lambda task, result: crashes.setdefault(task, result),
+                lambda task: ctypes.string_at(0) if task == "segfault" else {"status": "ok"})
     finally:
         ray.shutdown()
+    assert crashes["fine"] == {"status": "ok"}
+    assert crashes["segfault"]["status"] == "failed" and "Ray" in crashes["segfault"]["error"]
     r, lr = rows(report), rows(local)
     assert {n: row["status"] for n, row in r.items()} == {n: row["status"] for n, row in lr.items()}
     for name in ("broken/garbage.obj", "broken/empty.ply"):
@@ -351,3 +375,20 @@ def test_ray_executor_gives_the_same_outputs(baked, tmp_path):
         for m in MAPS:
             assert (tmp_path / "out" / folder / f"{stem}_{m}.png").read_bytes() == \
                 (base / "out" / folder / f"{stem}_{m}.png").read_bytes(), (name, m)
+
+
+# ----------------------------------------------------------------------------------- CUDA
+
+
+@pytest.mark.cuda
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_batch_on_cuda(cuda_device, tmp_path, executor):
+    if executor == "ray":
+        pytest.importorskip("ray")
+    src = good_assets(tmp_path / "src")
+    report = run_batch(src, tmp_path / "out", preset="draft", overrides=TINY_SET, device="cuda",
+                       cache_dir=tmp_path / "cache", executor=executor, quiet=True, contact_sheet=False)
+    assert report["counts"]["ok"] == 2
+    for row in report["assets"]:
+        bake_json = json.loads((Path(row["out_dir"]) / "bake.json").read_text())
+        assert bake_json["device"] == "cuda:0", "each worker bakes on the one GPU it was given"
