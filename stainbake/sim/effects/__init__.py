@@ -24,8 +24,10 @@ EFFECTS: dict[str, type] = {name: m.Params for name, m in EFFECT_MODULES.items()
 def parse_effects(table: dict | None, where: str) -> dict[str, object]:
     """Scene TOML ``{'rain': {...}, 'adhesion': {...}}`` -> ``{name: Params}``; 'rain' always present.
 
-    Raises ConfigError for an unknown effect (listing the valid names), an unknown parameter
-    (listing the valid ones), a bad value, or a missing required effect.
+    ``enabled = false`` in an effect's table switches it off (its parameters are still checked,
+    but it is not returned: no code, arrays, launches or cache-key entries).  Raises ConfigError
+    for an unknown effect (listing the valid names), an unknown parameter (listing the valid
+    ones), a bad value, or a missing required effect.
     """
     table = dict(table or {})
     unknown = sorted(set(table) - set(EFFECTS))
@@ -41,7 +43,15 @@ def parse_effects(table: dict | None, where: str) -> dict[str, object]:
             value = {}
         if not isinstance(value, dict):
             raise ConfigError(f"{where}.{name} must be a table of parameters (or true), got {value!r}")
-        out[name] = build(EFFECTS[name], value, f"{where}.{name}")
+        value = dict(value)
+        enabled = value.pop("enabled", True)
+        if not isinstance(enabled, bool):
+            raise ConfigError(f"{where}.{name}.enabled must be true or false, got {enabled!r}")
+        if name == "rain" and not enabled:
+            raise ConfigError(f"{where}.rain cannot be disabled: every scene has rain")
+        params = build(EFFECTS[name], value, f"{where}.{name}")   # checked even when disabled
+        if enabled:
+            out[name] = params
     for name in out:
         for needed in getattr(EFFECT_MODULES[name], "REQUIRES", ()):
             if needed not in out:
