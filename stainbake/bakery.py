@@ -17,9 +17,11 @@ from importlib import metadata
 from pathlib import Path
 
 from stainbake.budget import check_memory
+from stainbake import interrupt
 from stainbake.cache import Cache, default_cache_dir
 from stainbake.config import load_preset, load_scene
 from stainbake.errors import InputError
+from stainbake.interrupt import signals_blocked
 from stainbake.job import Job
 from stainbake.params import as_dict
 from stainbake.pipeline import Pipeline, RunResult
@@ -27,6 +29,7 @@ from stainbake.progress import Reporter
 from stainbake.stages import all_stages
 
 SUPPORTED = (".obj", ".ply", ".stl", ".gltf", ".glb")
+STALE_STAGING_S = 3600   # s: a staging folder this old belongs to no running bake
 LIBRARIES = ("warp-lang", "trimesh", "xatlas", "numpy", "pillow", "pyvista", "scipy")
 
 
@@ -90,6 +93,7 @@ def bake(model: Path, out_dir: Path | None = None, scene: str = "default", prese
     report = bake_report(job, result, cache, time.perf_counter() - t0)
     files = dict(result.artifacts["export"])
     files["bake.json"] = (json.dumps(report, indent=2) + "\n").encode()
+    interrupt.check()
     publish(out_dir, model.stem, files)
     report["outputs"] = str(out_dir)
     if not quiet:
@@ -99,22 +103,51 @@ def bake(model: Path, out_dir: Path | None = None, scene: str = "default", prese
 
 def publish(out_dir: Path, stem: str, files: dict[str, bytes]) -> None:
     """Write ``files`` ({suffix: bytes}, named ``<stem><suffix>`` except bake.json) into
-    ``out_dir``: all into a temporary folder first, then each moved into place."""
+    ``out_dir`` as one set.
+
+    Every file is written and fsynced in a hidden staging folder first, which is then renamed
+    ``.stainbake-ready-*``: from that moment the set is whole, and a later publish into the same
+    folder finishes moving a ready set that a kill interrupted.  The moves themselves run with
+    SIGINT/SIGTERM held back, and bake.json moves last.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
+    _recover(out_dir)
     staging = Path(tempfile.mkdtemp(prefix=".stainbake-", dir=out_dir))
     try:
-        names = []
         for suffix, data in files.items():
             name = suffix if suffix == "bake.json" else f"{stem}{suffix}"
             with open(staging / name, "wb") as fh:
                 fh.write(data)
                 fh.flush()
                 os.fsync(fh.fileno())
-            names.append(name)
-        for name in sorted(names, key=lambda n: n == "bake.json"):   # bake.json last
-            os.replace(staging / name, out_dir / name)
+        ready = staging.with_name(".stainbake-ready-" + staging.name.removeprefix(".stainbake-"))
+        with signals_blocked():
+            os.rename(staging, ready)
+            staging = ready
+            _move_set(ready, out_dir)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+def _move_set(ready: Path, out_dir: Path) -> None:
+    for path in sorted(ready.iterdir(), key=lambda p: p.name == "bake.json"):   # bake.json last
+        os.replace(path, out_dir / path.name)
+    ready.rmdir()
+
+
+def _recover(out_dir: Path) -> None:
+    """Finish a whole set an earlier publish was killed while moving; drop half-written ones."""
+    for folder in sorted(out_dir.glob(".stainbake-*")):
+        if not folder.is_dir():
+            continue
+        if folder.name.startswith(".stainbake-ready-"):
+            with signals_blocked():
+                try:
+                    _move_set(folder, out_dir)
+                except FileNotFoundError:       # another bake is finishing the same set
+                    pass
+        elif time.time() - folder.stat().st_mtime > STALE_STAGING_S:   # not a bake in progress
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def _stage_info(result: RunResult, cache: Cache, name: str) -> dict:

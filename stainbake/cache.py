@@ -127,6 +127,25 @@ class Cache:
         with np.load(path, allow_pickle=False) as npz:
             return json.loads(bytes(npz[META]).decode())
 
+    def peek(self, stage: str, version: int, key: str) -> str:
+        """Cheap check of an artifact without reading its arrays: '' when its meta says it is this
+        key's, else the reason ('not cached', unreadable, mismatch).  Truncation and garbage fail
+        here already (the zip directory sits at the end of the file)."""
+        path = self.path(stage, key)
+        if not path.exists():
+            return "not cached"
+        try:
+            meta = self.read_meta(path)
+        except Exception as exc:
+            return f"unreadable artifact ({type(exc).__name__})"
+        if meta.get("format") != FORMAT_VERSION:
+            return f"format version {meta.get('format')} != {FORMAT_VERSION}"
+        if meta.get("stage") != stage or meta.get("key") != key:
+            return "key mismatch"
+        if meta.get("version") != version:
+            return f"stage version {meta.get('version')} != {version}"
+        return ""
+
     def load(self, stage: str, version: int, key: str) -> Lookup:
         """Read and verify an artifact; any damage or mismatch is a miss with a reason."""
         path = self.path(stage, key)

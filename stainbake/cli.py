@@ -212,6 +212,9 @@ COMMANDS = {"preview": cmd_preview, "cache": cmd_cache, "scenes": cmd_scenes, "b
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
+    from stainbake import interrupt
+
+    interrupt.install()
     try:
         if argv and argv[0] in COMMANDS:
             return COMMANDS[argv[0]](argv[1:])

@@ -15,6 +15,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from stainbake import interrupt
 from stainbake.cache import Cache, stage_key
 from stainbake.errors import BakeError, StainbakeError
 from stainbake.progress import Reporter
@@ -48,7 +49,9 @@ class StageRecord:
 
     name: str
     key: str
-    status: str = "pending"      # hit | miss | recomputed | forced | cached (hit, not loaded)
+    # hit | miss | recomputed (a damaged artifact was replaced) | forced | cached (valid, not
+    # needed this run) | damaged (not needed, but its artifact is broken) | not needed
+    status: str = "pending"
     seconds: float = 0.0
     reason: str = ""
 
@@ -86,18 +89,25 @@ class Pipeline:
         keys = self.keys(job)
         result = RunResult(records={n: StageRecord(n, keys[n]) for n in self.order})
         self._pending: dict[str, tuple[Future, float]] = {}
-        with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
+                                   initializer=interrupt.ignore_in_worker)
+        try:
             self._start_background(job, target, keys, result, pool)
-            try:
-                self._resolve(job, target, keys, result)
-            finally:
-                for future, _ in self._pending.values():
-                    future.cancel()
+            self._resolve(job, target, keys, result)
+        except BaseException:
+            _stop_workers(pool)    # do not wait for a background stage nobody will read
+            raise
+        pool.shutdown(wait=True)
         for name in self.order:   # stages not needed this time: say whether they are cached
             rec = result.records[name]
             if rec.status == "pending":
-                exists = self.cache.path(name, keys[name]).exists()
-                rec.status = "cached" if exists else "not needed"
+                problem = self.cache.peek(name, self.stages[name].version, keys[name])
+                if not problem:
+                    rec.status = "cached"
+                elif problem == "not cached":
+                    rec.status = "not needed"
+                else:
+                    rec.status, rec.reason = "damaged", problem
         return result
 
     def _needed(self, target: str, keys: dict) -> list[str]:
@@ -149,6 +159,7 @@ class Pipeline:
         # Inputs still running in the background are joined last, so the others run meanwhile.
         order = sorted(stage.inputs, key=lambda i: i in self._pending)
         inputs = {i: self._resolve(job, i, keys, result) for i in order}
+        interrupt.check()
         t0 = time.perf_counter()
         with self.reporter.stage(stage.label or name) as progress:
             try:
@@ -161,6 +172,7 @@ class Pipeline:
         return self._publish(name, stage, rec, keys, result, artifact, t0)
 
     def _publish(self, name, stage, rec, keys, result, artifact, t0) -> Any:
+        interrupt.check()          # an interrupt swallowed inside the stage stops here
         arrays, info = stage.encode(artifact)
         self.cache.save(name, stage.version, keys[name], arrays, info)
         rec.seconds = time.perf_counter() - t0
@@ -182,3 +194,12 @@ def run_stage_in_worker(name: str, job, inputs: dict):
     quiet_warp()
     stage = next(s for s in all_stages() if s.name == name)
     return stage.run(job, inputs, lambda fraction, note=None: None)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """End a pool's worker processes now (a cancelled bake must not wait for them)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
