@@ -31,11 +31,15 @@ class _Parser(argparse.ArgumentParser):
 def _bake_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="stainbake",
-        description="Age a 3D asset with physically simulated rain: SPH rain falls on the model, "
-                    "clings, runs and drips, carries and leaves dirt; the stains are baked into "
+        description="Age a 3D asset with physically simulated rain: SPH rain falls on the model,\n"
+                    "clings, runs and drips, carries and leaves dirt; the stains are baked into\n"
                     "texture maps and a textured glTF (.glb).",
-        epilog="Other commands: stainbake preview|batch|bench|cache|scenes --help.  "
-               "Exit codes: 0 ok, 1 bake failed, 2 bad input or config, 130 interrupted.",
+        epilog="examples:\n"
+               "  stainbake chair.obj                        standard quality, default scene\n"
+               "  stainbake facade.glb --scene soot --preset final --device cuda\n"
+               "  stainbake prop.obj --preset draft --set simulate.duration=4\n\n"
+               "other commands: stainbake preview|batch|bench|cache|scenes (each has --help)\n"
+               "exit codes: 0 ok, 1 bake failed, 2 bad input or config, 130 interrupted",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("model", metavar="MODEL", help="OBJ, PLY, STL, glTF or GLB file")
     p.add_argument("-o", "--out", metavar="OUT_DIR",
