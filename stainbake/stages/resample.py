@@ -7,9 +7,9 @@ import numpy as np
 from stainbake.bake import BakedMaps, bake_maps
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
-from stainbake.stages.codec import array_to_image, image_to_array
+from PIL import Image
 
-VERSION = 1
+VERSION = 2   # 2: images cached as raw pixel arrays (no PNG encoding on the hot path)
 
 
 def _params(job) -> dict:
@@ -24,16 +24,16 @@ def _run(job, inputs, progress):
 def _encode(maps: BakedMaps):
     arrays, names = {}, []
     for k, images in enumerate(maps.images):
-        names.append(sorted(images))
+        names.append({name: images[name].mode for name in sorted(images)})
         for name, image in images.items():
-            arrays[f"img{k}.{name}"] = image_to_array(image)
+            arrays[f"img{k}.{name}"] = np.asarray(image)
     for k, cov in enumerate(maps.coverage):
         arrays[f"cov{k}"] = np.asarray(cov, dtype=np.uint8)
     return arrays, {"names": names, "part_image": list(maps.part_image)}
 
 
 def _decode(arrays, info):
-    images = [{name: array_to_image(arrays[f"img{k}.{name}"]) for name in names}
+    images = [{name: _image(arrays[f"img{k}.{name}"], mode) for name, mode in names.items()}
               for k, names in enumerate(info["names"])]
     coverage = [arrays[f"cov{k}"].astype(bool) for k in range(len(images)) if f"cov{k}" in arrays]
     return BakedMaps(images=images, part_image=list(info["part_image"]), coverage=coverage)
@@ -41,3 +41,9 @@ def _decode(arrays, info):
 
 STAGE = Stage("resample", VERSION, ("unwrap", "accumulate"), _params, _run, _encode, _decode,
               label="resample")
+
+
+def _image(pixels: np.ndarray, mode: str) -> Image.Image:
+    """A PIL image from cached pixels; the mode follows from the array's shape (L, RGB, RGBA)."""
+    image = Image.fromarray(np.ascontiguousarray(pixels))
+    return image if image.mode == mode else image.convert(mode)
