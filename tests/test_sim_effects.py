@@ -127,3 +127,37 @@ def test_all_effects_together(scene):
     back = type(result).from_arrays(arrays, meta)
     assert back.ledgers == result.ledgers and back.spec == result.spec
     assert all(np.array_equal(back.fields[k], result.fields[k]) for k in result.fields)
+
+
+def test_slanted_rain_enters_through_the_upwind_face_and_wets_the_windward_side(scene):
+    wall, spec = scene
+    effects = parse_effects({"rain": {"rate": 60.0, "direction": [1.0, 0.0, -0.4]}}, "effects")
+    solver = Solver(wall, spec, SETTINGS, effects, 2, "cpu")
+    solver.run(SETTINGS.duration)
+    result = solver.result()
+    x = spec.centres()[..., 0]
+    wet = result.fields["wetness"]
+    windward = wet[(x < -0.18) & (x > -0.26)].sum()       # the -x face of the block
+    lee = wet[(x > 0.18) & (x < 0.26)].sum()              # the +x face (below and above the ledge)
+    assert windward > 5 * max(lee, 1e-12)
+    areas = result.diagnostics["emitter"]["face_areas_m2"]
+    assert areas[1] > 0.0 and areas[2] == 0.0            # the upwind x face emits, no y face
+    assert result.diagnostics["warnings"] == []
+
+
+def test_non_finite_particle_is_quarantined_alone(scene):
+    wall, spec = scene
+    solver = Solver(wall, spec, SETTINGS, _effects("insoluble_dirt"), 0, "cpu")
+    for _ in range(40):
+        solver.step()
+    live = solver.live_state()["index"]
+    host = solver.v[0].numpy()
+    host[live[3]] = np.nan
+    solver.v[0].assign(host)
+    solver.step()
+    after = solver.live_state()
+    assert live[3] not in set(after["index"].tolist())
+    assert np.isfinite(after["x"]).all() and np.isfinite(after["v"]).all()
+    diag = solver.diagnostics()
+    assert diag["nan_respawned"] == 1 and any("nan" in w.lower() for w in diag["warnings"])
+    solver.result().check_ledgers(1e-9)

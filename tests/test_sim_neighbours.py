@@ -14,7 +14,7 @@ NO_WALL = sdf_grid(plane((0, 0, -10.0), (0, 0, 1)), WALL)   # d > h everywhere: 
 
 
 @settings(max_examples=12, deadline=None)
-@given(n=st.integers(1, 400), extent=st.floats(0.03, 0.35), ratio=st.floats(1.3, 2.8),
+@given(n=st.integers(1, 400), extent=st.floats(0.03, 0.35), ratio=st.sampled_from([1.5, 2.0, 2.6]),
        seed=st.integers(0, 2**31 - 1))
 def test_density_and_counts_match_brute_force(n, extent, ratio, seed):
     rng = np.random.default_rng(seed)

@@ -15,7 +15,7 @@ import warp as wp
 
 from stainbake.kernels.field import WallField, sample_wall
 
-PI = wp.constant(3.14159265358979)
+RHO_WATER = wp.constant(1000.0)   # kg/m^3: particle mass m = RHO_WATER l0^3 (tables.RHO_WATER)
 
 
 # --- structs ----------------------------------------------------------------------------------
@@ -33,9 +33,12 @@ class Fluid:
 
     mass: float              # particle mass m, kg
     h: float                 # kernel support, m
+    poly6_coef: float        # 315 / (64 pi h^9), 1/m^9
+    spiky_coef: float        # 45 / (pi h^6), 1/m^6 (also the viscosity Laplacian's)
     rho0: float              # calibrated rest density, kg/m^3
     tait_b: float            # Tait stiffness B = rho0 c^2 / 7, Pa
     mu: float                # dynamic viscosity, Pa s
+    alpha_c_h: float         # Monaghan artificial viscosity alpha * c * h, m^2/s
     gravity: wp.vec3         # m/s^2
     d_min: float             # projection distance from the wall, m
     contact: float           # contact distance r_c, m
@@ -73,11 +76,14 @@ class Surface:
 
 @wp.struct
 class Rain:
-    """Emitter: a horizontal rectangle at height z, velocity v0, counter-based positions."""
+    """Emitter: up to three faces where rain enters the domain (the top rectangle over the
+    footprint and the upwind side faces), each ``origin + [0,1] u + [0,1] v``, picked with the
+    cumulative flux fractions ``face_cdf``; velocity v0; counter-based positions."""
 
-    lo: wp.vec2
-    hi: wp.vec2
-    z: float
+    face_origin: wp.mat33      # row f: a corner of face f, m
+    face_u: wp.mat33           # row f: first edge of face f, m
+    face_v: wp.mat33           # row f: second edge of face f, m
+    face_cdf: wp.vec3          # cumulative flux fraction of faces 0..2
     velocity: wp.vec3
     seed: int
     drop_particles: int
@@ -149,7 +155,8 @@ COUNT_CLAMPED = wp.constant(2)
 COUNT_NOT_EMITTED = wp.constant(3)
 COUNT_EMITTED = wp.constant(4)
 COUNT_DIED = wp.constant(5)
-COUNT_SIZE = 6
+COUNT_BLOCKED = wp.constant(6)
+COUNT_SIZE = 7
 
 # Float stats of one step: max speed, max acceleration
 STAT_SPEED = wp.constant(0)
@@ -160,29 +167,30 @@ STAT_SIZE = 2
 # --- kernel functions -------------------------------------------------------------------------
 
 @wp.func
-def poly6(r2: float, h: float) -> float:
-    """W_poly6 as a function of r^2 (1/m^3)."""
+def poly6(r2: float, h: float, coef: float) -> float:
+    """W_poly6 as a function of r^2 (1/m^3); coef = 315 / (64 pi h^9)."""
     q = h * h - r2
     if q <= 0.0:
         return 0.0
-    return 315.0 / (64.0 * PI * wp.pow(h, 9.0)) * q * q * q
+    return coef * q * q * q
 
 
 @wp.func
-def spiky_grad(r_vec: wp.vec3, r: float, h: float) -> wp.vec3:
-    """grad W_spiky = -45/(pi h^6) (h - r)^2 r_vec / r (1/m^4); zero for r < 1e-6 h or r >= h."""
+def spiky_grad(r_vec: wp.vec3, r: float, h: float, coef: float) -> wp.vec3:
+    """grad W_spiky = -45/(pi h^6) (h - r)^2 r_vec / r (1/m^4); zero for r < 1e-6 h or r >= h;
+    coef = 45 / (pi h^6)."""
     if r >= h or r < 1.0e-6 * h:
         return wp.vec3(0.0, 0.0, 0.0)
     q = h - r
-    return (-45.0 / (PI * wp.pow(h, 6.0)) * q * q / r) * r_vec
+    return (-coef * q * q / r) * r_vec
 
 
 @wp.func
-def visc_lap(r: float, h: float) -> float:
-    """Laplacian of the viscosity kernel, 45/(pi h^6) (h - r) (1/m^5)."""
+def visc_lap(r: float, h: float, coef: float) -> float:
+    """Laplacian of the viscosity kernel, 45/(pi h^6) (h - r) (1/m^5); coef = 45 / (pi h^6)."""
     if r >= h:
         return 0.0
-    return 45.0 / (PI * wp.pow(h, 6.0)) * (h - r)
+    return coef * (h - r)
 
 
 @wp.func
@@ -232,6 +240,20 @@ def exchange_amount(cell_amount: wp.float64, carried: wp.float64, k_up: wp.float
     if k <= wp.float64(0.0):
         return wp.float64(0.0)
     return (k_up * cell_amount - k_down * carried) / k * (wp.float64(1.0) - wp.exp(-k * dt))
+
+
+@wp.kernel(enable_backward=False)
+def quarantine_non_finite(fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                          alive: wp.array(dtype=int)):
+    """Before the hash grid is built: a live particle whose position or velocity is not finite
+    gets status 2 (finish counts it, books what it carried as lost and frees the slot) and is
+    parked, so no NaN reaches a neighbour sum or a wall sample."""
+    i = wp.tid()
+    if alive[i] == 1:
+        if not (wp.isfinite(x[i]) and wp.isfinite(v[i])):
+            alive[i] = 2
+            x[i] = parked_position(fluid, i)
+            v[i] = wp.vec3(0.0, 0.0, 0.0)
 
 
 @wp.func
@@ -292,8 +314,8 @@ def count_neighbours(grid: wp.uint64, x: wp.array(dtype=wp.vec3), alive: wp.arra
 
 @wp.kernel(enable_backward=False)
 def surface_exposure(field: WallField, s: Surface, rain_dir: wp.vec3, reach: float,
-                     shell: wp.array(dtype=float), up: wp.array(dtype=float),
-                     sheltered: wp.array(dtype=float)):
+                     lower: wp.vec3, upper: wp.vec3, shell: wp.array(dtype=float),
+                     up: wp.array(dtype=float), sheltered: wp.array(dtype=float)):
     """Per surface cell: shell weight max(0, 1 - |d|/voxel), upward component of the normal and
     whether a ray from the surface point against the rain direction hits the object (sheltered)."""
     c = wp.tid()
@@ -314,9 +336,10 @@ def surface_exposure(field: WallField, s: Surface, rain_dir: wp.vec3, reach: flo
     t = float(0.0)
     while t < reach:
         q = p - t * rain_dir
+        if (q[0] < lower[0] or q[1] < lower[1] or q[2] < lower[2]
+                or q[0] > upper[0] or q[1] > upper[1] or q[2] > upper[2]):
+            return                                   # left the wall grid: open sky
         wq = sample_wall(field, q)
-        if wp.length(wp.vec3(wq[1], wq[2], wq[3])) == 0.0 and wq[0] >= field.far:
-            return                                   # left the grid: open sky
         if wq[0] < 0.25 * voxel:
             sheltered[c] = 1.0
             return
@@ -348,14 +371,16 @@ def make_kernels(effects: frozenset):
     kernel = functools.partial(wp.kernel, enable_backward=False, module=module)
 
     @kernel
-    def emit(fluid: Fluid, rain: Rain, first_drop: int, first_particle: int, t_end: float,
+    def emit(fluid: Fluid, rain: Rain, first_particle: int, t_end: float,
              free_list: wp.array(dtype=int), free_count: wp.array(dtype=int),
              x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
              age: wp.array(dtype=float), water: wp.array(dtype=wp.float64),
              emission: wp.array(dtype=int), book: wp.array(dtype=wp.float64),
              counters: wp.array(dtype=int), evap: EvaporationT, ins: InsolubleT, sol: SolubleT):
-        """Emission number first_particle + tid: drop (index // drop_particles) placed by a
-        counter-based generator keyed by (seed, drop index), moved to where it is at t_end."""
+        """Emission number first_particle + tid: drop (index // drop_particles) enters the domain
+        at time drop / R through one of the emitter's faces (chosen in proportion to the rain's
+        flux through it), at a point drawn by a counter-based generator keyed by (seed, drop
+        index); it is moved along its velocity to where it is at t_end."""
         tid = wp.tid()
         if tid >= free_count[0]:
             wp.atomic_add(counters, COUNT_NOT_EMITTED, 1)
@@ -365,11 +390,17 @@ def make_kernels(effects: frozenset):
         drop = n // rain.drop_particles
         member = n - drop * rain.drop_particles
         state = wp.rand_init(rain.seed, drop)
-        px = rain.lo[0] + (rain.hi[0] - rain.lo[0]) * wp.randf(state)
-        py = rain.lo[1] + (rain.hi[1] - rain.lo[1]) * wp.randf(state)
-        t_emit = float(drop) / rain.drops_per_second
-        flight = wp.max(t_end - t_emit, 0.0)
-        x[i] = wp.vec3(px, py, rain.z) + rain.offsets[member] + flight * rain.velocity
+        pick = wp.randf(state)
+        a = wp.randf(state)
+        b = wp.randf(state)
+        face = int(0)
+        for f in range(2):
+            if pick > rain.face_cdf[f]:
+                face = f + 1
+        start = rain.face_origin[face] + a * rain.face_u[face] + b * rain.face_v[face]
+        t_drop = float(drop) / rain.drops_per_second
+        flight = wp.max(t_end - t_drop, 0.0)
+        x[i] = start + rain.offsets[member] + flight * rain.velocity
         v[i] = rain.velocity
         alive[i] = 1
         emission[i] = n
@@ -402,7 +433,7 @@ def make_kernels(effects: frozenset):
         for j in wp.hash_grid_query(grid, xi, h):
             r2 = wp.length_sq(x[j] - xi)
             if r2 < h * h:
-                r_sum += poly6(r2, h)
+                r_sum += poly6(r2, h, fluid.poly6_coef)
         value = fluid.mass * r_sum
         ws = sample_wall(field, xi)
         d = ws[0]
@@ -436,24 +467,41 @@ def make_kernels(effects: frozenset):
         xi = x[i]
         vi = v[i]
         pi = pressure[i]
+        rho_i = rho[i]
+        pi_over_rho2 = pi / (rho_i * rho_i)
         f_p = wp.vec3(0.0, 0.0, 0.0)
         f_v = wp.vec3(0.0, 0.0, 0.0)
+        f_av = wp.vec3(0.0, 0.0, 0.0)
+        h2 = h * h
         for j in wp.hash_grid_query(grid, xi, h):
             if j != i:
                 r_vec = xi - x[j]
-                r = wp.length(r_vec)
-                if r < h:
+                r2 = wp.length_sq(r_vec)
+                if r2 < h2:
+                    r = wp.sqrt(r2)
                     rj = rho[j]
-                    f_p -= fluid.mass * (pi + pressure[j]) / (2.0 * rj) * spiky_grad(r_vec, r, h)
-                    f_v += fluid.mass * visc_lap(r, h) / rj * (v[j] - vi)
-        f_v = fluid.mu * f_v
+                    grad = spiky_grad(r_vec, r, h, fluid.spiky_coef)
+                    v_ij = vi - v[j]
+                    f_p -= (pi_over_rho2 + pressure[j] / (rj * rj)) * grad
+                    f_v -= visc_lap(r, h, fluid.spiky_coef) / rj * v_ij
+                    approach = wp.dot(v_ij, r_vec)
+                    if approach < 0.0:
+                        # Monaghan: Pi_ij = -alpha c h (v_ij . r_ij) / ((r^2 + 0.01 h^2) rho_ij);
+                        # f_av -= Pi_ij grad (m and rho_i applied below)
+                        f_av += (fluid.alpha_c_h * approach / ((r2 + 0.01 * h2) * 0.5 * (rho_i + rj))) * grad
+        # force densities: f_p = -rho_i sum_j m (p_i/rho_i^2 + p_j/rho_j^2) grad W (standard
+        # symmetric WCSPH form; Muller's (p_i + p_j)/(2 rho_j) gives half the gradient)
+        f_p = (rho_i * fluid.mass) * f_p
+        f_v = (fluid.mu * fluid.mass) * f_v + (rho_i * fluid.mass) * f_av
         a = wp.vec3(0.0, 0.0, 0.0)
         ws = wall[i]
         d = ws[0]
         n = wp.vec3(ws[1], ws[2], ws[3])
         has_wall = wp.length_sq(n) > 0.0
         if has_wall and d < h:
-            f_p += pi * table_lookup(tables.pressure, tables.inv_step, d) * n
+            # wall particles with p_j = p_i, rho_j = rho0 in the same symmetric form
+            wall_factor = rho_i * fluid.rho0 * (1.0 / (rho_i * rho_i) + 1.0 / (fluid.rho0 * fluid.rho0))
+            f_p += pi * wall_factor * table_lookup(tables.pressure, tables.inv_step, d) * n
             f_v -= fluid.mu * table_lookup(tables.viscosity, tables.inv_step, d) * vi
             if wp.static(adhesion):
                 k_w = adh.k_w
@@ -461,8 +509,8 @@ def make_kernels(effects: frozenset):
                     c = surface_cell(surf, xi - d * n)
                     if c >= 0:
                         k_w = k_w * (1.0 + adh_map.strength * (adh_map.multiplier[c] - 1.0))
-                a += adhesion_accel(k_w, table_lookup(tables.adhesion, tables.inv_step, d), n, 1000.0)
-        a += (f_p + f_v) / rho[i] + fluid.gravity
+                a += adhesion_accel(k_w, table_lookup(tables.adhesion, tables.inv_step, d), n, RHO_WATER)
+        a += (f_p + f_v) / rho_i + fluid.gravity
         if wp.static(wind):
             if not (has_wall and d < fluid.contact):
                 a += wind_drag(vi, wind_.velocity, wind_.inv_tau)
@@ -472,6 +520,12 @@ def make_kernels(effects: frozenset):
             v_new = v_new * (fluid.speed_cap / speed)
             wp.atomic_add(counters, COUNT_SPEED_CAPPED, 1)
         x_new = xi + dt * v_new
+        if not (wp.isfinite(x_new) and wp.isfinite(v_new)):
+            alive[i] = 2
+            x_out[i] = xi
+            v_out[i] = wp.vec3(0.0, 0.0, 0.0)
+            cell[i] = -1
+            return
         ws = sample_wall(field, x_new)
         d = ws[0]
         n = wp.vec3(ws[1], ws[2], ws[3])
@@ -484,12 +538,15 @@ def make_kernels(effects: frozenset):
             if vn < 0.0:
                 v_new = v_new - (1.0 + fluid.restitution) * vn * n
             d = fluid.d_min
-        if not (wp.isfinite(x_new) and wp.isfinite(v_new)):
-            alive[i] = 2
-            x_out[i] = xi
-            v_out[i] = wp.vec3(0.0, 0.0, 0.0)
-            cell[i] = -1
-            return
+        elif d < 0.0 and not has_wall:
+            # inside a feature too thin for a normal (knife edge, |n| < 0.5): do not move in
+            wp.atomic_add(counters, COUNT_BLOCKED, 1)
+            x_new = xi
+            v_new = -fluid.restitution * v_new
+            ws = wall[i]
+            d = ws[0]
+            n = wp.vec3(ws[1], ws[2], ws[3])
+            has_wall = wp.length_sq(n) > 0.0
         x_out[i] = x_new
         v_out[i] = v_new
         c_new = int(-1)

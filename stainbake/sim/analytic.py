@@ -50,13 +50,17 @@ def box(lo, hi) -> Shape:
     return f
 
 
-def container(lo, hi) -> Shape:
-    """Solid everywhere except the open box (lo, hi): a closed tank whose inside is fluid."""
-    inner = box(lo, hi)
+def container(lo, hi, radius: float = 0.0) -> Shape:
+    """Solid everywhere except the box (lo, hi), whose inner edges and corners are rounded with
+    ``radius`` (m): a closed tank whose inside is fluid.  Rounding with radius >= h keeps the
+    wall locally planar on the kernel's scale, as the 1D wall tables assume."""
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    inner = box(lo + radius, hi - radius)
 
     def f(x):
         d, n = inner(x)
-        return -d, -n
+        return radius - d, -n
     return f
 
 
@@ -72,21 +76,30 @@ def union(*shapes: Shape) -> Shape:
     return f
 
 
-def sdf_grid(shape: Shape, spec: GridSpec, far: float | None = None) -> SdfGrid:
-    """Sample ``shape`` at the voxel centres of ``spec``."""
+def sdf_grid(shape: Shape, spec: GridSpec, far: float | None = None,
+             band: float | None = None) -> SdfGrid:
+    """Sample ``shape`` at the voxel centres of ``spec``; distances above ``far`` (m) are clamped.
+    With ``band`` (voxels), mimic the voxelize stage's narrow band instead: beyond it the distance
+    reads +-band * voxel and the normal 0."""
     pts = spec.centres().reshape(-1, 3)
     d, n = shape(pts)
-    far = float(far if far is not None else 4.0 * spec.voxel_size * max(spec.shape))
-    d = np.minimum(d, far)
+    if band is None:
+        far = float(far if far is not None else 4.0 * spec.voxel_size * max(spec.shape))
+        d = np.minimum(d, far)
+    else:
+        far = float(band * spec.voxel_size)
+        outside = np.abs(d) > far
+        d = np.clip(d, -far, far)
+        n = np.where(outside[:, None], 0.0, n)
     return SdfGrid(spec=spec, sdf=d.reshape(spec.shape).astype(np.float32),
                    normal=n.reshape(*spec.shape, 3).astype(np.float32), far=far)
 
 
-def ledge_scene(voxel: float = 0.02):
+def ledge_scene(voxel: float = 0.02, band: float | None = None):
     """A 0.4 x 0.4 x 0.8 m block with a 0.15 m ledge half way up on the +x side, in a 1 m box:
     (wall SdfGrid, surface GridSpec)."""
     block = box((-0.2, -0.2, -0.4), (0.2, 0.2, 0.4))
     ledge = box((0.2, -0.2, 0.0), (0.35, 0.2, 0.05))
     spec = GridSpec.around(np.array([-0.5, -0.5, -0.5]), np.array([0.5, 0.5, 0.5]),
                            int(round(1.0 / voxel)) + 1, 0.0)
-    return sdf_grid(union(block, ledge), spec), spec
+    return sdf_grid(union(block, ledge), spec, band), spec

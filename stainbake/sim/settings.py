@@ -26,6 +26,9 @@ class SimSettings:
                                           "(density error ~ 1/factor^2)")
     viscosity: float = param(2.0, lo=0.0, hi=50.0, unit="Pa s",
                              doc="artificial dynamic viscosity mu of fluid pairs and the wall")
+    artificial_viscosity: float = param(0.3, lo=0.0, hi=2.0, unit="",
+                                        doc="Monaghan alpha: damping of approaching pairs, "
+                                            "nu ~ alpha c h / 10 (kills acoustic noise)")
     restitution: float = param(0.05, lo=0.0, hi=1.0, unit="",
                                doc="normal restitution when a particle is projected out of the wall")
     contact_factor: float = param(1.0, lo=0.25, hi=3.0, unit="",

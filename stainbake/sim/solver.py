@@ -57,30 +57,39 @@ class Solver:
         self.wall = wall
         self.kernels = sph.make_kernels(frozenset(self.effects))
         self.launches: Counter = Counter()
+        self.dt_limited_by: Counter = Counter()
         self.arrays: dict[str, wp.array] = {}
         self.time = 0.0
         self.steps = 0
         self.dts: list[float] = []
         self.neighbour_samples: list[float] = []
         self.live_samples: list[int] = []
-        surface_inputs = dict(surface_inputs or {})
-
         s = settings
-        l0, h = s.particle_spacing, s.h
-        self.l0, self.h = l0, h
-        self.mass = tbl.RHO_WATER * l0 ** 3
-        self.rho0 = tbl.rest_density(l0, h)
-        c = s.sound_speed
+        self.l0, self.h = s.particle_spacing, s.h
+        self.mass = tbl.RHO_WATER * self.l0 ** 3
+        self.rho0 = tbl.rest_density(self.l0, self.h)
+        self.n = s.max_particles
         self.field = wall.to_warp(device)
-        n = s.max_particles
-        self.n = n
+        self._init_fluid()
+        self._init_tables()
+        self._init_particles()
+        self._init_surface()
+        shell, up, sheltered = self._init_rain()
+        self._init_effects(dict(surface_inputs or {}), shell, up, sheltered)
 
+    def _init_fluid(self) -> None:
+        """Constants of the fluid (units in sph.Fluid)."""
+        s, l0, h, wall = self.settings, self.l0, self.h, self.wall
+        c = s.sound_speed
         fluid = sph.Fluid()
         fluid.mass = self.mass
         fluid.h = h
+        fluid.poly6_coef = 315.0 / (64.0 * math.pi * h ** 9)
+        fluid.spiky_coef = 45.0 / (math.pi * h ** 6)
         fluid.rho0 = self.rho0
         fluid.tait_b = self.rho0 * c * c / 7.0
         fluid.mu = s.viscosity
+        fluid.alpha_c_h = s.artificial_viscosity * c * h
         fluid.gravity = wp.vec3(0.0, 0.0, -GRAVITY)
         fluid.d_min = 0.5 * l0
         fluid.contact = s.contact_factor * l0
@@ -93,7 +102,9 @@ class Solver:
         fluid.max_lifetime = s.max_lifetime
         self.fluid = fluid
 
-        table = wall_tables_for(l0, h)
+    def _init_tables(self) -> None:
+        """Wall weight tables for (l0, h), uploaded."""
+        table = wall_tables_for(self.l0, self.h)
         self.table_host = table
         tables = sph.Tables()
         tables.density = self._alloc("table_density", table.density.astype(np.float32))
@@ -103,7 +114,9 @@ class Solver:
         tables.inv_step = 1.0 / table.step
         self.tables = tables
 
-        # particles
+    def _init_particles(self) -> None:
+        """Per-particle arrays every effect set needs; all slots free."""
+        s, n = self.settings, self.n
         self.x = [self._zeros("x", n, wp.vec3), self._zeros("x_next", n, wp.vec3)]
         self.v = [self._zeros("v", n, wp.vec3), self._zeros("v_next", n, wp.vec3)]
         self.alive = self._zeros("alive", n, int)
@@ -120,10 +133,12 @@ class Solver:
         self.counters = self._zeros("counters", sph.COUNT_SIZE, int)
         self.step_stats = self._zeros("step_stats", sph.STAT_SIZE, float)
         self.penetration = self._zeros("penetration", 1, float)
-        self._launch(sph.park_all, n, [fluid, self.x[0], self.v[0], self.alive])
-        self.grid = wp.HashGrid(s.hash_grid_dim, s.hash_grid_dim, s.hash_grid_dim, device=device)
+        self._launch(sph.park_all, n, [self.fluid, self.x[0], self.v[0], self.alive])
+        self.grid = wp.HashGrid(s.hash_grid_dim, s.hash_grid_dim, s.hash_grid_dim, device=self.device)
 
-        # surface
+    def _init_surface(self) -> None:
+        """Surface grid struct with the wetness and flow fields."""
+        surface = self.surface
         ncell = int(np.prod(surface.shape))
         self.ncell = ncell
         surf = sph.Surface()
@@ -134,6 +149,11 @@ class Solver:
         surf.flow = self._zeros("flow", ncell, float)
         self.surf = surf
 
+    def _init_rain(self):
+        """Rain velocity (with wind, capped), exposure of the surface cells, emitter.
+
+        Returns the shell weight, upward normal component and sheltered flag per surface cell."""
+        s = self.settings
         rain = self.effects["rain"]
         velocity = np.asarray(rain.direction, float)
         velocity = velocity / np.linalg.norm(velocity) * rain.speed
@@ -147,7 +167,11 @@ class Solver:
         self.rain_velocity = velocity
         shell, up, sheltered, dist = self._exposure(velocity / np.linalg.norm(velocity))
         self.rain = self._make_rain(rain, velocity, dist)
+        return shell, up, sheltered
 
+    def _init_effects(self, surface_inputs: dict, shell, up, sheltered) -> None:
+        """Structs and arrays of the enabled effects (Disabled placeholders for the others)."""
+        surface, n, ncell = self.surface, self.n, self.ncell
         self.initial: dict[str, float] = {"water": 0.0}
         structs = self.kernels["structs"]
         self.adh = self._disabled()
@@ -242,7 +266,9 @@ class Solver:
         sheltered = wp.zeros(self.ncell, dtype=float, device=self.device)
         reach = float(np.linalg.norm(self.wall.spec.upper - self.wall.spec.lower))
         self._launch(sph.surface_exposure, self.ncell,
-                     [self.field, self.surf, wp.vec3(*rain_dir), reach, shell, up, sheltered])
+                     [self.field, self.surf, wp.vec3(*rain_dir), reach,
+                      wp.vec3(*self.wall.spec.lower), wp.vec3(*self.wall.spec.upper),
+                      shell, up, sheltered])
         dist = self._surface_distance()
         return (shell.numpy().astype(np.float64), up.numpy().astype(np.float64),
                 sheltered.numpy().astype(np.float64), dist)
@@ -255,35 +281,57 @@ class Solver:
         return out.numpy()[:, 0]
 
     def _make_rain(self, params, velocity: np.ndarray, dist: np.ndarray):
-        """Emitter over the object's footprint (+ margin), shifted upwind, inside the grid."""
+        """Emitter faces of the emission box (the domain inset by l0/2, its top lowered to
+        ``emit_height`` above the object): the top rectangle over the footprint (+ margin), shifted
+        upwind by the drift of slanted rain, and the upwind side faces.  ``rate`` is the flux
+        through a plane perpendicular to the rain, so face f receives rate |v.n_f| / |v| per m^2."""
         centres = self.surface.centres().reshape(-1, 3)
         solid = centres[dist <= 0.5 * self.surface.voxel_size]
-        lower, upper = self.wall.spec.lower, self.wall.spec.upper
         inset = 0.5 * self.l0
+        lo = self.wall.spec.lower + inset
+        hi = self.wall.spec.upper - inset
         if len(solid) == 0:
-            lo_xy, hi_xy, z_top, z_mid = lower[:2], upper[:2], upper[2], 0.5 * (lower[2] + upper[2])
+            foot_lo, foot_hi, z_top, z_bottom = lo[:2], hi[:2], hi[2], lo[2]
         else:
-            lo_xy, hi_xy = solid[:, :2].min(0), solid[:, :2].max(0)
-            z_top, z_mid = solid[:, 2].max(), 0.5 * (solid[:, 2].max() + solid[:, 2].min())
-        z = min(z_top + params.emit_height, upper[2] - inset)
-        drift = -velocity[:2] / abs(velocity[2]) * max(z - z_mid, 0.0)
-        lo_xy = np.maximum(lo_xy - params.margin + drift, lower[:2] + inset)
-        hi_xy = np.minimum(hi_xy + params.margin + drift, upper[:2] - inset)
-        hi_xy = np.maximum(hi_xy, lo_xy + 1e-6)
-        area = float(np.prod(hi_xy - lo_xy))
+            foot_lo, foot_hi = solid[:, :2].min(0), solid[:, :2].max(0)
+            z_top, z_bottom = solid[:, 2].max(), solid[:, 2].min()
+        z = float(np.clip(z_top + params.emit_height, lo[2] + inset, hi[2]))
+        unit = velocity / np.linalg.norm(velocity)
+        slope = -velocity[:2] / abs(velocity[2])               # horizontal shift per metre of fall
+        drifts = [slope * max(z - z_top, 0.0), slope * max(z - z_bottom, 0.0)]
+        top_lo = np.maximum(np.minimum(*(foot_lo + dr for dr in drifts)) - params.margin, lo[:2])
+        top_hi = np.minimum(np.maximum(*(foot_hi + dr for dr in drifts)) + params.margin, hi[:2])
+        size = np.maximum(top_hi - top_lo, 0.0)
+        faces = [(np.array([top_lo[0], top_lo[1], z]), np.array([size[0], 0, 0]),
+                  np.array([0, size[1], 0]), abs(unit[2]) * size[0] * size[1])]
+        height = z - lo[2]
+        for axis in (0, 1):
+            other = 1 - axis
+            origin = lo.copy()
+            origin[2] = lo[2]
+            if unit[axis] < 0:
+                origin[axis] = hi[axis]
+            u = np.zeros(3)
+            u[other] = hi[other] - lo[other]
+            w = np.array([0.0, 0.0, height])
+            faces.append((origin, u, w, abs(unit[axis]) * u[other] * height))
+        area = np.array([f[3] for f in faces])                # perpendicular-flux areas, m^2
+        cdf = np.cumsum(area) / max(area.sum(), 1e-30)
         rain = sph.Rain()
-        rain.lo = wp.vec2(*lo_xy)
-        rain.hi = wp.vec2(*hi_xy)
-        rain.z = float(z)
+        rain.face_origin = wp.mat33(*np.stack([f[0] for f in faces]).ravel())
+        rain.face_u = wp.mat33(*np.stack([f[1] for f in faces]).ravel())
+        rain.face_v = wp.mat33(*np.stack([f[2] for f in faces]).ravel())
+        rain.face_cdf = wp.vec3(*cdf)
         rain.velocity = wp.vec3(*velocity)
         rain.seed = self.seed
         rain.drop_particles = params.drop_particles
         rain.offsets = self._alloc("drop_offsets", cluster_offsets(self.l0), dtype=wp.vec3)
-        self.drops_per_second = params.rate * area / (self.mass * params.drop_particles)
+        self.drops_per_second = params.rate * float(area.sum()) / (self.mass * params.drop_particles)
         rain.drops_per_second = max(self.drops_per_second, 1e-30)
         rain.water = self.mass
-        self.emitter = {"lo": lo_xy.tolist(), "hi": hi_xy.tolist(), "z": float(z), "area": area,
-                        "velocity": velocity.tolist(), "drops_per_second": self.drops_per_second}
+        self.emitter = {"top_lo": top_lo.tolist(), "top_hi": top_hi.tolist(), "z": z,
+                        "face_areas_m2": area.tolist(), "velocity": velocity.tolist(),
+                        "drops_per_second": self.drops_per_second}
         return rain
 
     # --- stepping ---------------------------------------------------------------------------
@@ -318,23 +366,26 @@ class Solver:
         """Advance one substep; returns dt (s)."""
         stats = self.step_stats.numpy()
         v_max, a_max = float(stats[0]), float(stats[1])
-        dt = min(self.dt_bounds(v_max, a_max).values())
+        bounds = self.dt_bounds(v_max, a_max)
+        limit = min(bounds, key=bounds.get)
+        dt = bounds[limit]
+        self.dt_limited_by[limit] += 1
         k = self.kernels
         x, v = self.x[0], self.v[0]
         t_end = self.time + dt
-        # rain: every particle of every drop emitted before t_end
+        # rain: every particle of every drop entering before t_end
         rain = self.effects["rain"]
         n_target = int(math.ceil(t_end * self.drops_per_second - 1e-9)) * rain.drop_particles
         n_emit = n_target - self.emitted
         if n_emit > 0:
             self.free_count.zero_()
             self._launch(sph.collect_free, self.n, [self.alive, self.free_list, self.free_count])
-            self._launch(k["emit"], n_emit, [self.fluid, self.rain, 0, self.emitted, t_end,
+            self._launch(k["emit"], n_emit, [self.fluid, self.rain, self.emitted, t_end,
                                              self.free_list, self.free_count, x, v, self.alive,
                                              self.age, self.water, self.emission, self.book,
-                                             self.counters,
-                                             self.evap, self.ins, self.sol])
+                                             self.counters, self.evap, self.ins, self.sol])
             self.emitted = n_target
+        self._launch(sph.quarantine_non_finite, self.n, [self.fluid, x, v, self.alive])
         self.compute_density()
         self.step_stats.zero_()
         x_out, v_out = self.x[1], self.v[1]
@@ -435,7 +486,7 @@ class Solver:
     def diagnostics(self) -> dict:
         counters = self.counters.numpy()
         dts = np.asarray(self.dts) if self.dts else np.zeros(1)
-        return {
+        out = {
             "steps": self.steps,
             "simulated_time_s": self.time,
             "dt_min_s": float(dts.min()), "dt_median_s": float(np.median(dts)),
@@ -445,6 +496,8 @@ class Solver:
             "particles_emitted": int(counters[sph.COUNT_EMITTED]),
             "particles_not_emitted_budget": int(counters[sph.COUNT_NOT_EMITTED]),
             "particles_died": int(counters[sph.COUNT_DIED]),
+            "dt_limited_by": dict(self.dt_limited_by),
+            "blocked_moves": int(counters[sph.COUNT_BLOCKED]),
             "mean_neighbours": float(np.mean(self.neighbour_samples)) if self.neighbour_samples else 0.0,
             "nan_respawned": int(counters[sph.COUNT_NAN]),
             "speed_capped": int(counters[sph.COUNT_SPEED_CAPPED]),
@@ -456,6 +509,28 @@ class Solver:
             "effects": sorted(self.effects),
             "launches": dict(self.launches),
         }
+        out["warnings"] = self._warnings(out)
+        return out
+
+    def _warnings(self, diag: dict) -> list[str]:
+        """One line per guard that fired (copied into bake.json by the pipeline)."""
+        out = []
+        if diag["nan_respawned"]:
+            out.append(f"{diag['nan_respawned']} particles had a non-finite (NaN) state and were "
+                       "respawned; what they carried was booked as lost")
+        if diag["particles_not_emitted_budget"]:
+            out.append(f"{diag['particles_not_emitted_budget']} rain particles were not emitted: the "
+                       f"particle budget was full (max_particles = {self.n}, live at most "
+                       f"{diag['particles_live_max']}); raise simulate.max_particles")
+        if diag["clamped_lookups"]:
+            out.append(f"{diag['clamped_lookups']} wall look-ups came from inside the wall (clamped to "
+                       f"d = 0; deepest {diag['penetration_max_m']:.3g} m); particles were projected out")
+        if diag["blocked_moves"]:
+            out.append(f"{diag['blocked_moves']} moves into features too thin for a wall normal were "
+                       "blocked (knife edges, sheets thinner than ~2 voxels)")
+        if self.drops_per_second > 0 and diag["particles_emitted"] == 0 and self.time > 0.1:
+            out.append("no rain entered the domain: check rain.direction, wind and the grid padding")
+        return out
 
     def result(self) -> SimResult:
         shape = tuple(self.surface.shape)

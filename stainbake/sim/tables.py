@@ -79,16 +79,23 @@ def wall_tables(l0: float, h: float, samples: int = 256, shifts: int = 8) -> Wal
     offsets = (np.arange(shifts) + 0.5) / shifts * l0
     sites = np.concatenate([_wall_sites(l0, h, sx, sy, sz)
                             for sx in offsets for sy in offsets for sz in offsets])
-    for i, di in enumerate(d):
-        rel = np.array([0.0, 0.0, di]) - sites          # x_i - x_j
-        r = np.linalg.norm(rel, axis=1)
+    rho2 = (sites[:, :2] ** 2).sum(axis=1)
+    keep = rho2 < h * h
+    # sites sharing (in-plane radius, height) contribute alike: sum each class once, weighted
+    classes, weight = np.unique(np.stack([np.round(rho2[keep] / l0**2, 9),
+                                          np.round(sites[keep, 2] / l0, 9)], axis=1),
+                                axis=0, return_counts=True)
+    rho2, zs = classes[:, 0] * l0**2, classes[:, 1] * l0
+    for start in range(0, samples, 16):
+        dz = d[start:start + 16, None] - zs[None, :]             # (x_i - x_j).n > 0
+        r = np.sqrt(rho2[None, :] + dz * dz)
         inside = r < h
-        r_in, cos_in = r[inside], rel[inside, 2] / np.maximum(r[inside], 1e-12)
-        zr[i] = m * poly6(r_in, h).sum()
+        cos = np.where(inside, dz / np.maximum(r, 1e-12), 0.0)
+        zr[start:start + 16] = m * poly6(r, h) @ weight
         # Z_p = |sum_j V grad W_spiky|: the wall pushes along +n with p_i Z_p
-        zp[i] = vol * (spiky_grad_mag(r_in, h) * cos_in).sum()
-        zv[i] = vol * visc_lap(r_in, h).sum()
-        zw[i] = cos_in.sum()
+        zp[start:start + 16] = vol * (spiky_grad_mag(r, h) * cos) @ weight
+        zv[start:start + 16] = vol * visc_lap(r, h) @ weight
+        zw[start:start + 16] = cos @ weight
     scale = 1.0 / shifts**3
     return WallTables(d=d, density=zr * scale, pressure=zp * scale, viscosity=zv * scale,
                       adhesion=adhesion_continuum(d, h, l0), adhesion_lattice=zw * scale)

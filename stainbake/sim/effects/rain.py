@@ -15,8 +15,8 @@ class Params:
     """Rain emitted from a rectangle above the object (its footprint plus a margin)."""
 
     rate: float = param(30.0, lo=0.0, hi=1000.0, unit="kg/(m^2 s)",
-                        doc="water flux through the emitter (= mm of rain per simulated second; "
-                            "simulated time is compressed, so far above real rain)")
+                        doc="water flux through a plane perpendicular to the rain (= mm per "
+                            "simulated second; simulated time is compressed, so far above real rain)")
     speed: float = param(2.0, lo=0.0, hi=20.0, unit="m/s",
                          doc="emission speed along `direction` (then gravity; capped by speed_cap)")
     direction: tuple[float, float, float] = param((0.0, 0.0, -1.0), lo=-1.0, hi=1.0, unit="",
@@ -25,7 +25,8 @@ class Params:
                                 doc="SPH particles per drop, emitted as a compact cluster")
     margin: float = param(0.1, lo=0.0, hi=10.0, unit="m", doc="emitter extends the footprint by this")
     emit_height: float = param(0.1, lo=0.0, hi=10.0, unit="m",
-                               doc="emitter height above the object's top (kept inside the grid)")
+                               doc="emitter height above the object's top (kept inside the grid); "
+                                   "slanted rain also enters through the upwind side faces")
 
     def validate(self, where: str) -> None:
         length = sum(c * c for c in self.direction) ** 0.5

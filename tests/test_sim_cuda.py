@@ -1,0 +1,46 @@
+"""The same kernels on CUDA (skipped without a GPU): specialised module, ledgers, agreement with CPU."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from stainbake.sim import EFFECTS, SimSettings, parse_effects
+from stainbake.sim.analytic import ledge_scene
+from stainbake.sim.solver import Solver
+
+pytestmark = [pytest.mark.cuda,
+              pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA device")]
+
+SETTINGS = SimSettings(particle_spacing=0.03, max_particles=3000, duration=0.4)
+
+
+def _run(device, names):
+    wall, spec = ledge_scene(0.05)
+    table = {n: {} for n in names}
+    table["rain"] = {"rate": 60.0}
+    solver = Solver(wall, spec, SETTINGS, parse_effects(table, "effects"), 4, device)
+    solver.run(SETTINGS.duration)
+    return solver
+
+
+def test_rain_only_module_on_cuda_has_no_effect_code():
+    solver = _run("cuda", [])
+    src = solver.kernel_source()
+    for marker in ("adhesion_accel", "wind_drag", "exchange_amount", "Insoluble_", "Soluble_"):
+        assert marker not in src
+
+
+def test_all_effects_on_cuda_close_the_ledgers_and_agree_with_cpu():
+    names = [n for n in EFFECTS if n not in ("rain", "adhesion_map")]
+    gpu = _run("cuda", names).result()
+    cpu = _run("cpu", names).result()
+    gpu.check_ledgers(1e-9)
+    assert gpu.diagnostics["nan_respawned"] == 0 and gpu.diagnostics["warnings"] == []
+    # same rain (counter-based); trajectories differ by float round-off and atomics order,
+    # so compare integrals, not cells
+    assert gpu.diagnostics["particles_emitted"] == pytest.approx(cpu.diagnostics["particles_emitted"], rel=0.02)
+    for name in ("wetness", "flow"):
+        assert gpu.fields[name].sum() == pytest.approx(cpu.fields[name].sum(), rel=0.15)
+    for q in ("insoluble", "soluble"):
+        assert gpu.ledgers[q]["surface"] == pytest.approx(cpu.ledgers[q]["surface"], rel=0.1)
+    assert np.isfinite(gpu.fields["insoluble"]).all()
