@@ -12,7 +12,7 @@ the bricks the sparse field stores (they hold the whole band) and on a random sa
 voxels (for the sign beyond the band), so it is exact also where the full brute-force grid is not
 timed.
 
-    python benchmarks/bench_sdf.py --res 128 256 [--res-brute 128 256] [--peers pysdf open3d]
+    python benchmarks/bench_sdf.py --res 128 256 [--res-brute 128 256] [--peers pysdf:256 open3d:128]
         [--peer-python /tmp/peervenv/bin/python] [--devices cpu cuda:0] [--out benchmarks/results/sdf.md]
 
 Also callable as ``run(argv)`` (``stainbake bench sdf``).
@@ -46,6 +46,12 @@ def rss_mb() -> float:
 def peak_rss_mb() -> float:
     """Peak resident set size of this process so far, MB (Linux: ru_maxrss is in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process so far, all threads (s)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def load_bunny(path: Path = BUNNY) -> tuple[np.ndarray, np.ndarray]:
@@ -83,19 +89,19 @@ def _worker_stainbake(job: dict, method: str) -> dict:
     base = rss_mb()
     if device != "cpu":
         wp.synchronize()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     if method == "sparse":
         grid = compute_sdf(v, f, settings, device)
         wp.synchronize()
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, cpu_seconds() - c0
         np.savez(job["result"], **grid.to_arrays())
         info = {"bricks": grid.brick_count, "of": int(grid.table.size), "stored_mb": grid.nbytes / 1e6}
     else:
         spec, sdf, normal = brute_force_sdf(v, f, settings, device, spec=grid_for(v, settings))
         wp.synchronize()
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, cpu_seconds() - c0
         info = {}
-    out = {"seconds": seconds, "peak_mb": peak_rss_mb() - base, **info}
+    out = {"seconds": seconds, "cpu_seconds": cpu, "peak_mb": peak_rss_mb() - base, **info}
     if device != "cpu":
         out["gpu_peak_mb"] = wp.get_mempool_used_mem_high(device) / 1e6
     return out
@@ -105,7 +111,7 @@ def _worker_reference(job: dict) -> dict:
     """Brute-force values on the stored voxels of the sparse result and on a random sample."""
     import warp as wp
 
-    from stainbake.kernels.sdf import point_distances
+    from stainbake.kernels.sdf import voxel_distances
     from stainbake.sdf import SdfGrid, VoxelizeSettings
     from stainbake.sdf.build import wall_meshes
 
@@ -121,17 +127,15 @@ def _worker_reference(job: dict) -> dict:
     rng = np.random.default_rng(0)
     sample = rng.choice(sdf.size, size=min(sdf.size, 200_000), replace=False)
     index = np.unique(np.concatenate([stored, sample]))
-    ijk = np.stack(np.unravel_index(index, spec.shape), axis=-1)
-    # voxel centres in float32 as the kernels form them: origin + voxel * (i, j, k)
-    points = np.float32(spec.lower) + np.float32(spec.voxel_size) * ijk.astype(np.float32)
+    ijk = np.stack(np.unravel_index(index, spec.shape), axis=-1).astype(np.int32)
     device = job["device"]
     with wp.ScopedDevice(device):
         walls = wall_meshes(v, f.astype(np.int32), settings, spec.voxel_size, device)
-        pts = wp.array(points, dtype=wp.vec3)
-        d = wp.zeros(len(points), dtype=wp.float32)
-        n = wp.zeros(len(points), dtype=wp.vec3)
-        wp.launch(point_distances, dim=len(points),
-                  inputs=[*walls.args(), pts, walls.accuracy, walls.threshold, 1e-4 * spec.voxel_size],
+        d = wp.zeros(len(ijk), dtype=wp.float32)
+        n = wp.zeros(len(ijk), dtype=wp.vec3)
+        wp.launch(voxel_distances, dim=len(ijk),
+                  inputs=[*walls.args(), wp.array(ijk, dtype=wp.vec3i), wp.vec3(*spec.origin), spec.voxel_size,
+                          walls.accuracy, walls.threshold],
                   outputs=[d, n])
         ref_d, ref_n = d.numpy(), n.numpy()
     np.savez(job["result"], index=index, sdf=ref_d, normal=ref_n)
@@ -148,15 +152,15 @@ def _worker_peer(job: dict, method: str) -> dict:
         from pysdf import SDF
 
         base = rss_mb()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         sdf_fn = SDF(v.astype(np.float32), f.astype(np.uint32))
         sdf = -sdf_fn(points)                                       # pysdf: positive inside
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     elif method == "open3d":
         import open3d as o3d
 
         base = rss_mb()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
         query = o3d.core.Tensor(points)
@@ -164,10 +168,10 @@ def _worker_peer(job: dict, method: str) -> dict:
         closest = scene.compute_closest_points(query)["points"].numpy()
         delta = (points - closest) * np.sign(sdf)[:, None]
         normal = delta / np.maximum(np.linalg.norm(delta, axis=1, keepdims=True), 1e-12)
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, cpu_seconds() - c0
     else:
         raise ValueError(method)
-    out = {"seconds": seconds, "peak_mb": peak_rss_mb() - base}
+    out = {"seconds": seconds, "cpu_seconds": cpu, "peak_mb": peak_rss_mb() - base}
     idx = np.load(job["index"])["index"]
     save = {"sdf": sdf.reshape(-1)[idx].astype(np.float32)}
     if normal is not None:
@@ -236,8 +240,8 @@ def run(argv: list[str] | None = None) -> str:
     p.add_argument("--res", type=int, nargs="+", default=[128, 256], help="resolutions (voxels, longest axis)")
     p.add_argument("--res-brute", type=int, nargs="*", default=None,
                    help="resolutions at which to time the full brute-force grid (default: those <= 256 on CPU)")
-    p.add_argument("--peers", nargs="*", default=["pysdf", "open3d"], help="peer libraries to run")
-    p.add_argument("--res-peers", type=int, nargs="*", default=None, help="resolutions for peers (default <= 256)")
+    p.add_argument("--peers", nargs="*", default=["pysdf:256", "open3d:128"],
+                   help="peer libraries to run, NAME[:MAX_RESOLUTION] (open3d with normals is slow: 9 min at 256³)")
     p.add_argument("--peer-python", default="/tmp/peervenv/bin/python", help="Python with the peer libraries")
     p.add_argument("--devices", nargs="+", default=None, help="warp devices (default: cpu, and cuda:0 if present)")
     p.add_argument("--band", type=float, default=4.0, help="band half-width, voxels")
@@ -253,6 +257,9 @@ def run(argv: list[str] | None = None) -> str:
 
     wp.config.quiet = True
     devices = args.devices or (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
+    if args.peers and not Path(args.peer_python).exists():
+        print(f"no peer Python at {args.peer_python}: peers skipped (see --peer-python)", file=sys.stderr)
+        args.peers = []
     v, f = load_bunny(Path(args.mesh))
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_sdf_") as tmp:
@@ -301,12 +308,12 @@ def run(argv: list[str] | None = None) -> str:
                     if brute is not None:
                         rows.append({"method": "warp brute force (winding)", "device": device, "res": res,
                                      "shape": spec.shape, **brute, "max_err": 0.0, "mean_err": 0.0})
-            peer_res = args.res_peers if args.res_peers is not None else [r for r in args.res if r <= 256]
-            if ref is None or res not in peer_res or not args.peers:
+            peers = [name for name, _, top in (p.partition(":") for p in args.peers) if not top or res <= int(top)]
+            if ref is None or not peers:
                 continue
             index_path = work / f"index_{res}.npz"
             np.savez(index_path, index=ref["index"])
-            for peer in args.peers:
+            for peer in peers:
                 print(f"{res}³: {peer}", file=sys.stderr)
                 peer_path = work / f"{peer}_{res}.npz"
                 out = _spawn(args.peer_python, {**base_job, "method": peer, "device": "cpu",
@@ -341,11 +348,13 @@ def _markdown(rows: list[dict], v: np.ndarray, f: np.ndarray, args) -> str:
         f"{os.cpu_count()} CPU cores (warp CPU kernels run on one).",
         "Errors against the brute-force Warp winding-number query, in the band |d| < band * voxel: distance in "
         "voxels, normal in degrees; 'sign beyond': voxels beyond the band whose sign differs (of those checked). "
-        "Peak MB: max RSS above the process's RSS after loading (GPU: Warp mempool high-water mark).",
+        "Peak MB: max RSS above the process's RSS after loading (GPU: Warp mempool high-water mark). "
+        "CPU s: user + system time of all the method's threads (less sensitive than wall time to other "
+        f"load on the machine; load average at the start: {os.getloadavg()[0]:.1f}).",
         "",
-        "| method | device | N | grid | time s | peak MB | stored MB (dense MB) | band max err | band mean err "
-        "| normal max deg | sign beyond |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | device | N | grid | wall s | CPU s | peak MB | stored MB (dense MB) | band max err "
+        "| band mean err | normal max deg | sign beyond |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         stored = "-"
@@ -356,7 +365,7 @@ def _markdown(rows: list[dict], v: np.ndarray, f: np.ndarray, args) -> str:
             peak += f" (GPU {r['gpu_peak_mb']:.0f})"
         sign = f"{r['sign_beyond']} / {r['checked_beyond']}" if "sign_beyond" in r else "-"
         lines.append(f"| {r['method']} | {r['device']} | {r['res']} | {'x'.join(map(str, r['shape']))} | "
-                     f"{r['seconds']:.2f} | {peak} | {stored} | {num(r.get('max_err'), '.2e')} | "
+                     f"{r['seconds']:.2f} | {num(r.get('cpu_seconds'), '.2f')} | {peak} | {stored} | {num(r.get('max_err'), '.2e')} | "
                      f"{num(r.get('mean_err'), '.2e')} | {num(r.get('normal_deg'), '.2f')} | {sign} |")
     return "\n".join(lines) + "\n"
 

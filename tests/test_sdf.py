@@ -71,6 +71,12 @@ def test_box_matches_the_analytic_distance():
     beyond = ~band & (np.abs(exact) > grid.far + 1e-6)
     assert np.all(np.sign(grid.sdf[beyond]) == np.sign(exact[beyond]))
     assert np.all(np.abs(grid.sdf[beyond]) == np.float32(grid.far))
+    # outside, over a face (one coordinate beyond the box): the normal is that face's axis, exactly
+    c = grid.spec.centres()
+    over = np.abs(c) - half > 0.05 * grid.spec.voxel_size
+    facing = band & (over.sum(axis=-1) == 1) & np.all((np.abs(c) - half < -1e-3) | over, axis=-1)
+    axis = np.where(over, np.sign(c), 0.0)
+    assert facing.sum() > 500 and np.abs(grid.normal[facing] - axis[facing]).max() < 1e-6
 
 
 def test_plane_reads_the_voxel_centre_convention():
@@ -158,6 +164,71 @@ def test_unsigned_sheet_is_a_slab_of_the_given_thickness():
     assert np.all(grid.sdf >= -h - 1e-6)               # never "inside" beyond the slab
 
 
+def square(z: float, half: float = 0.3) -> trimesh.Trimesh:
+    """A single-sided open square at height z (a sheet)."""
+    return trimesh.Trimesh([[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]],
+                           [[0, 1, 2], [0, 2, 3]], process=False)
+
+
+def test_split_sheets_tells_sheets_from_solids():
+    from stainbake.sdf.build import split_sheets
+
+    closed = sphere(0.3, 2)
+    holed = trimesh.Trimesh(closed.vertices, closed.faces[closed.triangles_center[:, 2] < 0.25], process=False)
+    bowl = trimesh.Trimesh(closed.vertices, closed.faces[closed.triangles_center[:, 2] < 0.0], process=False)
+    plate = trimesh.creation.box(extents=(0.4, 0.4, 0.004))
+    box = trimesh.creation.box(extents=(0.4, 0.4, 0.4))
+    unwelded = trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3), np.arange(36).reshape(12, 3), process=False)
+    cases = [(square(0.0), True), (closed, False), (holed, False), (bowl, True), (plate, True), (box, False),
+             (unwelded, False)]
+    for mesh, expected in cases:
+        got = split_sheets(np.asarray(mesh.vertices, float), np.asarray(mesh.faces), 0.3, 0.01)
+        assert np.all(got == expected), (mesh, expected)
+
+
+def test_auto_makes_open_sheets_slabs_and_keeps_solids_signed():
+    half = np.array([0.2, 0.2, 0.2])
+    box = trimesh.creation.box(extents=2 * half)
+    roof = square(0.35)                               # a single-sided sheet above the box
+    v = np.vstack([box.vertices, roof.vertices])
+    f = np.vstack([box.faces, roof.faces + len(box.vertices)])
+    settings = VoxelizeSettings(resolution=40, band=3.0, pad=0.1, sheet_thickness=1.0)
+    grid = compute_sdf(v, f, settings, "cpu")
+    h = grid.spec.voxel_size
+    c = grid.spec.centres()
+    slab = np.abs(c[..., 2] - 0.35) - 0.5 * h
+    exact = np.minimum(box_sdf(c, half), slab)
+    near_roof = (np.abs(c[..., 0]) < 0.25) & (np.abs(c[..., 1]) < 0.25) & (np.abs(c[..., 2] - 0.35) < 2 * h)
+    assert np.abs(grid.sdf[near_roof] - exact[near_roof]).max() < 1e-5
+    above, below = near_roof & (c[..., 2] > 0.35 + 0.1 * h), near_roof & (c[..., 2] < 0.35 - 0.1 * h)
+    assert np.allclose(grid.normal[above], [0, 0, 1], atol=1e-4)       # float32 closest points
+    assert np.allclose(grid.normal[below], [0, 0, -1], atol=1e-4)
+    band = (np.abs(box_sdf(c, half)) < grid.far - 1e-6) & (c[..., 2] < 0.2)
+    assert np.abs(grid.sdf[band] - exact[band]).max() < 1e-3 * h
+    # sampled along vertical lines through the roof, the slab is resolved (d < 0 inside it); with
+    # plain winding numbers the sheet has no thickness and the samples stay >= 0
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-0.25, 0.25, (200, 2))
+    z = 0.35 + np.linspace(-2 * h, 2 * h, 41)
+    lines = np.c_[np.repeat(xy, len(z), axis=0), np.tile(z, len(xy))]
+    auto_min = sample(grid, lines)[:, 0].reshape(len(xy), len(z)).min(axis=1)
+    winding = compute_sdf(v, f, dataclasses.replace(settings, sign="winding"), "cpu")
+    winding_min = sample(winding, lines)[:, 0].reshape(len(xy), len(z)).min(axis=1)
+    assert np.all(auto_min < 0.0) and np.all(winding_min >= 0.0)
+
+
+def test_sheet_deep_inside_a_solid_stays_inside():
+    box = trimesh.creation.box(extents=(0.8, 0.8, 0.8))
+    inner = square(0.0, 0.2)
+    v = np.vstack([box.vertices, inner.vertices])
+    f = np.vstack([box.faces, inner.faces + len(box.vertices)])
+    grid = compute_sdf(v, f, VoxelizeSettings(resolution=32, band=3.0), "cpu")
+    c = grid.spec.centres()
+    exact = box_sdf(c, np.array([0.4, 0.4, 0.4]))
+    deep = exact < -grid.far
+    assert deep.sum() > 1000 and np.all(grid.sdf[deep] == np.float32(-grid.far))
+
+
 def test_sparse_sampling_equals_dense_sampling(sphere_grid):
     _, _, grid = sphere_grid
     assert 0 < grid.brick_count < grid.table.size        # some bricks really are left out
@@ -198,28 +269,42 @@ def test_analytic_dense_field_with_odd_shape_samples_like_the_host():
 
 
 ALTERNATIVES = {"resolution": 36, "band": 2.0, "pad": 0.15, "sign": "pseudonormal", "sheet_thickness": 3.0,
-                "winding_accuracy": 1.0, "winding_threshold": 0.3}
-#: settings that matter only for some sign modes, and the mode to check them in
-NEEDS_SIGN = {"sheet_thickness": "unsigned", "winding_accuracy": "winding", "winding_threshold": "winding"}
+                "sheet_open_fraction": 0.9, "winding_accuracy": 1.0, "winding_threshold": 0.3}
+#: settings that matter only for some sign modes: the modes that read them
+NEEDS_SIGN = {"sheet_thickness": ("auto", "unsigned"), "sheet_open_fraction": ("auto",),
+              "winding_accuracy": ("auto", "winding"), "winding_threshold": ("auto", "winding")}
 
 
 @pytest.mark.parametrize("name", [f.name for f in dataclasses.fields(VoxelizeSettings)])
 def test_cache_key_covers_every_setting_that_changes_the_field(name):
     assert set(ALTERNATIVES) == {f.name for f in dataclasses.fields(VoxelizeSettings)}
-    # an open mesh with a near-0.5 winding number near its hole, so the winding settings matter
-    m = sphere(0.4, 3)
-    m = trimesh.Trimesh(m.vertices, m.faces[m.triangles_center[:, 2] < 0.25], process=False)
-    base = VoxelizeSettings(resolution=24, band=3.0, pad=0.1, sign=NEEDS_SIGN.get(name, "winding"))
-    changed = dataclasses.replace(base, **{name: ALTERNATIVES[name]})
-    assert sdf_cache_params(changed) != sdf_cache_params(base)
-    a = compute_sdf(m.vertices, m.faces, base, "cpu")
-    b = compute_sdf(m.vertices, m.faces, changed, "cpu")
-    assert a.spec != b.spec or a.far != b.far or not np.array_equal(a.sdf, b.sdf)
+    # a solid with a small hole (winding number near 0.5 there), an open bowl (open fraction 0.5:
+    # a sheet for "auto" at 0.3, not at 0.9) and a closed plate thinner than a voxel: every setting
+    # changes the field in each mode that reads it
+    ball = sphere(0.4, 3)                     # open fraction < 0.3: solid for "auto"
+    ball = trimesh.Trimesh(ball.vertices, ball.faces[ball.triangles_center[:, 2] < 0.25], process=False)
+    bowl = sphere(0.12, 2)
+    bowl = trimesh.Trimesh(bowl.vertices, bowl.faces[bowl.triangles_center[:, 2] < 0.0], process=False)
+    bowl.apply_translation((0.0, 0.0, -0.6))
+    plate = trimesh.creation.box(extents=(0.2, 0.2, 0.02))
+    plate.apply_translation((0.6, 0.0, 0.0))
+    parts = [ball, bowl, plate]
+    v = np.vstack([p.vertices for p in parts])
+    f = np.vstack([p.faces + sum(len(q.vertices) for q in parts[:i]) for i, p in enumerate(parts)])
+    for sign in NEEDS_SIGN.get(name, ("auto",)):
+        base = VoxelizeSettings(resolution=32, band=3.0, pad=0.1, sign=sign)
+        changed = dataclasses.replace(base, **{name: ALTERNATIVES[name]})
+        assert sdf_cache_params(changed) != sdf_cache_params(base)
+        a = compute_sdf(v, f, base, "cpu")
+        b = compute_sdf(v, f, changed, "cpu")
+        assert a.spec != b.spec or a.far != b.far or not np.array_equal(a.sdf, b.sdf), (name, sign)
     # a setting of another sign mode stays out of the key (no needless recomputation)
-    for other, mode in NEEDS_SIGN.items():
-        if mode != base.sign:
-            assert sdf_cache_params(dataclasses.replace(base, **{other: ALTERNATIVES[other]})) == \
-                sdf_cache_params(base)
+    for sign in ("auto", "winding", "pseudonormal", "unsigned"):
+        base = VoxelizeSettings(sign=sign)
+        for other, modes in NEEDS_SIGN.items():
+            if sign not in modes:
+                assert sdf_cache_params(dataclasses.replace(base, **{other: ALTERNATIVES[other]})) == \
+                    sdf_cache_params(base)
 
 
 def test_same_key_same_field():
@@ -264,10 +349,16 @@ def test_bunny_band_matches_brute_force_on_a_coarse_grid():
 def test_cuda_matches_cpu(sphere_grid, cuda_device):
     m, settings, grid = sphere_grid
     gpu = compute_sdf(m.vertices, m.faces, settings, cuda_device)
-    assert np.array_equal(gpu.table, grid.table)
-    assert np.abs(gpu.sdf - grid.sdf).max() < 1e-6
+    h = grid.spec.voxel_size
+    # float32 rounding differs (FMA): compare values, not which edge bricks were kept
+    assert np.abs(gpu.sdf - grid.sdf).max() < 1e-4 * h
+    # float32 pins the closest point down only to ~sqrt(2 * eps * |x| * d) along the surface, so the
+    # direction (x - p) / d carries ~1e-3 of noise half a voxel off the surface (seen: 1.5e-3)
+    off_surface = np.abs(grid.sdf) > 0.25 * h
+    assert np.abs(gpu.normal[off_surface] - grid.normal[off_surface]).max() < 5e-3
     pts = np.random.default_rng(3).uniform(grid.spec.lower, grid.spec.upper, (2000, 3))
-    assert np.abs(sample(gpu, pts, cuda_device) - sample(grid, pts, "cpu")).max() < 1e-5
+    a, b = sample(gpu, pts, cuda_device), sample(grid, pts, "cpu")
+    assert np.abs(a[:, 0] - b[:, 0]).max() < 1e-4 * h
 
 
 def test_cuda_bunny_matches_brute_force_and_cpu(cuda_device):
@@ -280,5 +371,6 @@ def test_cuda_bunny_matches_brute_force_and_cpu(cuda_device):
     _, ref, _ = brute_force_sdf(v, m.faces, settings, cuda_device)
     band = np.abs(ref) < gpu.far
     assert np.abs(gpu.sdf[band] - ref[band]).max() < 0.01 * gpu.spec.voxel_size
-    assert np.array_equal(gpu.table, cpu.table)
-    assert np.abs(gpu.sdf - cpu.sdf).max() < 0.01 * gpu.spec.voxel_size
+    # winding numbers within float rounding of 0.5 (next to the holes) may round either way
+    differ = np.abs(gpu.sdf - cpu.sdf) > 1e-4 * gpu.spec.voxel_size
+    assert differ.sum() <= 1e-4 * differ.size

@@ -1,12 +1,16 @@
 """compute_sdf: the narrow-band signed distance + normal field of a triangle mesh, on CPU or CUDA.
 
+The wall is the union of the *solid* part of the mesh (signed by winding number or pseudo-normal)
+and slabs ``sheet_thickness`` voxels thick around its *sheet* part (open sheets and closed parts
+thinner than that; ``sign = "auto"`` splits the mesh, see :func:`split_sheets`).
+
 Steps (all Warp kernels in :mod:`stainbake.kernels.sdf`):
 
 1. bricks of 8³ voxels: one bounded closest-point query at each brick centre keeps the bricks
    within ``band + brick half-diagonal`` of the surface; every other brick gets one sign query
    at its centre (winding number) and reads ±far;
-2. every voxel of a kept brick: exact closest point within the band (distance, normal from the
-   closest point, sign by winding number / pseudo-normal / none);
+2. every voxel of a kept brick: exact closest point within the band on the solid and sheet meshes
+   (distance, normal from the closest point, the solid's sign by winding number / pseudo-normal);
 3. voxels of kept bricks beyond the band take their sign from their neighbours (Jacobi sweeps)
    and read ±far.
 """
@@ -29,7 +33,9 @@ from stainbake.sdf.grid import BRICK_EDGE, SdfGrid, brick_counts
 #: Version of the field's algorithm and storage; part of :func:`sdf_cache_params`.
 SDF_FORMAT = 1
 
-SIGN_MODES = {"winding": int(k.SIGN_WINDING), "pseudonormal": int(k.SIGN_PSEUDONORMAL), "unsigned": int(k.SIGN_UNSIGNED)}
+#: sign mode -> how the solid part is signed (None: no solid part, everything is a sheet)
+SOLID_SIGN = {"auto": int(k.SIGN_WINDING), "winding": int(k.SIGN_WINDING),
+              "pseudonormal": int(k.SIGN_PSEUDONORMAL), "unsigned": None}
 
 
 @dataclass(frozen=True)
@@ -43,20 +49,26 @@ class VoxelizeSettings:
                             "(keep band * voxel >= the wall interaction range)")
     pad: float = param(0.05, lo=0.0, hi=10.0, unit="m",
                        doc="padding around the mesh's bounding box")
-    sign: str = param("winding", choices=("winding", "pseudonormal", "unsigned"),
-                      doc="inside/outside test: winding (robust: open, non-manifold, self-intersecting meshes), "
-                          "pseudonormal (faster, watertight meshes only), unsigned (every surface is a thin sheet)")
+    sign: str = param("auto", choices=("auto", "winding", "pseudonormal", "unsigned"),
+                      doc="inside/outside test: auto (winding number, with open sheets and parts thinner than "
+                          "sheet_thickness made slabs), winding (winding number for every face: open, non-manifold, "
+                          "self-intersecting meshes), pseudonormal (faster, watertight meshes only), "
+                          "unsigned (every surface is a sheet)")
     sheet_thickness: float = param(1.0, lo=0.0, hi=16.0, unit="voxels",
-                                   doc="sign = unsigned only: surfaces become slabs this thick, d = |d| - thickness / 2")
+                                   doc="sign = auto / unsigned: sheets become slabs this thick, d = |d| - thickness / 2")
+    sheet_open_fraction: float = param(0.3, lo=0.0, hi=1.0,
+                                       doc="sign = auto: an open piece is a sheet when the vector area of its holes "
+                                           "exceeds this fraction of its area (flat sheet 1, hemisphere 0.5)")
     winding_accuracy: float = param(2.0, lo=1.0, hi=8.0,
-                                    doc="sign = winding only: far-field accuracy (beta of Barill et al. 2018); "
+                                    doc="sign = auto / winding: far-field accuracy (beta of Barill et al. 2018); "
                                         "higher is more exact and slower")
     winding_threshold: float = param(0.5, lo=0.05, hi=0.95,
-                                     doc="sign = winding only: a point is inside where the winding number exceeds this")
+                                     doc="sign = auto / winding: a point is inside where the winding number exceeds this")
 
 
 #: settings read only by some sign modes
-_SIGN_ONLY = {"sheet_thickness": "unsigned", "winding_accuracy": "winding", "winding_threshold": "winding"}
+_SIGN_ONLY = {"sheet_thickness": ("auto", "unsigned"), "sheet_open_fraction": ("auto",),
+              "winding_accuracy": ("auto", "winding"), "winding_threshold": ("auto", "winding")}
 
 
 def sdf_cache_params(settings: VoxelizeSettings) -> dict:
@@ -64,7 +76,7 @@ def sdf_cache_params(settings: VoxelizeSettings) -> dict:
     the algorithm/storage version and the brick size.  (The device does not enter: CPU and CUDA
     agree to float32 rounding.)"""
     used = {name: value for name, value in as_dict(settings).items()
-            if _SIGN_ONLY.get(name, settings.sign) == settings.sign}
+            if settings.sign in _SIGN_ONLY.get(name, (settings.sign,))}
     return {"settings": used, "format": SDF_FORMAT, "brick": BRICK_EDGE}
 
 
@@ -104,17 +116,89 @@ def orient_outward(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return faces[:, ::-1].copy() if signed_volume < 0.0 else faces
 
 
-def make_mesh(vertices: np.ndarray, faces: np.ndarray, sign: str, device: str) -> wp.Mesh:
-    """A ``wp.Mesh`` of the triangles (winding-number data only when ``sign == "winding"``)."""
+def split_sheets(vertices: np.ndarray, faces: np.ndarray, open_fraction: float, thickness: float) -> np.ndarray:
+    """Which faces belong to sheets, (F,) bool.
+
+    The mesh is welded by position (1e-6 of its extent) and cut into connected pieces.  A piece is
+    a sheet if it is open (has boundary edges) and the vector area of its holes, |sum of face
+    area vectors|, exceeds ``open_fraction`` of its area; or if it is closed but thinner than
+    ``thickness`` (m), 2 |volume| / area < thickness.  Solid pieces keep the winding-number sign.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    lower = vertices.min(axis=0)
+    extent = float((vertices.max(axis=0) - lower).max())
+    cell = np.round((vertices - lower) / (1e-6 * extent)).astype(np.int64)      # each in [0, 1e6] < 2^20
+    _, welded = np.unique((cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2], return_inverse=True)
+    fw = welded.reshape(-1)[faces]
+    n = int(fw.max()) + 1
+    rows = np.concatenate([fw[:, 0], fw[:, 1]])
+    cols = np.concatenate([fw[:, 1], fw[:, 2]])
+    _, vertex_piece = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n)),
+                                           directed=False)
+    piece = vertex_piece[fw[:, 0]]
+    pieces = int(piece.max()) + 1
+    edges = np.sort(np.concatenate([fw[:, [0, 1]], fw[:, [1, 2]], fw[:, [2, 0]]]), axis=1).astype(np.int64)
+    _, edge_id, edge_count = np.unique(edges[:, 0] * n + edges[:, 1], return_inverse=True, return_counts=True)
+    boundary_face = (edge_count[edge_id.reshape(-1)] == 1).reshape(3, -1).any(axis=0)
+    is_open = np.bincount(piece, weights=boundary_face, minlength=pieces) > 0
+
+    centre = vertices.mean(axis=0)
+    a, b, c = (vertices[faces[:, i]] - centre for i in range(3))
+    area_vector = 0.5 * np.cross(b - a, c - a)
+    area = np.bincount(piece, weights=np.linalg.norm(area_vector, axis=1), minlength=pieces)
+    hole = np.linalg.norm(np.stack([np.bincount(piece, weights=area_vector[:, i], minlength=pieces)
+                                    for i in range(3)], axis=1), axis=1)
+    volume = np.abs(np.bincount(piece, weights=np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0, minlength=pieces))
+    area = np.maximum(area, 1e-30)
+    sheet = np.where(is_open, hole > open_fraction * area, 2.0 * volume / area < thickness)
+    return sheet[piece]
+
+
+def make_mesh(vertices: np.ndarray, faces: np.ndarray, winding: bool, device: str) -> wp.Mesh:
+    """A ``wp.Mesh`` of the triangles (with winding-number data if ``winding``)."""
     return wp.Mesh(points=wp.array(vertices.astype(np.float32), dtype=wp.vec3, device=device),
-                   indices=wp.array(faces.reshape(-1), dtype=wp.int32, device=device),
-                   support_winding_number=(sign == "winding"))
+                   indices=wp.array(np.ascontiguousarray(faces, dtype=np.int32).reshape(-1), dtype=wp.int32,
+                                    device=device),
+                   support_winding_number=winding)
 
 
-def _query_args(settings: VoxelizeSettings, voxel: float) -> tuple[int, float, float, float]:
-    """(sign_mode, half_thickness m, accuracy, threshold) for the kernels."""
-    half = 0.5 * settings.sheet_thickness * voxel if settings.sign == "unsigned" else 0.0
-    return SIGN_MODES[settings.sign], half, settings.winding_accuracy, settings.winding_threshold
+@dataclass
+class WallMeshes:
+    """The solid and sheet ``wp.Mesh`` es of a wall (either may be None) and how to query them."""
+
+    solid: wp.Mesh | None
+    sheet: wp.Mesh | None
+    solid_sign: int          # SIGN_WINDING or SIGN_PSEUDONORMAL
+    half_thickness: float    # m, sheets' slab half-thickness
+    accuracy: float
+    threshold: float
+    sheet_faces: int
+
+    def args(self) -> list:
+        """Leading kernel arguments: solid id, solid sign, sheet id, half thickness."""
+        return [self.solid.id if self.solid else wp.uint64(0), self.solid_sign,
+                self.sheet.id if self.sheet else wp.uint64(0), self.half_thickness]
+
+
+def wall_meshes(vertices: np.ndarray, faces: np.ndarray, settings: VoxelizeSettings, voxel: float,
+                device: str) -> WallMeshes:
+    """Split the (checked) mesh into its solid and sheet parts for ``settings.sign`` and upload them."""
+    thickness = settings.sheet_thickness * voxel
+    if settings.sign == "auto":
+        sheet_mask = split_sheets(vertices, faces, settings.sheet_open_fraction, thickness)
+    else:
+        sheet_mask = np.full(len(faces), settings.sign == "unsigned")
+    solid_faces, sheet_faces = faces[~sheet_mask], faces[sheet_mask]
+    solid_sign = SOLID_SIGN[settings.sign]
+    solid = sheet = None
+    if len(solid_faces):
+        solid = make_mesh(vertices, orient_outward(vertices, solid_faces), solid_sign == int(k.SIGN_WINDING), device)
+    if len(sheet_faces):
+        sheet = make_mesh(vertices, sheet_faces, False, device)
+    return WallMeshes(solid, sheet, int(k.SIGN_WINDING) if solid_sign is None else solid_sign, 0.5 * thickness,
+                      settings.winding_accuracy, settings.winding_threshold, int(sheet_mask.sum()))
 
 
 def compute_sdf(vertices: np.ndarray, faces: np.ndarray, settings: VoxelizeSettings, device: str,
@@ -129,24 +213,23 @@ def compute_sdf(vertices: np.ndarray, faces: np.ndarray, settings: VoxelizeSetti
     """
     report = progress or (lambda fraction, note=None: None)
     vertices, faces = _check_mesh(vertices, faces)
-    faces = orient_outward(vertices, faces)
     spec = grid_for(vertices, settings)
     voxel = spec.voxel_size
     far = settings.band * voxel
-    sign_mode, half_thickness, accuracy, threshold = _query_args(settings, voxel)
     origin = wp.vec3(*[float(v) for v in spec.origin])
 
     with wp.ScopedDevice(device):
-        mesh = make_mesh(vertices, faces, settings.sign, device)
-        report(0.02, "bricks")
+        walls = wall_meshes(vertices, faces, settings, voxel, device)
+        report(0.02, f"bricks ({walls.sheet_faces} of {len(faces)} faces are sheets)")
 
         counts = brick_counts(spec.shape)
         n_bricks = int(np.prod(counts))
         near = wp.zeros(n_bricks, dtype=wp.int32)
         far_sign = wp.zeros(n_bricks, dtype=wp.int32)
-        brick_reach = far + half_thickness + 0.5 * (BRICK_EDGE - 1) * math.sqrt(3.0) * voxel
+        brick_reach = far + 0.5 * (BRICK_EDGE - 1) * math.sqrt(3.0) * voxel
         wp.launch(k.classify_bricks, dim=n_bricks,
-                  inputs=[mesh.id, origin, voxel, wp.vec3i(*counts), brick_reach, sign_mode, accuracy, threshold],
+                  inputs=[*walls.args(), origin, voxel, wp.vec3i(*counts), brick_reach, walls.accuracy,
+                          walls.threshold],
                   outputs=[near, far_sign])
         near_np = near.numpy().astype(bool).reshape(counts)
         table = np.where(far_sign.numpy().reshape(counts) < 0, int(k.INSIDE), int(k.OUTSIDE)).astype(np.int32)
@@ -166,8 +249,8 @@ def compute_sdf(vertices: np.ndarray, faces: np.ndarray, settings: VoxelizeSetti
         chunk = max(int(BRICK_VOXELS), -(-n_voxels // 16))
         for first in range(0, n_voxels, chunk):
             wp.launch(k.band_distances, dim=min(chunk, n_voxels - first),
-                      inputs=[mesh.id, slot_brick, first, origin, voxel, far + half_thickness, sign_mode,
-                              half_thickness, accuracy, threshold],
+                      inputs=[*walls.args(), slot_brick, first, origin, voxel, far, walls.accuracy,
+                              walls.threshold],
                       outputs=[sdf, normal, state])
             report(0.1 + 0.8 * (first + chunk) / n_voxels, "band distances")
 
@@ -188,21 +271,20 @@ def compute_sdf(vertices: np.ndarray, faces: np.ndarray, settings: VoxelizeSetti
 
 def brute_force_sdf(vertices: np.ndarray, faces: np.ndarray, settings: VoxelizeSettings, device: str,
                     spec: GridSpec | None = None) -> tuple[GridSpec, np.ndarray, np.ndarray]:
-    """Reference: every voxel of the dense grid queried against the whole mesh (no band, no clamp).
+    """Reference: every voxel of the dense grid queried against the whole mesh (same solid/sheet
+    split and signs as :func:`compute_sdf`, no band, no clamp).
 
     Returns (spec, sdf (nx, ny, nz) float32 m, normal (nx, ny, nz, 3) float32).
     """
     vertices, faces = _check_mesh(vertices, faces)
-    faces = orient_outward(vertices, faces)
     spec = spec or grid_for(vertices, settings)
-    sign_mode, half_thickness, accuracy, threshold = _query_args(settings, spec.voxel_size)
     n = int(np.prod(spec.shape))
     with wp.ScopedDevice(device):
-        mesh = make_mesh(vertices, faces, settings.sign, device)
+        walls = wall_meshes(vertices, faces, settings, spec.voxel_size, device)
         sdf = wp.zeros(n, dtype=wp.float32)
         normal = wp.zeros(n, dtype=wp.vec3)
         wp.launch(k.dense_distances, dim=n,
-                  inputs=[mesh.id, wp.vec3(*[float(v) for v in spec.origin]), spec.voxel_size,
-                          wp.vec3i(*spec.shape), sign_mode, half_thickness, accuracy, threshold],
+                  inputs=[*walls.args(), wp.vec3(*[float(v) for v in spec.origin]), spec.voxel_size,
+                          wp.vec3i(*spec.shape), walls.accuracy, walls.threshold],
                   outputs=[sdf, normal])
         return spec, sdf.numpy().reshape(spec.shape), normal.numpy().reshape(*spec.shape, 3)
