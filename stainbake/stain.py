@@ -60,6 +60,20 @@ def _scale_to_unit(values: np.ndarray, mask: np.ndarray, reference: float | None
     return np.clip(values / reference, 0.0, 1.0).astype(np.float32)
 
 
+def _soluble_channel(deposit: np.ndarray, initial: np.ndarray | None, surface: np.ndarray) -> np.ndarray:
+    """Soluble dirt in [0, 1]: what is left on the source regions (relative to their initial
+    load) and what the water carried away and left elsewhere (the square root of it relative to
+    its own 99th percentile: thin streaks stay visible beside the spots where drops dried),
+    whichever is larger.  Scaling the two apart keeps a streak visible below a
+    source that holds a hundred times more."""
+    if initial is None or not (initial > 0).any():
+        return _scale_to_unit(deposit, surface, None, 99)
+    ref = float(np.percentile(initial[surface & (initial > 0)], 95))
+    remaining = _scale_to_unit(np.minimum(deposit, initial), surface, ref, 95)
+    carried = np.sqrt(_scale_to_unit(np.maximum(deposit - initial, 0.0), surface, None, 99))
+    return np.maximum(remaining, carried)
+
+
 def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: np.ndarray,
                        blur_cells: float, extend_cells: int = 4) -> StainVolume:
     """Turn the simulator's surface fields (physical units) into a :class:`StainVolume`.
@@ -68,8 +82,8 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     ``insoluble``, ``insoluble_initial`` when those effects ran), (nx, ny, nz);
     distance: signed wall distance at the cell centres (m).  Surface cells are those within one
     cell diagonal of the wall; values are blurred over surface cells (``blur_cells``), mapped to
-    [0, 1] (insoluble relative to its initial deposit, the rest relative to their 99th
-    percentile) and copied to cells up to ``extend_cells`` away by nearest surface cell.
+    [0, 1] (insoluble relative to its initial deposit, soluble as in :func:`_soluble_channel`,
+    the rest relative to their 99th percentile) and copied to cells up to ``extend_cells`` away by nearest surface cell.
     Invariant: every channel is finite and within [0, 1].
     """
     from scipy.ndimage import distance_transform_edt
@@ -86,7 +100,7 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
         ref = float(np.percentile(initial[surface & (initial > 0)], 95)) if initial is not None and (initial > 0).any() else None
         channels["insoluble"] = _scale_to_unit(smooth["insoluble"], surface, ref, 99)
     if "soluble" in smooth:
-        channels["soluble"] = _scale_to_unit(smooth["soluble"], surface, None, 99)
+        channels["soluble"] = _soluble_channel(smooth["soluble"], smooth.get("soluble_initial"), surface)
     channels["wetness"] = _scale_to_unit(smooth.get("wetness", zeros), surface, None, 99)
     channels["flow"] = np.sqrt(_scale_to_unit(smooth.get("flow", zeros), surface, None, 99))
     channels["dirt"] = np.clip(channels.get("insoluble", zeros) + channels.get("soluble", zeros), 0, 1)
