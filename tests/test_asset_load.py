@@ -263,6 +263,43 @@ def test_bad_files_raise_one_line_input_errors(tmp_path, name):
     assert_one_line(info.value, name, word)
 
 
+def _gltf(positions: np.ndarray, indices: np.ndarray) -> str:
+    """A minimal glTF (JSON, data-URI buffer) with one indexed triangle primitive."""
+    import base64
+    import json
+
+    pos = np.asarray(positions, dtype=np.float32).tobytes()
+    idx = np.asarray(indices, dtype=np.uint32).tobytes()
+    blob = base64.b64encode(pos + idx).decode()
+    with np.errstate(invalid="ignore"):
+        lo = np.nan_to_num(np.nanmin(positions, axis=0)).tolist()
+        hi = np.nan_to_num(np.nanmax(positions, axis=0)).tolist()
+    return json.dumps({
+        "asset": {"version": "2.0"},
+        "buffers": [{"uri": "data:application/octet-stream;base64," + blob, "byteLength": len(pos) + len(idx)}],
+        "bufferViews": [{"buffer": 0, "byteLength": len(pos)},
+                        {"buffer": 0, "byteOffset": len(pos), "byteLength": len(idx)}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": len(positions), "type": "VEC3",
+                       "min": lo, "max": hi},
+                      {"bufferView": 1, "componentType": 5125, "count": len(indices), "type": "SCALAR"}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]}], "scene": 0})
+
+
+def test_gltf_index_and_nan_problems(tmp_path):
+    tetra = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    good = [0, 2, 1, 0, 1, 3, 0, 3, 2, 1, 2, 3]
+    assert len(load_model(_write(tmp_path / "good.gltf", _gltf(tetra, good))).parts[0].faces) == 4
+    with pytest.raises(InputError) as info:
+        load_model(_write(tmp_path / "index.gltf", _gltf(tetra, good[:-1] + [9])))
+    assert_one_line(info.value, "index.gltf")
+    bad = tetra.copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(InputError) as info:
+        load_model(_write(tmp_path / "nan.gltf", _gltf(bad, good)))
+    assert_one_line(info.value, "nan.gltf", "NaN")
+
+
 def test_truncated_files_of_every_binary_format(tmp_path):
     sources = {".glb": asset("duck/Duck.glb").read_bytes(),
                ".stl": _binary_stl(np.random.default_rng(0).random((50, 3, 3))),
@@ -311,18 +348,50 @@ def test_unreadable_and_missing_base_textures(tmp_path):
     assert_one_line(info.value, "no UVs")
 
 
+def test_missing_or_broken_external_textures(tmp_path):
+    import shutil
+
+    shutil.copy(asset("kenney-building-small-c/building-small-c.glb"), tmp_path / "kenney.glb")
+    with pytest.raises(InputError) as info:
+        load_model(tmp_path / "kenney.glb")
+    assert_one_line(info.value, "colormap.png", "missing")
+    (tmp_path / "Textures").mkdir()
+    _write(tmp_path / "Textures" / "colormap.png", b"\x89PNG\r\n\x1a\n garbage")
+    with pytest.raises(InputError) as info:
+        load_model(tmp_path / "kenney.glb")
+    assert_one_line(info.value, "colormap.png", "cannot be read")
+    shutil.copy(asset("kenney-building-small-c/Textures/colormap.png"), tmp_path / "Textures" / "colormap.png")
+    assert load_model(tmp_path / "kenney.glb").parts[0].base_color is not None
+
+    obj = sample("box_on_plinth").read_text()
+    _write(tmp_path / "lost.obj", "mtllib lost.mtl\n" + obj)
+    assert any("lost.mtl" in w for w in load_model(tmp_path / "lost.obj").warnings)
+    _write(tmp_path / "paint.mtl", "newmtl paint\nKd 1 1 1\nmap_Kd -bm 1 nothere.png\n")
+    _write(tmp_path / "painted.obj", "mtllib paint.mtl\nusemtl paint\n" + obj)
+    with pytest.raises(InputError) as info:
+        load_model(tmp_path / "painted.obj")
+    assert_one_line(info.value, "nothere.png")
+
+
 def test_unreadable_embedded_texture(tmp_path):
-    """A GLB whose PNG bytes are corrupted: InputError (or the part loads without it)."""
+    """A GLB whose embedded PNG is garbage (trimesh would drop it and bake grey): InputError."""
     data = bytearray(asset("box-textured/BoxTextured.glb").read_bytes())
     start = data.find(b"\x89PNG")
     data[start + 40:start + 400] = b"\x00" * 360
-    path = _write(tmp_path / "badtex.glb", bytes(data))
+    with pytest.raises(InputError) as info:
+        load_model(_write(tmp_path / "badtex.glb", bytes(data)))
+    assert_one_line(info.value, "badtex.glb", "embedded texture 0")
+
+
+def test_malformed_vertex_arrays(tmp_path):
+    """Found by fuzzing: a damaged first line makes trimesh read (V, 1) vertices."""
+    data = bytearray(asset("fandisk/fandisk.obj").read_bytes())
+    data[4:684] = data[0:680]
+    path = _write(tmp_path / "fandisk.obj", bytes(data))
     try:
-        model = load_model(path)
+        load_model(path)
     except InputError as exc:
-        assert_one_line(exc, "badtex.glb")
-    else:
-        assert model.parts[0].base_color is None or model.parts[0].base_color.size == (256, 256)
+        assert_one_line(exc, "fandisk.obj")
 
 
 _FUZZ_SOURCES = {

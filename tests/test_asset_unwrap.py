@@ -156,3 +156,20 @@ def test_uv_layout_problem_accepts_a_clean_layout():
     uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=float)
     assert uv_layout_problem(uv, np.array([[0, 1, 2], [0, 2, 3]])) is None
     assert "overlap" in uv_layout_problem(uv, np.array([[0, 1, 2], [0, 2, 3], [0, 1, 2]]))
+
+
+def test_kept_uvs_without_normals_get_crease_normals(tmp_path):
+    """A box with usable UVs but no normals in the file: corners keep their UVs, creases stay sharp."""
+    box = unwrap_model(load_model(SAMPLES / "box_on_plinth.obj"), texture_size=256).parts[0]
+    mesh = trimesh.Trimesh(box.vertices, box.faces, process=False, visual=trimesh.visual.TextureVisuals(uv=box.uv))
+    (tmp_path / "box.obj").write_text(trimesh.exchange.obj.export_obj(mesh, include_normals=False))
+    loaded = load_model(tmp_path / "box.obj")
+    assert loaded.parts[0].normals is None and loaded.parts[0].uv is not None
+    part = unwrap_model(loaded).parts[0]
+    assert not any("re-unwrapped" in w for w in unwrap_model(loaded).warnings)
+    def corners(p):
+        return sorted(map(tuple, np.round(p.uv[p.faces], 5).reshape(-1, 6)))
+
+    assert corners(part) == corners(loaded.parts[0])
+    face_n = trimesh.Trimesh(part.vertices, part.faces, process=False).face_normals
+    assert np.allclose(np.einsum("fij,fj->fi", part.normals[part.faces], face_n), 1.0, atol=1e-9)

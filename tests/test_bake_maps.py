@@ -16,7 +16,7 @@ from stainbake.asset.load import load_model
 from stainbake.asset.unwrap import unwrap_model
 from stainbake.bake import BakeSettings, LookSettings, bake_maps
 from stainbake.bake import raster
-from stainbake.bake.maps import composite, encode_maps, pad_charts, rasterize
+from stainbake.bake.maps import TexelBuffers, composite, encode_maps, pad_charts, rasterize, to_8bit
 from stainbake.errors import ConfigError
 from stainbake.grid import GridSpec, trilinear
 from stainbake.mesh import Model, Part
@@ -45,16 +45,16 @@ def pillar():
 
 # --- sampling and rasterising ---------------------------------------------------------------------
 
-def test_volume_sampling_matches_host_trilinear(rng):
+def test_volume_sampling_matches_host_trilinear(rng, device):
     spec = GridSpec(origin=(-0.3, 0.1, -0.5), voxel_size=0.07, shape=(9, 7, 11))
     values = rng.random(spec.shape + (3,)).astype(np.float32)
     points = np.concatenate([rng.uniform(spec.lower - 0.1, spec.upper + 0.1, (500, 3)),
                              spec.centres()[1:-1, 1:-1, 1:-1].reshape(-1, 3)[::7],   # on voxel centres
                              [spec.upper - 1e-4, spec.lower + 1e-4]])
-    out = wp.zeros((len(points), 3), dtype=wp.float32, device="cpu")
-    wp.launch(raster.sample_volume_points, dim=len(points), device="cpu",
-              inputs=[wp.array(values, dtype=wp.float32, device="cpu"), wp.vec3(*spec.origin),
-                      1.0 / spec.voxel_size, wp.array(points.astype(np.float32), dtype=wp.vec3, device="cpu"), out])
+    out = wp.zeros((len(points), 3), dtype=wp.float32, device=device)
+    wp.launch(raster.sample_volume_points, dim=len(points), device=device,
+              inputs=[wp.array(values, dtype=wp.float32, device=device), wp.vec3(*spec.origin),
+                      1.0 / spec.voxel_size, wp.array(points.astype(np.float32), dtype=wp.vec3, device=device), out])
     reference = trilinear(values, spec, points.astype(np.float32).astype(np.float64))
     assert np.abs(out.numpy() - reference).max() < 2e-5
     assert (reference == 0).all(axis=1).sum() > 20, "some points lie outside the grid"
@@ -66,10 +66,10 @@ def _distance_to_mesh(points, vertices, faces):
     return distance
 
 
-def test_texel_points_lie_on_the_surface_at_their_uv(pillar):
+def test_texel_points_lie_on_the_surface_at_their_uv(pillar, device):
     part = pillar.parts[0]
     volume = field_volume(pillar, {"dirt": linear_dirt})
-    buffers = rasterize(pillar, [0], volume, 128, 1, "cpu")
+    buffers = rasterize(pillar, [0], volume, 128, 1, device)
     covered = buffers.covered
     assert 0.3 < covered.mean() < 0.95
     positions = buffers.position[covered]
@@ -94,10 +94,10 @@ def test_texel_points_lie_on_the_surface_at_their_uv(pillar):
 
 
 @pytest.mark.parametrize("supersample", [1, 3])
-def test_a_linear_field_bakes_exactly(pillar, supersample):
+def test_a_linear_field_bakes_exactly(pillar, supersample, device):
     """Trilinear interpolation reproduces a linear field, so each texel holds f(its mean point)."""
     volume = field_volume(pillar, {"dirt": linear_dirt, "wetness": lambda x, y, z: 0.5 + 0.4 * y})
-    buffers = rasterize(pillar, [0], volume, 128, supersample, "cpu")
+    buffers = rasterize(pillar, [0], volume, 128, supersample, device)
     covered = buffers.covered
     p = buffers.position[covered]
     assert buffers.channels == ("dirt", "wetness")
@@ -160,7 +160,7 @@ def _seam_error(image: np.ndarray, pairs, level: int) -> float:
 
 
 @pytest.mark.parametrize("padding, clean_levels", [(4, 2), (8, 3)])
-def test_seams_match_on_both_sides_up_to_the_padded_mip_level(padding, clean_levels):
+def test_seams_match_on_both_sides_up_to_the_padded_mip_level(padding, clean_levels, device):
     """Sample each seam edge in both charts: padded maps agree (bilinear, mip levels below
     log2(padding)); the unpadded map does not (so this test can fail)."""
     building = unwrap_model(load_model(SAMPLES / "building.obj"), texture_size=256, padding_px=padding)
@@ -169,8 +169,8 @@ def test_seams_match_on_both_sides_up_to_the_padded_mip_level(padding, clean_lev
     assert len(pairs) > 50
     volume = field_volume(building, {"dirt": lambda x, y, z: 0.5 + 0.35 * np.sin(2.5 * x) * np.cos(2 * z),
                                      "wetness": lambda x, y, z: np.clip(0.5 - z, 0, 1)})
-    buffers = rasterize(building, [0], volume, 256, 2, "cpu")
-    maps, covered = encode_maps(buffers, LookSettings())
+    buffers = rasterize(building, [0], volume, 256, 2, device)
+    maps, covered = encode_maps(buffers, LookSettings(), device)
     dirt = np.asarray(maps["dirt"])
     albedo = np.asarray(maps["albedo"])
     # bounded by the field's change across ~1.5 texels of the level, plus 8-bit rounding
@@ -206,23 +206,23 @@ def _empty_volume() -> StainVolume:
     return StainVolume(GridSpec((-1.0, -1.0, -1.0), 0.5, (5, 5, 5)), {})
 
 
-def test_supersamples_average_in_linear_space():
+def test_supersamples_average_in_linear_space(device):
     """A fine black/white checker bakes to linear 0.5 = sRGB 188, not the sRGB mean 128."""
     checker = (np.indices((256, 256)).sum(axis=0) % 2 * 255).astype(np.uint8)
     texture = Image.fromarray(np.dstack([checker] * 3), "RGB")
     maps = bake_maps(_quad_model(texture), _empty_volume(), BakeSettings(texture_size=64, supersample=4),
-                     LookSettings(), "cpu")
+                     LookSettings(), device)
     albedo = np.asarray(maps.images[0]["albedo"]).astype(int)
     assert abs(np.median(albedo) - round(255 * float(linear_to_srgb(0.5)))) <= 2
 
 
-def test_base_colour_round_trips_without_stains():
+def test_base_colour_round_trips_without_stains(device):
     grey = Image.new("RGB", (8, 8), (128, 64, 200))
     maps = bake_maps(_quad_model(grey), _empty_volume(), BakeSettings(texture_size=64, supersample=2),
-                     LookSettings(), "cpu")
+                     LookSettings(), device)
     assert np.abs(np.asarray(maps.images[0]["albedo"]).astype(int) - [128, 64, 200]).max() <= 1
     factor = (float(srgb_to_linear(0.5)), 0.2, 1.0, 1.0)
-    plain = bake_maps(_quad_model(None, factor), _empty_volume(), BakeSettings(texture_size=64), LookSettings(), "cpu")
+    plain = bake_maps(_quad_model(None, factor), _empty_volume(), BakeSettings(texture_size=64), LookSettings(), device)
     expected = np.rint(255 * linear_to_srgb(np.array(factor[:3])))
     assert np.abs(np.asarray(plain.images[0]["albedo"]).astype(int) - expected).max() <= 1
     assert np.asarray(plain.images[0]["dirt"]).max() == 0
@@ -248,12 +248,35 @@ def test_composite_model():
     assert np.all(half < base) and np.all(half > srgb_to_linear(look.insoluble_color))
 
 
-def test_base_texture_follows_a_re_unwrap():
+@pytest.mark.parametrize("channels", [("dirt",), ("dirt", "soluble", "insoluble", "wetness", "flow"),
+                                      ("soluble", "wetness"), ()])
+def test_composite_kernel_matches_the_host_reference(rng, channels, device):
+    size = (16, 24)
+    base = rng.random(size + (4,)).astype(np.float32)
+    stain = rng.uniform(-0.1, 1.1, size + (max(len(channels), 1),)).astype(np.float32)
+    count = np.ones(size, dtype=np.int32)
+    look = LookSettings(strength=1.7, wet_darkening=0.4, wash_lightening=0.3)
+    maps, _ = encode_maps(TexelBuffers(base, stain, np.zeros(size + (3,)), count, channels), look, device)
+    amounts = {name: stain[..., i] for i, name in enumerate(channels)}
+    albedo, rough = composite(base[..., :3].astype(np.float64), amounts, look)
+    assert np.abs(np.asarray(maps["albedo"]).astype(int) - to_8bit(linear_to_srgb(albedo))).max() <= 1
+    assert np.abs(np.asarray(maps["roughness"]).astype(int) - to_8bit(rough)).max() <= 1
+    zero = np.zeros(size)
+    dirt = amounts.get("dirt", np.clip(np.clip(amounts.get("soluble", zero), 0, 1)
+                                       + np.clip(amounts.get("insoluble", zero), 0, 1), 0, 1))
+    assert np.abs(np.asarray(maps["dirt"]).astype(int) - to_8bit(np.clip(dirt, 0, 1))).max() <= 1
+    for name in ("wetness", "flow"):
+        expected = to_8bit(np.clip(amounts.get(name, zero), 0, 1))
+        assert np.abs(np.asarray(maps[name]).astype(int) - expected).max() <= 1
+    assert ("dirt_soluble" in maps) == ("soluble" in channels)
+
+
+def test_base_texture_follows_a_re_unwrap(device):
     """BoxTextured's tiled UVs are replaced; the baked albedo still shows its texture."""
     model = load_model(asset("box-textured/BoxTextured.glb"))
     unwrapped = unwrap_model(model, texture_size=256)
     part = unwrapped.parts[0]
-    maps = bake_maps(unwrapped, _empty_volume(), BakeSettings(texture_size=256, supersample=2), LookSettings(), "cpu")
+    maps = bake_maps(unwrapped, _empty_volume(), BakeSettings(texture_size=256, supersample=2), LookSettings(), device)
     albedo = np.asarray(maps.images[0]["albedo"]).astype(np.float64) / 255
     texture = np.asarray(part.base_color.convert("RGB")).astype(np.float64) / 255
     rng = np.random.default_rng(3)
@@ -281,12 +304,12 @@ def test_settings_are_declared_and_checked():
     assert build(LookSettings, {"insoluble_color": [0.1, 0.1, 0.1]}, "look").insoluble_color == (0.1, 0.1, 0.1)
 
 
-def test_multi_part_per_part_and_atlas_maps():
+def test_multi_part_per_part_and_atlas_maps(device):
     truck = load_model(asset("cesium-milk-truck/CesiumMilkTruck.glb"))
     volume = field_volume(truck, {"soluble": linear_dirt, "insoluble": lambda x, y, z: 0.3 + 0 * x,
                                   "flow": lambda x, y, z: 0.2 + 0 * x})
     per_part = bake_maps(unwrap_model(truck, texture_size=64), volume, BakeSettings(texture_size=64, supersample=1),
-                         LookSettings(), "cpu")
+                         LookSettings(), device)
     assert per_part.part_image == [0, 1, 2, 3, 4] and len(per_part.images) == 5
     names = {"albedo", "roughness", "metallic_roughness", "dirt", "wetness", "flow", "dirt_soluble", "dirt_insoluble"}
     for images in per_part.images:
@@ -297,7 +320,7 @@ def test_multi_part_per_part_and_atlas_maps():
         assert not np.asarray(images["metallic_roughness"])[..., 2].any()
     atlas_settings = BakeSettings(texture_size=128, supersample=1, atlas=True)
     atlas_model = unwrap_model(truck, texture_size=128, padding_px=atlas_settings.padding_texels, atlas=True)
-    atlas = bake_maps(atlas_model, volume, atlas_settings, LookSettings(), "cpu")
+    atlas = bake_maps(atlas_model, volume, atlas_settings, LookSettings(), device)
     assert atlas.part_image == [0] * 5 and len(atlas.images) == 1 and atlas.coverage[0].mean() > 0.2
 
 
@@ -307,3 +330,17 @@ def test_cuda_bake_matches_cpu(cuda_device, pillar):
     gpu = rasterize(pillar, [0], volume, 128, 2, cuda_device)
     assert np.array_equal(cpu.count, gpu.count)
     assert np.allclose(cpu.stain, gpu.stain, atol=1e-5) and np.allclose(cpu.position, gpu.position, atol=1e-5)
+
+
+def test_docs_list_every_setting():
+    import dataclasses
+
+    from conftest import ROOT
+
+    text = (ROOT / "docs" / "maps.md").read_text()
+    for cls in (BakeSettings, LookSettings):
+        for f in dataclasses.fields(cls):
+            row = next((line for line in text.splitlines() if line.startswith(f"| `{f.name}` |")), None)
+            assert row is not None, f"docs/maps.md lacks {f.name}"
+            default = str(f.default).lower() if isinstance(f.default, bool) else str(f.default)
+            assert f"| {default} |" in row, (f.name, row)

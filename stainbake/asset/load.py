@@ -64,8 +64,15 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
         raise InputError(f"model file {path.name} is empty (0 bytes); export the model again")
 
     notes: list[str] = []
+    _check_referenced_textures(path, notes)
     scene = _read_scene(path)
-    parts = _parts_from_scene(scene, path, notes)
+    try:
+        parts = _parts_from_scene(scene, path, notes)
+    except InputError:
+        raise
+    except Exception as exc:  # a scene trimesh read but whose contents make no sense
+        raise InputError(f"cannot use the contents of {path.name} ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0][:120] if str(exc) else ''}); the file is corrupt, export it again") from None
     texture = _read_texture(base_texture) if base_texture is not None else None
     if texture is not None:
         _apply_base_texture(parts, texture, Path(base_texture).name, notes)
@@ -144,6 +151,108 @@ def _check_ply_counts(path: Path, scene) -> None:
                          "the file is truncated, export it again")
 
 
+def _check_referenced_textures(path: Path, notes: list[str]) -> None:
+    """Base colour textures must exist and decode: OBJ map_Kd files, glTF image URIs and images
+    embedded in glTF buffers (GLB BIN chunk, data: URIs, .bin files).
+
+    trimesh drops a missing or undecodable texture silently, which would bake a grey model; a
+    missing MTL file only loses flat colours, so it is a warning.
+    """
+    import json
+    from urllib.parse import unquote
+
+    external: list[Path] = []
+    embedded: list[tuple[int, bytes]] = []
+    try:
+        if path.suffix.lower() == ".obj":
+            with open(path, "rb") as f:
+                libraries = [line.split(None, 1)[1].strip().decode(errors="replace")
+                             for line in f if line.startswith(b"mtllib") and len(line.split()) > 1]
+            for library in libraries:
+                mtl = path.parent / library
+                if not mtl.is_file():
+                    notes.append(f"{path.name}: material library {library} not found; using default colours")
+                    continue
+                for line in mtl.read_text(errors="replace").splitlines():
+                    words = line.split()
+                    if words and words[0] == "map_Kd" and len(words) > 1:
+                        external.append(mtl.parent / words[-1])
+        elif path.suffix.lower() in (".gltf", ".glb"):
+            data = path.read_bytes()
+            binary = b""
+            if path.suffix.lower() == ".glb":
+                if data[:4] != b"glTF" or len(data) < 20:
+                    return                     # the reader reports a broken container
+                length = int.from_bytes(data[12:16], "little")
+                rest = data[20 + length:]
+                if len(rest) >= 8 and rest[4:8] == b"BIN\0":
+                    binary = rest[8:8 + int.from_bytes(rest[0:4], "little")]
+                data = data[20:20 + length]
+            doc = json.loads(data.decode("utf-8"))
+            if not isinstance(doc, dict):
+                return
+            for i, image in enumerate(doc.get("images", [])):
+                if not isinstance(image, dict):
+                    continue
+                uri = image.get("uri", "")
+                if isinstance(uri, str) and uri.startswith("data:"):
+                    embedded.append((i, _data_uri_bytes(uri)))
+                elif isinstance(uri, str) and uri:
+                    external.append(path.parent / unquote(uri))
+                elif "bufferView" in image:
+                    embedded.append((i, _buffer_view_bytes(doc, image["bufferView"], binary, path.parent)))
+    except (OSError, ValueError, UnicodeDecodeError, KeyError, TypeError, IndexError):
+        return                                 # a damaged file is reported by the reader
+    for texture in external:
+        if not texture.is_file():
+            raise InputError(f"{path.name} references texture {texture.name}, which is missing at {texture}; "
+                             "copy it next to the model (keep the folder layout)")
+        try:
+            _decode_image(texture.read_bytes())
+        except Exception as exc:
+            raise InputError(f"{path.name}: texture {texture.name} cannot be read ({type(exc).__name__}); "
+                             "re-save it as PNG or JPG") from None
+    for i, blob in embedded:
+        try:
+            _decode_image(blob)
+        except Exception as exc:
+            raise InputError(f"{path.name}: embedded texture {i} cannot be decoded ({type(exc).__name__}); "
+                             "re-export the model") from None
+
+
+def _decode_image(blob: bytes) -> None:
+    import io
+
+    from PIL import Image
+
+    with Image.open(io.BytesIO(blob)) as im:
+        im.load()
+
+
+def _data_uri_bytes(uri: str) -> bytes:
+    import base64
+
+    header, _, payload = uri.partition(",")
+    return base64.b64decode(payload) if header.endswith(";base64") else payload.encode()
+
+
+def _buffer_view_bytes(doc: dict, view_index: int, binary: bytes, folder: Path) -> bytes:
+    """The bytes of a glTF bufferView (GLB BIN chunk, data: URI or .bin file)."""
+    from urllib.parse import unquote
+
+    view = doc["bufferViews"][view_index]
+    buffer = doc["buffers"][view["buffer"]]
+    uri = buffer.get("uri")
+    if uri is None:
+        data = binary
+    elif uri.startswith("data:"):
+        data = _data_uri_bytes(uri)
+    else:
+        data = (folder / unquote(uri)).read_bytes()
+    start = int(view.get("byteOffset", 0))
+    return data[start:start + int(view["byteLength"])]
+
+
 def _check_obj_indices(path: Path) -> None:
     """Reject OBJ faces whose vertex indices point past the vertex list (trimesh may not)."""
     count, worst = 0, 0
@@ -177,6 +286,7 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
     parts: list[Part] = []
     skipped_points = 0
     names_seen: dict[str, int] = {}
+    images: dict = {}
     for node in scene.graph.nodes_geometry:
         transform, geom_name = scene.graph[node]
         geom = scene.geometry.get(geom_name)
@@ -190,7 +300,7 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
             name = f"{name}.{names_seen[name]}"
         else:
             names_seen[name] = 0
-        part = _part_from_mesh(geom, name, np.asarray(transform, dtype=np.float64), path, notes)
+        part = _part_from_mesh(geom, name, np.asarray(transform, dtype=np.float64), path, notes, images)
         if part is not None:
             parts.append(part)
     if not parts:
@@ -204,13 +314,17 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
     return parts
 
 
-def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: list[str]) -> Part | None:
+def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: list[str],
+                    images: dict) -> Part | None:
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces)
     if faces.size == 0 or len(vertices) == 0:
         notes.append(f"{path.name}: part {name!r} has no faces and was ignored")
         return None
-    faces = faces.astype(np.int64).reshape(-1, 3)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise InputError(f"{path.name}: part {name!r} has malformed vertex or face data (vertices {vertices.shape}, "
+                         f"faces {faces.shape}); the file is corrupt, export it again")
+    faces = faces.astype(np.int64)
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise InputError(f"{path.name}: part {name!r} has face indices out of range "
                          f"(max {int(faces.max())}, {len(vertices)} vertices); the file is corrupt, export it again")
@@ -232,10 +346,10 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
             notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
 
     normals = _file_normals(mesh, len(vertices))
-    base_color, factor, material_name = _material(mesh, path, name, notes)
+    base_color, factor, material_name = _material(mesh, path, name, notes, images)
 
     if uv is None:
-        vertices, faces, merged = _merge_positions(vertices, faces)
+        vertices, faces, merged = weld_positions(vertices, faces)
         if merged:
             normals = None   # unshared (e.g. STL) vertices: normals recomputed after unwrap
     return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
@@ -258,7 +372,7 @@ def _file_normals(mesh, count: int) -> np.ndarray | None:
     return normals / length[:, None]
 
 
-def _merge_positions(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+def weld_positions(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     """Weld vertices at the same position (STL and unindexed files), so unwrap sees connectivity."""
     extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
     quantum = extent * 1e-9 if extent > 0 else 1.0
@@ -269,8 +383,12 @@ def _merge_positions(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarra
     return vertices[first], inverse.reshape(-1)[faces], True
 
 
-def _material(mesh, path: Path, name: str, notes: list[str]):
-    """(base colour PIL image or None, linear RGBA factor, material name) of a trimesh mesh."""
+def _material(mesh, path: Path, name: str, notes: list[str], images: dict):
+    """(base colour PIL image or None, linear RGBA factor, material name) of a trimesh mesh.
+
+    images: source image id -> (source, converted RGBA image), so parts sharing a texture share
+    one decoded image.
+    """
     from trimesh.visual.material import PBRMaterial, SimpleMaterial
 
     visual = mesh.visual
@@ -298,8 +416,10 @@ def _material(mesh, path: Path, name: str, notes: list[str]):
             factor = np.r_[srgb_to_linear(d[:3]), d[3] if len(d) > 3 else 1.0]
     if image is not None:
         try:
-            image = image.convert("RGBA")
-            image.load()
+            if id(image) not in images:
+                images[id(image)] = (image, image.convert("RGBA"))
+                images[id(image)][1].load()
+            image = images[id(image)][1]
         except Exception as exc:
             raise InputError(f"{path.name}: the texture of part {name!r} cannot be decoded ({type(exc).__name__}); "
                              "re-save it as PNG or JPG") from None
@@ -392,7 +512,7 @@ def _note_open_parts(parts: list[Part], path: Path, notes: list[str]) -> None:
 
     open_parts = []
     for part in parts:
-        welded, faces, _ = _merge_positions(part.vertices, part.faces)
+        welded, faces, _ = weld_positions(part.vertices, part.faces)
         if not trimesh.Trimesh(welded, faces, process=False).is_watertight:
             open_parts.append(part.name)
     if open_parts:

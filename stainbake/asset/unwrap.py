@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from stainbake.asset.load import weld_positions
 from stainbake.errors import BakeError
 from stainbake.mesh import Model, Part
 
@@ -23,9 +24,13 @@ UNWRAP_MODES = ("keep", "auto")
 #: Creases sharper than this (degrees) keep separate normals on each side (computed normals).
 CREASE_ANGLE_DEG = 40.0
 
+#: xatlas' cost on one CPU core, s per face (69k-face bunny: ~31 s), for progress messages.
+#: xatlas holds the GIL and has no callback, so progress moves between parts only.
+XATLAS_SECONDS_PER_FACE = 4.5e-4
+
 
 def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float, str], None] | None = None,
-                 texture_size: int = 1024, padding_px: int = 4, atlas: bool = False) -> Model:
+                 texture_size: int = 1024, padding_px: int = 8, atlas: bool = False) -> Model:
     """A copy of ``model`` whose every part has a bake-ready UV layout.
 
     mode: "keep" keeps usable file UVs and unwraps the other parts; "auto" unwraps every part.
@@ -33,7 +38,7 @@ def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float,
     padding_px: texels between charts (so bilinear and mip-mapped lookups stay inside a chart).
     atlas: pack all parts into one shared layout (every part is unwrapped, jointly).
     progress: called as ``progress(fraction_done, message)``.
-    Parts with new UVs get crease-aware vertex normals when the file had none.
+    Every part comes out with vertex normals: the file's, else crease-aware ones (:func:`with_normals`).
     """
     if mode not in UNWRAP_MODES:
         raise ValueError(f"unwrap mode {mode!r}; use one of {UNWRAP_MODES}")
@@ -54,17 +59,25 @@ def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float,
             todo.append(i)
     parts = list(model.parts)
     if atlas and len(model.parts) > 1:
-        report(0.0, f"unwrapping {len(parts)} parts into one atlas")
+        faces = sum(len(p.faces) for p in parts)
+        report(0.0, f"unwrapping {len(parts)} parts into one atlas ({faces} faces, ~{_estimate(faces)})")
         parts = _unwrap_parts(model, parts, list(range(len(parts))), texture_size, padding_px)
     else:
         total_faces = max(sum(len(parts[i].faces) for i in todo), 1)
         done = 0
         for i in todo:
-            report(done / total_faces, f"unwrapping part {parts[i].name!r} ({len(parts[i].faces)} faces)")
+            faces = len(parts[i].faces)
+            report(done / total_faces, f"unwrapping {parts[i].name!r} ({faces} faces, ~{_estimate(faces)})")
             parts[i] = _unwrap_parts(model, parts, [i], texture_size, padding_px)[i]
             done += len(parts[i].faces)
+    parts = [with_normals(p) for p in parts]       # kept parts without file normals
     report(1.0, f"unwrapped {len(todo)} of {len(parts)} parts")
     return dataclasses.replace(model, parts=parts, warnings=notes)
+
+
+def _estimate(faces: int) -> str:
+    seconds = faces * XATLAS_SECONDS_PER_FACE
+    return f"{seconds:.0f} s" if seconds >= 1 else "<1 s"
 
 
 def uv_layout_problem(uv: np.ndarray, faces: np.ndarray, resolution: int = 512) -> str | None:
@@ -135,21 +148,30 @@ def _unwrap_parts(model: Model, parts: list[Part], which: list[int], texture_siz
 
 
 def _remap(part: Part, vmapping: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> Part:
-    """The part on xatlas' split vertices: positions/normals/old UVs carried through ``vmapping``.
-
-    Without file normals, corners get crease-aware normals and a vertex whose corners disagree
-    (a chart spanning a crease) is split once more, so hard edges stay hard.
-    """
+    """The part on xatlas' split vertices: positions/normals/old UVs carried through ``vmapping``."""
     old_uv = part.base_uv if part.base_uv is not None else part.uv
-    if part.normals is not None:
-        normals = part.normals[vmapping]
-    else:
-        corner = corner_normals(part.vertices, part.faces)
-        keep, faces, normals = split_by_normals(faces, corner)
-        vmapping, uv = vmapping[keep], uv[keep]
-    return dataclasses.replace(
-        part, vertices=part.vertices[vmapping], faces=faces, uv=uv, normals=normals,
+    remapped = dataclasses.replace(
+        part, vertices=part.vertices[vmapping], faces=faces, uv=uv,
+        normals=None if part.normals is None else part.normals[vmapping],
         base_uv=None if old_uv is None else np.asarray(old_uv, dtype=np.float32)[vmapping])
+    return with_normals(remapped)
+
+
+def with_normals(part: Part) -> Part:
+    """The part with vertex normals: its own, else crease-aware ones.
+
+    Corner normals are computed on the mesh welded by position (so UV seams do not show in the
+    shading) and a vertex whose corners disagree (it spans a crease) is split, so hard edges stay
+    hard; UVs and base UVs are carried to the new vertices.
+    """
+    if part.normals is not None:
+        return part
+    welded, welded_faces, _ = weld_positions(part.vertices, part.faces)
+    keep, faces, normals = split_by_normals(part.faces, corner_normals(welded, welded_faces))
+    return dataclasses.replace(
+        part, vertices=part.vertices[keep], faces=faces, normals=normals,
+        uv=None if part.uv is None else part.uv[keep],
+        base_uv=None if part.base_uv is None else part.base_uv[keep])
 
 
 def corner_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_ANGLE_DEG) -> np.ndarray:

@@ -1,5 +1,6 @@
 """Orchestration of the resample stage: rasterise parts, sample the stain volume, composite the
-look, pad the charts, encode 8-bit maps.
+look, encode 8-bit maps, pad the charts.  The per-texel work runs in Warp kernels
+(:mod:`.raster`) on the bake's device; :func:`composite` is the look's host reference.
 
 Colour model (all in linear RGB, amounts clamped to [0, 1]; see docs/maps.md):
 
@@ -19,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from stainbake.asset.color import linear_to_srgb, srgb_to_linear
+from stainbake.asset.color import srgb_to_linear
 from stainbake.bake import BakedMaps, BakeSettings, LookSettings
 from stainbake.bake import raster
 from stainbake.errors import BakeError
@@ -74,20 +75,30 @@ def linear_texture(image) -> np.ndarray:
 
 def rasterize(model: Model, parts: list[int], volume: StainVolume, size: int, supersample: int,
               device: str, texture_cache: dict | None = None) -> TexelBuffers:
-    """Resample ``model.parts[parts]`` (non-overlapping UVs, one shared texture) into texel buffers.
+    """Resample ``model.parts[parts]`` (non-overlapping UVs, one shared texture) into host texel
+    buffers (see :func:`rasterize_on_device`)."""
+    arrays, names = rasterize_on_device(model, parts, volume, size, supersample, device, texture_cache)
+    return TexelBuffers(base=arrays["base"].numpy(), stain=arrays["stain"].numpy(),
+                        position=arrays["position"].numpy(), count=arrays["count"].numpy(), channels=names)
 
-    texture_cache: optional dict reused across calls so a base texture shared by several parts
-    is decoded and uploaded once.
+
+def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, size: int, supersample: int,
+                        device: str, texture_cache: dict | None = None) -> tuple[dict, tuple[str, ...]]:
+    """Run :func:`raster.resample_texels` for each part into one texture's buffers on ``device``.
+
+    Returns ({"base", "stain", "position", "count"}: warp arrays shaped as in
+    :class:`TexelBuffers`, channel names).  texture_cache: optional dict reused across calls so a
+    base texture shared by several parts is decoded and uploaded once.
     """
     cache = {} if texture_cache is None else texture_cache
     values, names = volume_array(volume)
     spec = volume.spec
     with wp.ScopedDevice(device):
         volume_wp = wp.array(values, dtype=wp.float32)
-        out_base = wp.zeros((size, size), dtype=wp.vec4)
-        out_stain = wp.zeros((size, size, values.shape[3]), dtype=wp.float32)
-        out_position = wp.zeros((size, size), dtype=wp.vec3)
-        out_count = wp.zeros((size, size), dtype=wp.int32)
+        out = {"base": wp.zeros((size, size), dtype=wp.vec4),
+               "stain": wp.zeros((size, size, values.shape[3]), dtype=wp.float32),
+               "position": wp.zeros((size, size), dtype=wp.vec3),
+               "count": wp.zeros((size, size), dtype=wp.int32)}
         for index in parts:
             part = model.parts[index]
             if part.uv is None:
@@ -112,9 +123,8 @@ def rasterize(model: Model, parts: list[int], volume: StainVolume, size: int, su
                 cache[key][1],
                 wp.vec4(*[float(v) for v in part.base_color_factor]),
                 volume_wp, wp.vec3(*[float(v) for v in spec.origin]), float(1.0 / spec.voxel_size),
-                int(supersample), out_base, out_stain, out_position, out_count])
-        return TexelBuffers(base=out_base.numpy(), stain=out_stain.numpy(), position=out_position.numpy(),
-                            count=out_count.numpy(), channels=names)
+                int(supersample), out["base"], out["stain"], out["position"], out["count"]])
+    return out, names
 
 
 def pad_charts(covered: np.ndarray, *maps: np.ndarray) -> list[np.ndarray]:
@@ -127,7 +137,7 @@ def pad_charts(covered: np.ndarray, *maps: np.ndarray) -> list[np.ndarray]:
 
     if covered.all() or not covered.any():
         return [m.copy() for m in maps]
-    _, (iy, ix) = ndimage.distance_transform_edt(~covered, return_distances=True, return_indices=True)
+    iy, ix = ndimage.distance_transform_edt(~covered, return_distances=False, return_indices=True)
     return [m[iy, ix] for m in maps]
 
 
@@ -137,22 +147,27 @@ def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettin
     base: (..., 3) linear RGB; amounts: channel name -> (...) in [0, 1].  Returns the albedo
     (..., 3) linear RGB and the roughness (...) in [0, 1].
     """
-    zero = np.zeros(base.shape[:-1])
+    dtype = np.float32 if np.asarray(base).dtype == np.float32 else np.float64
+    zero = np.zeros(base.shape[:-1], dtype=dtype)
     if "insoluble" in amounts or "soluble" in amounts:
         insoluble = amounts.get("insoluble", zero)
         soluble = amounts.get("soluble", zero)
     else:
         insoluble, soluble = amounts.get("dirt", zero), zero
-    a_i = np.clip(look.strength * np.clip(insoluble, 0, 1), 0, 1)[..., None]
-    a_s = np.clip(look.strength * np.clip(soluble, 0, 1), 0, 1)[..., None]
+
+    def amount(values, scale=1.0):
+        return np.clip(scale * np.asarray(values, dtype=dtype), 0, 1)[..., None]
+
+    a_i = amount(np.clip(insoluble, 0, 1), look.strength)
+    a_s = amount(np.clip(soluble, 0, 1), look.strength)
     dirty = np.minimum(a_i + a_s, 1.0)
-    wet = np.clip(amounts.get("wetness", zero), 0, 1)[..., None]
-    flow = np.clip(amounts.get("flow", zero), 0, 1)[..., None]
-    c = np.clip(base, 0.0, 1.0)
-    c = c + look.wash_lightening * flow * (1.0 - dirty) * (1.0 - c)
-    c = c + (srgb_to_linear(look.insoluble_color) - c) * a_i
-    c = c + (srgb_to_linear(look.soluble_color) - c) * a_s
-    c = c * (1.0 - look.wet_darkening * wet)
+    wet = amount(amounts.get("wetness", zero))
+    flow = amount(amounts.get("flow", zero))
+    c = np.clip(np.asarray(base, dtype=dtype), 0.0, 1.0)
+    c += dtype(look.wash_lightening) * flow * (1.0 - dirty) * (1.0 - c)
+    c += (srgb_to_linear(np.asarray(look.insoluble_color, dtype=dtype)) - c) * a_i
+    c += (srgb_to_linear(np.asarray(look.soluble_color, dtype=dtype)) - c) * a_s
+    c *= 1.0 - dtype(look.wet_darkening) * wet
     rough = look.roughness_clean + (look.roughness_dirty - look.roughness_clean) * dirty
     rough = rough + (look.roughness_wet - rough) * wet
     return c, rough[..., 0]
@@ -163,28 +178,53 @@ def to_8bit(values: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(np.asarray(values) * 255.0), 0, 255).astype(np.uint8)
 
 
-def encode_maps(buffers: TexelBuffers, look: LookSettings) -> tuple[dict[str, object], np.ndarray]:
-    """Pad, composite and encode one texture's maps; returns (name -> PIL image, coverage mask)."""
+def encode_maps(buffers: TexelBuffers, look: LookSettings, device: str = "cpu") -> tuple[dict[str, object], np.ndarray]:
+    """Composite, encode and pad one texture's maps; returns (name -> PIL image, coverage mask)."""
+    with wp.ScopedDevice(device):
+        arrays = {"base": wp.array(buffers.base, dtype=wp.vec4), "stain": wp.array(buffers.stain, dtype=wp.float32)}
+    return encode_on_device(arrays, buffers.count > 0, buffers.channels, look, device)
+
+
+def device_look(look: LookSettings) -> raster.Look:
+    """LookSettings as the kernel's struct (colours decoded to linear)."""
+    s = raster.Look()
+    s.insoluble_color = wp.vec3(*[float(v) for v in srgb_to_linear(look.insoluble_color)])
+    s.soluble_color = wp.vec3(*[float(v) for v in srgb_to_linear(look.soluble_color)])
+    for name in ("strength", "wet_darkening", "wash_lightening", "roughness_clean", "roughness_dirty", "roughness_wet"):
+        setattr(s, name, float(getattr(look, name)))
+    return s
+
+
+def encode_on_device(arrays: dict, covered: np.ndarray, channels: tuple[str, ...], look: LookSettings,
+                     device: str) -> tuple[dict[str, object], np.ndarray]:
+    """Composite the look per texel (:func:`raster.composite_texels`, reference: :func:`composite`),
+    pad the 8-bit maps on the host (:func:`pad_charts`) and wrap them as PIL images."""
     from PIL import Image
 
-    covered = buffers.covered
-    base, stain = pad_charts(covered, buffers.base, buffers.stain)
-    amounts = {name: stain[..., i] for i, name in enumerate(buffers.channels)}
-    albedo, rough = composite(base[..., :3], amounts, look)
-    zero = np.zeros(covered.shape)
+    size = covered.shape
+    index = {name: i for i, name in enumerate(channels)}
+    with wp.ScopedDevice(device):
+        lookup = wp.array(np.array([index.get(n, -1) for n in ("insoluble", "soluble", "dirt", "wetness", "flow")],
+                                   dtype=np.int32), dtype=wp.int32)
+        albedo = wp.zeros(size + (3,), dtype=wp.uint8)
+        rough = wp.zeros(size, dtype=wp.uint8)
+        dirt = wp.zeros(size, dtype=wp.uint8)
+        amounts = wp.zeros(size + (arrays["stain"].shape[2],), dtype=wp.uint8)
+        wp.launch(raster.composite_texels, dim=size, inputs=[
+            arrays["base"], arrays["stain"], lookup, device_look(look), albedo, rough, dirt, amounts])
+        albedo, rough, dirt, amounts = pad_charts(covered, albedo.numpy(), rough.numpy(), dirt.numpy(), amounts.numpy())
+    zero = np.zeros(size, dtype=np.uint8)
     maps = {
-        "albedo": Image.fromarray(to_8bit(linear_to_srgb(albedo)), "RGB"),
-        "roughness": Image.fromarray(to_8bit(rough), "L"),
-        "metallic_roughness": Image.fromarray(np.dstack([np.zeros_like(to_8bit(rough)), to_8bit(rough),
-                                                         np.zeros_like(to_8bit(rough))]), "RGB"),
-        "dirt": Image.fromarray(to_8bit(amounts.get("dirt", np.clip(amounts.get("soluble", zero)
-                                                                    + amounts.get("insoluble", zero), 0, 1))), "L"),
-        "wetness": Image.fromarray(to_8bit(amounts.get("wetness", zero)), "L"),
-        "flow": Image.fromarray(to_8bit(amounts.get("flow", zero)), "L"),
+        "albedo": Image.fromarray(albedo, "RGB"),
+        "roughness": Image.fromarray(rough, "L"),
+        "metallic_roughness": Image.fromarray(np.dstack([zero, rough, zero]), "RGB"),
+        "dirt": Image.fromarray(dirt, "L"),
+        "wetness": Image.fromarray(amounts[..., index["wetness"]] if "wetness" in index else zero, "L"),
+        "flow": Image.fromarray(amounts[..., index["flow"]] if "flow" in index else zero, "L"),
     }
     for species in ("soluble", "insoluble"):
-        if species in amounts:
-            maps[f"dirt_{species}"] = Image.fromarray(to_8bit(amounts[species]), "L")
+        if species in index:
+            maps[f"dirt_{species}"] = Image.fromarray(np.ascontiguousarray(amounts[..., index[species]]), "L")
     return maps, covered
 
 
@@ -202,8 +242,10 @@ def bake_maps(model: Model, volume: StainVolume, bake: BakeSettings, look: LookS
     for k, group in enumerate(groups):
         names = ", ".join(model.parts[i].name for i in group[:3]) + (" ..." if len(group) > 3 else "")
         report(k / len(groups), f"baking {names} at {bake.texture_size} px")
-        buffers = rasterize(model, group, volume, bake.texture_size, bake.supersample, device, textures)
-        maps, covered = encode_maps(buffers, look)
+        arrays, channels = rasterize_on_device(model, group, volume, bake.texture_size, bake.supersample,
+                                               device, textures)
+        covered = arrays["count"].numpy() > 0
+        maps, covered = encode_on_device(arrays, covered, channels, look, device)
         images.append(maps)
         coverage.append(covered)
         for i in group:
@@ -212,4 +254,5 @@ def bake_maps(model: Model, volume: StainVolume, bake: BakeSettings, look: LookS
     return BakedMaps(images=images, part_image=part_image, coverage=coverage)
 
 
-__all__ = ["TexelBuffers", "bake_maps", "composite", "encode_maps", "pad_charts", "rasterize", "volume_array"]
+__all__ = ["TexelBuffers", "bake_maps", "composite", "encode_maps", "encode_on_device", "pad_charts", "rasterize",
+           "rasterize_on_device", "volume_array"]

@@ -141,3 +141,80 @@ def sample_volume_points(
     i = wp.tid()
     for c in range(volume.shape[3]):
         out[i, c] = trilinear_channel(volume, origin, inv_voxel, points[i], c)
+
+
+@wp.func
+def srgb_encode(c: float) -> float:
+    """Linear [0, 1] -> sRGB-encoded [0, 1] (IEC 61966-2-1)."""
+    c = wp.clamp(c, 0.0, 1.0)
+    if c <= 0.0031308:
+        return 12.92 * c
+    return 1.055 * wp.pow(c, 1.0 / 2.4) - 0.055
+
+
+@wp.func
+def to_byte(v: float) -> wp.uint8:
+    """[0, 1] -> 0..255, rounded to nearest."""
+    return wp.uint8(int(wp.clamp(v, 0.0, 1.0) * 255.0 + 0.5))
+
+
+@wp.func
+def channel_or_zero(stain: wp.array3d(dtype=wp.float32), y: int, x: int, c: int) -> float:
+    if c < 0:
+        return 0.0
+    return wp.clamp(stain[y, x, c], 0.0, 1.0)
+
+
+@wp.struct
+class Look:
+    """LookSettings on the device; colours already decoded to linear RGB."""
+
+    insoluble_color: wp.vec3
+    soluble_color: wp.vec3
+    strength: float
+    wet_darkening: float
+    wash_lightening: float
+    roughness_clean: float
+    roughness_dirty: float
+    roughness_wet: float
+
+
+@wp.kernel
+def composite_texels(
+    base: wp.array2d(dtype=wp.vec4),            # (H, W) linear RGBA base colour
+    stain: wp.array3d(dtype=wp.float32),        # (H, W, C) stain channels
+    channel: wp.array(dtype=wp.int32),          # index in C of: insoluble, soluble, dirt, wetness, flow (-1: absent)
+    look: Look,
+    out_albedo: wp.array3d(dtype=wp.uint8),     # (H, W, 3) sRGB
+    out_roughness: wp.array2d(dtype=wp.uint8),  # (H, W) linear
+    out_dirt: wp.array2d(dtype=wp.uint8),       # (H, W) linear: dirt, else soluble + insoluble
+    out_channels: wp.array3d(dtype=wp.uint8),   # (H, W, C) linear copies of the channels
+):
+    """The look of :func:`stainbake.bake.maps.composite` (its host reference), per texel, 8-bit."""
+    y, x = wp.tid()
+    insoluble = channel_or_zero(stain, y, x, channel[0])
+    soluble = channel_or_zero(stain, y, x, channel[1])
+    dirt = channel_or_zero(stain, y, x, channel[2])
+    if channel[0] < 0 and channel[1] < 0:
+        insoluble = dirt
+    if channel[2] < 0:
+        dirt = wp.min(insoluble + soluble, 1.0)
+    a_i = wp.clamp(look.strength * insoluble, 0.0, 1.0)
+    a_s = wp.clamp(look.strength * soluble, 0.0, 1.0)
+    dirty = wp.min(a_i + a_s, 1.0)
+    wet = channel_or_zero(stain, y, x, channel[3])
+    flow = channel_or_zero(stain, y, x, channel[4])
+    b = base[y, x]
+    c = wp.vec3(wp.clamp(b[0], 0.0, 1.0), wp.clamp(b[1], 0.0, 1.0), wp.clamp(b[2], 0.0, 1.0))
+    c = c + look.wash_lightening * flow * (1.0 - dirty) * (wp.vec3(1.0, 1.0, 1.0) - c)
+    c = c + (look.insoluble_color - c) * a_i
+    c = c + (look.soluble_color - c) * a_s
+    c = c * (1.0 - look.wet_darkening * wet)
+    rough = look.roughness_clean + (look.roughness_dirty - look.roughness_clean) * dirty
+    rough = rough + (look.roughness_wet - rough) * wet
+    for k in range(3):
+        out_albedo[y, x, k] = to_byte(srgb_encode(c[k]))
+    out_roughness[y, x] = to_byte(rough)
+    out_dirt[y, x] = to_byte(dirt)
+    for k in range(stain.shape[2]):
+        out_channels[y, x, k] = to_byte(stain[y, x, k])
