@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 DEMO   ?= sample_meshes/building.obj
 DEMO_OUT ?= out/demo
 
-.PHONY: demo test test-all venv validator clean
+.PHONY: demo test test-all test-blender venv validator clean
 
 $(BIN)/stainbake: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,5 +33,13 @@ test: venv validator
 test-all: venv validator
 	$(BIN)/python -m pytest -q
 
+# Optional: import a bake into real Blender (bpy 5.0.1 wheels need Python 3.11; ~0.8 GB; its own
+# venv because bpy pins numpy 1.26).
+test-blender:
+	$(PYTHON) -m venv .venv-blender
+	.venv-blender/bin/python -m pip install -q --upgrade pip
+	.venv-blender/bin/python -m pip install -q bpy==5.0.1 -e '.[test]'
+	.venv-blender/bin/python -m pytest tests/test_blender.py -q
+
 clean:
-	rm -rf $(VENV) out tests/.node .pytest_cache
+	rm -rf $(VENV) .venv-blender out tests/.node .pytest_cache
