@@ -257,6 +257,14 @@ def quarantine_non_finite(fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(
 
 
 @wp.func
+def drawable(deposit: wp.float64) -> wp.float64:
+    """What a cell may give away in one step (kg): its deposit less 1e-12 of it.  The margin absorbs
+    the rounding of the atomic subtractions of many drawing particles (k of them err by <= k ulps),
+    so a drained cell ends at >= 0, never at -1e-17; the residue stays in the cell (ledger exact)."""
+    return deposit - deposit * wp.float64(1.0e-12)
+
+
+@wp.func
 def in_domain(fluid: Fluid, x: wp.vec3) -> bool:
     return (x[0] >= fluid.lower[0] and x[1] >= fluid.lower[1] and x[2] >= fluid.lower[2]
             and x[0] <= fluid.upper[0] and x[1] <= fluid.upper[1] and x[2] <= fluid.upper[2])
@@ -592,8 +600,8 @@ def make_kernels(effects: frozenset):
         @kernel
         def exchange_apply(alive: wp.array(dtype=int), cell: wp.array(dtype=int),
                            ins: InsolubleT, sol: SolubleT):
-            """Pass 2: scale positive requests by min(1, U_k / D_k) and update the particle's load
-            (cells are read only here; pass 3 in `finish` writes them)."""
+            """Pass 2: scale positive requests by min(1, U'_k / D_k), U'_k = drawable(U_k), and update
+            the particle's load (cells are read only here; pass 3 in `finish` writes them)."""
             i = wp.tid()
             c = cell[i]
             if alive[i] != 1 or c < 0:
@@ -602,16 +610,18 @@ def make_kernels(effects: frozenset):
                 amount = ins.request[i]
                 if amount > wp.float64(0.0):
                     demand = ins.demand[c]
-                    if demand > ins.deposit[c]:
-                        amount = amount * (ins.deposit[c] / demand)
+                    limit = drawable(ins.deposit[c])
+                    if demand > limit:
+                        amount = amount * (limit / demand)
                 ins.request[i] = amount
                 ins.carried[i] = ins.carried[i] + amount
             if wp.static(soluble):
                 amount_s = sol.request[i]
                 if amount_s > wp.float64(0.0):
                     demand_s = sol.demand[c]
-                    if demand_s > sol.deposit[c]:
-                        amount_s = amount_s * (sol.deposit[c] / demand_s)
+                    limit_s = drawable(sol.deposit[c])
+                    if demand_s > limit_s:
+                        amount_s = amount_s * (limit_s / demand_s)
                 sol.request[i] = amount_s
                 sol.carried[i] = sol.carried[i] + amount_s
 

@@ -1,0 +1,143 @@
+"""Memory budget: estimate a preset's peak memory before anything is allocated, refuse what cannot fit.
+
+:func:`estimate_memory` adds up the big allocations each stage makes, per setting that drives
+them (bytes per voxel / particle / cell / texel are listed below, from the arrays the stages
+allocate).  It is an upper bound on purpose: every stage's working set is counted as if all were
+alive at once (the pipeline keeps earlier artifacts in memory).  :func:`check_memory` compares the
+estimate with what the machine has free — RAM from ``/proc/meminfo`` ``MemAvailable`` (else
+``os.sysconf``), GPU memory from Warp for ``cuda`` devices — and raises a one-line
+:class:`~stainbake.errors.ConfigError` naming the setting to lower.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+from stainbake.errors import ConfigError
+
+GB = 1e9
+
+#: Interpreter, Warp, trimesh, scipy, xatlas and the kernel modules (bytes, host).
+BASE_BYTES = 0.6 * GB
+
+#: SDF bricks: 8^3 voxels; per stored voxel: distance f32 + normal 3 f32 + sign state and its
+#: double buffer 2 i32 on the device, and the same distance + normal copied to the host (bytes).
+BRICK_VOXELS = 8 ** 3
+SDF_BYTES_PER_VOXEL = 4 + 12 + 8 + (4 + 12)
+#: Near-surface bricks assumed: a shell of (band + brick diagonal) thickness around a surface
+#: this many times the area of the grid's bounding cube (bunnies, trucks and buildings stay below).
+SURFACE_AREA_FACTOR = 2.0
+
+#: Per particle: x, v double-buffered (4 vec3), wall sample vec4, water f64, age/rho/pressure f32,
+#: alive/emission/cell/free-list i32, evaporated f64, carried + request f64 for two dirt kinds,
+#: and the hash grid's per-point sort buffers (4 i32, 2x for radix sort).
+PARTICLE_BYTES = 4 * 12 + 16 + 8 + 3 * 4 + 4 * 4 + 8 + 2 * 16 + 32
+
+#: Per stain cell: on the device, wetness/flow f32, deposit + demand f64 for two dirt kinds,
+#: exposure (shell, up, sheltered) f32; on the host, the initial dirt fields f64 x 2, the six
+#: result fields f32, the surface-distance samples (point vec3 + vec4), the blurred fields and
+#: the five normalised stain channels f32 (with scipy's blur temporaries, f64 x 2).
+STAIN_DEVICE_BYTES = 2 * 4 + 2 * 16 + 3 * 4
+STAIN_HOST_BYTES = 2 * 8 + 6 * 4 + 28 + 6 * 4 + 5 * 4 + 2 * 8
+
+#: Per texel of one texture set: device accumulators (base vec4, stain channels 5 f32, position
+#: vec3, count i32); host: float64 composites of every map (~12 channels), 8-bit images and
+#: PNG encoding (~16 bytes).
+TEXEL_DEVICE_BYTES = 16 + 5 * 4 + 12 + 4
+TEXEL_HOST_BYTES = 12 * 8 + 16
+
+
+@dataclass(frozen=True)
+class Part:
+    """One term of the estimate: the setting that drives it and the bytes it needs."""
+
+    setting: str          # e.g. "accumulate.resolution=96"
+    host_bytes: float
+    device_bytes: float   # on the simulation device (the same RAM when that is the CPU)
+
+    def total(self) -> float:
+        return self.host_bytes + self.device_bytes
+
+
+def sdf_bricks(resolution: int, band: float) -> int:
+    """Conservative number of stored SDF bricks for a grid of ``resolution`` voxels per axis."""
+    per_axis = math.ceil(resolution / 8)
+    total = per_axis ** 3
+    shell_bricks = (2 * band + 8 * math.sqrt(3)) / 8          # shell thickness, in bricks
+    near = SURFACE_AREA_FACTOR * 6 * per_axis ** 2 * shell_bricks
+    return int(min(total, math.ceil(near)))
+
+
+def estimate_memory(preset) -> list[Part]:
+    """Peak-memory terms of a :class:`~stainbake.config.Preset` (bytes), largest first."""
+    vox, sim, acc, bake = preset.voxelize, preset.simulate, preset.accumulate, preset.bake
+    bricks = sdf_bricks(vox.resolution, vox.band)
+    table = math.ceil(vox.resolution / 8) ** 3 * 3 * 4      # table + near/far flags, i32
+    sdf_voxels = bricks * BRICK_VOXELS
+    cells = acc.resolution ** 3
+    texels = bake.texture_size ** 2
+    hash_cells = sim.hash_grid_dim ** 3 * 8                  # cell start/end i32
+    parts = [
+        Part(f"voxelize.resolution={vox.resolution}", sdf_voxels * 16 + table,
+             sdf_voxels * (SDF_BYTES_PER_VOXEL - 16) + table),
+        Part(f"simulate.max_particles={sim.max_particles}", 0.0,
+             sim.max_particles * PARTICLE_BYTES + hash_cells),
+        Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES, cells * STAIN_DEVICE_BYTES),
+        Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),
+    ]
+    return sorted(parts, key=lambda p: -p.total())
+
+
+def available_ram() -> float:
+    """Bytes of RAM available to a new allocation: MemAvailable, else free pages x page size."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return math.inf      # unknown: do not refuse
+
+
+def available_device_memory(device: str) -> float:
+    """Free bytes on a CUDA device (Warp); ``inf`` for the CPU (its arrays count against RAM)."""
+    if not str(device).startswith("cuda"):
+        return math.inf
+    import warp as wp
+
+    free = wp.get_device(device).free_memory
+    return float(free) if free else math.inf
+
+
+def _gb(value: float) -> str:
+    return f"{value / GB:.0f} GB" if value >= 10 * GB else f"{value / GB:.1f} GB"
+
+
+def check_memory(job, ram: float | None = None, device_memory: float | None = None) -> None:
+    """Raise ConfigError when ``job``'s preset would not fit this machine (``ram`` and
+    ``device_memory`` in bytes override what is measured)."""
+    parts = estimate_memory(job.preset)
+    on_gpu = str(job.device).startswith("cuda")
+    ram = available_ram() if ram is None else ram
+    host = BASE_BYTES + sum(p.host_bytes + (0.0 if on_gpu else p.device_bytes) for p in parts)
+    if host > ram:
+        worst = max(parts, key=lambda p: p.host_bytes + (0.0 if on_gpu else p.device_bytes))
+        _refuse(host, worst, worst.host_bytes + (0.0 if on_gpu else worst.device_bytes), ram, "this machine")
+    if on_gpu:
+        device_memory = available_device_memory(job.device) if device_memory is None else device_memory
+        needed = sum(p.device_bytes for p in parts)
+        if needed > device_memory:
+            worst = max(parts, key=lambda p: p.device_bytes)
+            _refuse(needed, worst, worst.device_bytes, device_memory, f"GPU {job.device}")
+
+
+def _refuse(total: float, worst: Part, worst_bytes: float, have: float, where: str) -> None:
+    name = worst.setting.split("=")[0]
+    raise ConfigError(f"preset needs ~{_gb(total)} ({worst.setting} needs {_gb(worst_bytes)}) but {where} "
+                      f"has {_gb(have)} available; lower {name} (or use --preset draft)")
