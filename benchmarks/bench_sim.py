@@ -30,6 +30,8 @@ from stainbake.sim.settings import SimSettings
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ALL_EFFECTS = ("adhesion", "insoluble_dirt", "soluble_dirt", "evaporation", "wind")
+KERNELS = ("collect_free", "emit", "hash_grid_build", "density", "forces", "exchange_request",
+           "exchange_apply", "finish")
 
 
 def water_block(n: int, l0: float) -> tuple[np.ndarray, float]:
@@ -135,6 +137,29 @@ def time_steps(solver, device: str, repeats: int) -> float:
     return statistics.median(times)
 
 
+def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]:
+    """Median seconds per substep of each launch (synchronised around each one), and of the
+    hash-grid build: where a substep's time goes."""
+    original_launch, original_build = solver._launch, solver.grid.build
+    samples: dict[str, list[float]] = {}
+
+    def timed(name, fn, *args):
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        fn(*args)
+        wp.synchronize_device(device)
+        samples.setdefault(name, []).append(time.perf_counter() - t0)
+
+    solver._launch = lambda kernel, dim, inputs: timed(kernel.key.split("__")[-1], original_launch, kernel, dim, inputs)
+    solver.grid.build = lambda x, h: timed("hash_grid_build", original_build, x, h)
+    try:
+        for _ in range(repeats):
+            solver.step()
+    finally:
+        solver._launch, solver.grid.build = original_launch, original_build
+    return {k: statistics.median(v) * len(v) / repeats for k, v in samples.items()}
+
+
 def run(argv=None) -> int:
     p = argparse.ArgumentParser(prog="stainbake bench sim", description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="8000,64000,512000,2000000")
@@ -146,7 +171,7 @@ def run(argv=None) -> int:
     wp.init()
     devices = args.devices.split(",") if args.devices else (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
     sizes = [int(s) for s in args.sizes.split(",")]
-    rows, cpu_ns = [], {}
+    rows, cpu_ns, breakdown = [], {}, {}
     for device in devices:
         bw = copy_bandwidth(device)
         for n in sizes:
@@ -159,6 +184,8 @@ def run(argv=None) -> int:
             overhead = launch_overhead(device, launches)
             repeats = args.repeats if device != "cpu" else max(3, min(args.repeats, int(2e6 // n)))
             seconds = time_steps(solver, device, repeats)
+            parts = kernel_breakdown(solver, device, repeats=min(repeats, 10))
+            breakdown[(device, n)] = parts
             solver.sample_diagnostics()
             live = solver.live_samples[-1]
             neighbours = solver.neighbour_samples[-1] if solver.neighbour_samples else float("nan")
@@ -185,6 +212,10 @@ def run(argv=None) -> int:
                      f"{r['ns_per_particle']:.2f} | {r['cpu_ratio']:.1f} | {r['floor_ms']:.3f} | "
                      f"{r['above_floor']:.1f} | {r['bandwidth_gbs']:.0f} | {r['launches']} | "
                      f"{r['launch_ms']:.3f} |")
+    lines += ["", "Where a substep goes (ms, each launch synchronised on its own):", "",
+              "| device | particles | " + " | ".join(KERNELS) + " |", "|---|---|" + "---|" * len(KERNELS)]
+    for (device, n), parts in breakdown.items():
+        lines.append(f"| {device} | {n} | " + " | ".join(f"{parts.get(k, 0.0) * 1e3:.3f}" for k in KERNELS) + " |")
     text = "\n".join(lines) + "\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)
