@@ -199,7 +199,11 @@ def cmd_bench(argv: list[str]) -> int:
     root = Path(__file__).resolve().parent.parent
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    module = importlib.import_module(modules[which])
+    try:
+        module = importlib.import_module(modules[which])
+    except ModuleNotFoundError as exc:
+        raise ConfigError(f"stainbake bench {which} needs the source checkout ({exc.name} not found); "
+                          "run it from a clone installed with `make test` or `pip install -e .`") from None
     return int(module.run(rest) or 0)
 
 
