@@ -81,6 +81,17 @@ def arrays_checksum(arrays: dict[str, np.ndarray], info: dict) -> str:
     return h.hexdigest()
 
 
+def _meta_problem(meta: dict, stage: str, version: int, key: str) -> str:
+    """'' when an artifact's meta says it is ``stage``/``version``/``key`` of this format."""
+    if meta.get("format") != FORMAT_VERSION:
+        return f"format version {meta.get('format')} != {FORMAT_VERSION}"
+    if meta.get("stage") != stage or meta.get("key") != key:
+        return "key mismatch"
+    if meta.get("version") != version:
+        return f"stage version {meta.get('version')} != {version}"
+    return ""
+
+
 @dataclass
 class Lookup:
     """Result of a cache read: ``arrays``/``info`` on a hit, ``reason`` on a miss."""
@@ -138,13 +149,7 @@ class Cache:
             meta = self.read_meta(path)
         except Exception as exc:
             return f"unreadable artifact ({type(exc).__name__})"
-        if meta.get("format") != FORMAT_VERSION:
-            return f"format version {meta.get('format')} != {FORMAT_VERSION}"
-        if meta.get("stage") != stage or meta.get("key") != key:
-            return "key mismatch"
-        if meta.get("version") != version:
-            return f"stage version {meta.get('version')} != {version}"
-        return ""
+        return _meta_problem(meta, stage, version, key)
 
     def load(self, stage: str, version: int, key: str) -> Lookup:
         """Read and verify an artifact; any damage or mismatch is a miss with a reason."""
@@ -164,15 +169,10 @@ class Cache:
 
     @staticmethod
     def _check(meta: dict, stage: str, version: int, key: str, arrays: dict) -> str:
-        if meta.get("format") != FORMAT_VERSION:
-            return f"format version {meta.get('format')} != {FORMAT_VERSION}"
-        if meta.get("stage") != stage or meta.get("key") != key:
-            return "key mismatch"
-        if meta.get("version") != version:
-            return f"stage version {meta.get('version')} != {version}"
-        if meta.get("checksum") != arrays_checksum(arrays, meta.get("info", {})):
-            return "checksum mismatch (corrupt artifact)"
-        return ""
+        problem = _meta_problem(meta, stage, version, key)
+        if not problem and meta.get("checksum") != arrays_checksum(arrays, meta.get("info", {})):
+            problem = "checksum mismatch (corrupt artifact)"
+        return problem
 
     def entries(self):
         """Yield (stage, path) for every artifact file."""
