@@ -88,7 +88,7 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     """
     from scipy.ndimage import distance_transform_edt
 
-    surface = np.abs(distance) <= spec.voxel_size * np.sqrt(3.0)
+    surface = np.abs(distance) <= 0.5 * spec.voxel_size * np.sqrt(3.0)   # cells the surface passes through
     if not surface.any():
         raise ValueError("no stain grid cell lies on the surface")
     smooth = {k: _masked_blur(np.nan_to_num(np.maximum(v, 0.0)).astype(np.float32), surface, blur_cells)

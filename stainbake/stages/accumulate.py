@@ -7,7 +7,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
 from stainbake.stain import StainVolume, build_stain_volume, surface_distance
 
-VERSION = 2   # 2: soluble channel scales what stays on sources and what the water carried apart
+VERSION = 3   # 3: surface cells = cells the surface passes through; 2: soluble channel scales what stays on sources and what the water carried apart
 
 
 def _params(job) -> dict:
