@@ -4,8 +4,8 @@ tension coefficients, side by side, made by the tool.
     .venv/bin/python docs/make_kw_figure.py [--model ../shared/assets/stanford-bunny/stanford-bunny.obj]
         [--kw 500,2500,12500] [--preset draft]
 
-Each bake uses the default scene with only ``effects.adhesion.k_w`` changed; the panels are the
-baked albedo rendered from the same camera, written to docs/images/kw_bunny.png.
+Each bake uses the default scene with only ``effects.adhesion.k_w`` changed; the panels show the
+baked dirt map (dirt dark) from the same camera, written to docs/images/kw_bunny.png.
 """
 
 from __future__ import annotations
@@ -58,6 +58,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "out" / "kw"))
     p.add_argument("--image", default=str(ROOT / "docs" / "images" / "kw_bunny.png"))
     p.add_argument("--view", default="front")
+    p.add_argument("--map", default="dirt", help="baked map to show (dirt dark); 'albedo' for the colour")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -67,7 +68,7 @@ def main(argv=None) -> int:
         bake(Path(args.model), out_dir=out / f"kw{k_w:g}", scene=str(scene), preset=args.preset, quiet=True)
         glb = out / f"kw{k_w:g}" / (Path(args.model).stem + ".glb")
         png = render_preview(glb, out / f"kw{k_w:g}.png", size=(420, 420), view=args.view,
-                             title=f"k_w = {k_w:g}")
+                             title=f"k_w = {k_w:g}", show_map=None if args.map == "albedo" else args.map)
         panels.append(Image.open(png).convert("RGB"))
         print(png)
     sheet = Image.new("RGB", (sum(p.width for p in panels), max(p.height for p in panels)), "white")

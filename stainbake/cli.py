@@ -125,6 +125,8 @@ def cmd_preview(argv: list[str]) -> int:
     p.add_argument("--up", choices=("y", "z"), default="y", help="up axis of the files (default y)")
     p.add_argument("--view", default="front", choices=("front", "back", "left", "right", "iso"),
                    help="camera direction (default front)")
+    p.add_argument("--map", dest="show_map", metavar="NAME",
+                   help="show a baked map instead of the albedo (dirt, wetness, flow, ...; amounts dark)")
     p.add_argument("--debug", action="store_true")
     args = p.parse_args(argv)
     from stainbake.preview import render_preview
@@ -135,7 +137,7 @@ def cmd_preview(argv: list[str]) -> int:
     except ValueError:
         raise ConfigError(f"--size {args.size!r} must look like 1200x900") from None
     render_preview(Path(args.glb), out, compare=Path(args.compare) if args.compare else None,
-                   size=(w, h), up=args.up, view=args.view)
+                   size=(w, h), up=args.up, view=args.view, show_map=args.show_map)
     print(out)
     return 0
 

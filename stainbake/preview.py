@@ -26,8 +26,22 @@ def _pyvista():
     return pv
 
 
-def _meshes(path: Path, up: str):
-    """(PolyData, texture image or None, colour) per geometry of a model file, in a y-up frame."""
+def _map_texture(glb: Path, name: str) -> np.ndarray:
+    """A baked grey map beside ``glb`` (``<stem>_<name>.png``) as an RGB image, amounts shown
+    dark on white (1 - value), for previews of what the rain left instead of the albedo."""
+    from PIL import Image
+
+    path = glb.with_name(f"{glb.stem}_{name}.png")
+    if not path.exists():
+        raise InputError(f"--map {name}: {path.name} not found beside {glb.name}; "
+                         "give a map the bake wrote (dirt, wetness, flow, ...)")
+    grey = 255 - np.asarray(Image.open(path).convert("L"))
+    return np.repeat(grey[:, :, None], 3, axis=2)
+
+
+def _meshes(path: Path, up: str, override: np.ndarray | None = None):
+    """(PolyData, texture image or None, colour) per geometry of a model file, in a y-up frame;
+    ``override`` replaces every textured geometry's image."""
     import trimesh
 
     pv = _pyvista()
@@ -54,9 +68,9 @@ def _meshes(path: Path, up: str):
             factor = getattr(material, "baseColorFactor", None)
             if factor is not None:
                 colour = tuple(np.asarray(factor[:3], dtype=float) / (255.0 if np.max(factor) > 1 else 1.0))
-        if uv is not None and tex is not None and len(uv) == len(v):
+        if uv is not None and (tex is not None or override is not None) and len(uv) == len(v):
             poly.active_texture_coordinates = np.asarray(uv, dtype=np.float32)
-            image = np.asarray(tex.convert("RGB"))
+            image = override if override is not None else np.asarray(tex.convert("RGB"))
         poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
         out.append((poly, image, colour))
     if not out:
@@ -65,9 +79,11 @@ def _meshes(path: Path, up: str):
 
 
 def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200, 900),
-                   up: str = "y", view: str = "front", title: str | None = None) -> Path:
+                   up: str = "y", view: str = "front", title: str | None = None,
+                   show_map: str | None = None) -> Path:
     """Render ``glb`` (and ``compare`` beside it, on the left) to the PNG ``out``; ``title``
-    replaces the file name above a single view."""
+    replaces the file name above a single view; ``show_map`` ("dirt", "wetness", ...) shows
+    that baked map (amounts dark) instead of the albedo."""
     if not Path(glb).exists():
         raise InputError(f"{glb} does not exist; give the .glb a bake wrote")
     if compare is not None and not Path(compare).exists():
@@ -81,7 +97,8 @@ def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200
     for col, path in enumerate(models):
         plotter.subplot(0, col)
         plotter.set_background("white")
-        for poly, image, colour in _meshes(Path(path), up):
+        override = _map_texture(Path(glb), show_map) if show_map and Path(path) == Path(glb) else None
+        for poly, image, colour in _meshes(Path(path), up, override):
             if image is not None:
                 plotter.add_mesh(poly, texture=pv.Texture(image), smooth_shading=True, specular=0.2)
             else:
