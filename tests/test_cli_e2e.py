@@ -164,3 +164,23 @@ def test_console_script_help_and_exit_code(tmp_path):
     assert out.returncode == 0 and "rain" in out.stdout and "--preset" in out.stdout
     bad = subprocess.run(cmd + [str(tmp_path / "none.obj")], capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_preview_before_after_and_map(first_bake, tmp_path):
+    """`stainbake preview` renders headless; --compare puts the original beside the bake."""
+    root, model, _ = first_bake
+    glb = root / "out" / "tower.glb"
+    out = tmp_path / "p.png"
+    assert main(["preview", str(glb), "--compare", str(model), "-o", str(out), "--size", "200x160"]) == 0
+    image = np.asarray(Image.open(out).convert("L"), dtype=float)
+    assert image.shape == (160, 400)
+    left, right = image[:, :200], image[:, 200:]
+    assert left.std() > 5 and right.std() > 5, "both views show something"
+    assert abs(left.mean() - right.mean()) > 0.5, "the baked model does not look like the original"
+    albedo, dirt = tmp_path / "a.png", tmp_path / "d.png"
+    assert main(["preview", str(glb), "-o", str(albedo), "--size", "200x160"]) == 0
+    assert main(["preview", str(glb), "--map", "dirt", "-o", str(dirt), "--size", "200x160"]) == 0
+    a = np.asarray(Image.open(albedo).convert("L"), dtype=float)
+    d = np.asarray(Image.open(dirt).convert("L"), dtype=float)
+    assert a.shape == d.shape and np.abs(a - d).mean() > 1.0, "--map dirt shows the albedo"
+    assert main(["preview", str(glb), "--map", "nonsense", "-o", str(tmp_path / "x.png")]) == 2
