@@ -184,3 +184,18 @@ def test_preview_before_after_and_map(first_bake, tmp_path):
     d = np.asarray(Image.open(dirt).convert("L"), dtype=float)
     assert a.shape == d.shape and np.abs(a - d).mean() > 1.0, "--map dirt shows the albedo"
     assert main(["preview", str(glb), "--map", "nonsense", "-o", str(tmp_path / "x.png")]) == 2
+
+
+def test_cache_info_verify_clear(tmp_path, capsys):
+    model = ledge_tower(tmp_path / "m.obj")
+    cache = tmp_path / "cache"
+    assert bake(model, tmp_path / "out", cache)[0] == 0
+    capsys.readouterr()
+    assert main(["cache", "info", "--cache-dir", str(cache)]) == 0
+    info = capsys.readouterr().out
+    for stage in ("load", "voxelize", "simulate", "accumulate", "unwrap", "resample", "export"):
+        assert stage in info
+    assert main(["cache", "verify", "--cache-dir", str(cache)]) == 0
+    assert "0 damaged" in capsys.readouterr().out
+    assert main(["cache", "clear", "--cache-dir", str(cache)]) == 0
+    assert not list(cache.rglob("*.npz"))
