@@ -234,10 +234,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"stainbake: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        if debug:
+    except BaseException as exc:
+        # After Ctrl-C, whatever surfaces (KeyboardInterrupt, or a library's error from an import
+        # the interrupt cut short) is the interrupt.
+        if debug or not (isinstance(exc, KeyboardInterrupt) or interrupt.INTERRUPTED.is_set()):
             raise
-        print(f"stainbake: {Interrupted('interrupted; finished stages stay in the cache, rerun to continue')}",
+        print("stainbake: interrupted; finished stages stay in the cache, rerun to continue",
               file=sys.stderr)
         return Interrupted.exit_code
 

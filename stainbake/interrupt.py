@@ -7,6 +7,7 @@ every stage.  Worker processes ignore SIGINT: their parent decides and ends them
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 
@@ -37,14 +38,34 @@ def ignore_in_worker() -> None:
 
 
 class signals_blocked:
-    """Hold SIGINT and SIGTERM back for a short critical section (they arrive after it)."""
+    """Hold SIGINT and SIGTERM back for a short critical section; one that arrives meanwhile is
+    delivered when the section ends.
 
-    SIGNALS = {signal.SIGINT, signal.SIGTERM}
+    Python runs signal handlers in the main thread whichever thread the signal hit, so a
+    thread-level mask is not enough: the handlers themselves are swapped for ones that only
+    record the signal (main thread only; elsewhere this is a no-op).
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __enter__(self):
-        self.old = signal.pthread_sigmask(signal.SIG_BLOCK, self.SIGNALS)
+        self.pending: list[int] = []
+        self.old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self.old[sig] = signal.signal(sig, lambda signum, frame: self.pending.append(signum))
         return self
 
     def __exit__(self, *exc):
-        signal.pthread_sigmask(signal.SIG_SETMASK, self.old)
+        for sig, handler in self.old.items():
+            signal.signal(sig, handler)
+        if self.pending:
+            signum = self.pending[0]
+            handler = self.old.get(signum)
+            if callable(handler):
+                handler(signum, None)
+            elif signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            else:
+                os.kill(os.getpid(), signum)      # default action, now that the set is whole
         return False

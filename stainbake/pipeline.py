@@ -197,9 +197,9 @@ def run_stage_in_worker(name: str, job, inputs: dict):
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
-    """End a pool's worker processes now (a cancelled bake must not wait for them)."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
+    """End a pool's worker processes now (a cancelled bake must not wait for them), then let the
+    pool's manager thread see them gone and exit, so nothing is left for interpreter exit."""
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
         if process.is_alive():
             process.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
