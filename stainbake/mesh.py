@@ -22,7 +22,9 @@ class Part:
     base_color: PIL.Image (sRGB) or None; base_color_factor: (4,) float linear RGBA.
     normals: (N, 3) float64 unit vertex normals from the file, or None (export computes them);
     base_uv: (N, 2) float32 UVs that look up ``base_color`` when they differ from ``uv`` (after a
-    re-unwrap ``uv`` is the bake layout and ``base_uv`` keeps the file's UVs), else None.
+    re-unwrap ``uv`` is the bake layout and ``base_uv`` keeps the file's UVs), else None;
+    colors: (N, 4) float32 per-vertex RGBA in [0, 1] as stored in the file, or None (surface
+    inputs such as a k_w map can read them).
     UVs follow the OpenGL/trimesh convention: v = 0 at the bottom row of the image.
     """
 
@@ -36,6 +38,7 @@ class Part:
     material_name: str = ""
     normals: np.ndarray | None = None
     base_uv: np.ndarray | None = None
+    colors: np.ndarray | None = None
 
     def world_vertices(self) -> np.ndarray:
         """(N, 3) float64 vertices in model world coordinates."""

@@ -78,3 +78,29 @@ def test_unreadable_texture_is_an_input_error(tmp_path):
     d = surface_distance(wall, spec, "cpu")
     with pytest.raises(InputError, match="cannot be read"):
         paint(model, MapSource(texture="bad.png"), spec, d, "cpu", base_dir=tmp_path)
+
+
+def test_vertex_colours_reach_the_k_w_map(tmp_path):
+    """A PLY with vertex colours (black bottom half, white top half) paints kw_multiplier through
+    the loader, the unwrap and the simulate stage's painter."""
+    import trimesh
+
+    from stainbake.asset.load import load_model
+    from stainbake.asset.unwrap import unwrap_model
+
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    colors = np.where(mesh.vertices[:, 2:3] > 0, 255, 0).repeat(3, axis=1)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.c_[colors, np.full(len(colors), 255)])
+    path = tmp_path / "ball.ply"
+    mesh.export(path)
+    model = unwrap_model(load_model(path, up="z"), mode="keep")
+    assert model.parts[0].colors is not None
+    spec = GridSpec.around(np.array([-0.6] * 3), np.array([0.6] * 3), 41, 0.0)
+    wall = sdf_grid(lambda x: (np.linalg.norm(x, axis=1) - 0.5, x / np.linalg.norm(x, axis=1)[:, None]),
+                    spec, far=0.1)
+    d = surface_distance(wall, spec, "cpu")
+    values = paint(model, MapSource(default=1.0, vertex_colors=True, texture_scale=3.0), spec, d, "cpu")
+    near = np.abs(d) <= spec.voxel_size * np.sqrt(3)
+    z = spec.centres()[..., 2]
+    assert np.median(values[near & (z > 0.2)]) == pytest.approx(3.0, abs=0.05)
+    assert np.median(values[near & (z < -0.2)]) == pytest.approx(0.0, abs=0.05)

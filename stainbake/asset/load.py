@@ -347,14 +347,32 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
 
     normals = _file_normals(mesh, len(vertices))
     base_color, factor, material_name = _material(mesh, path, name, notes, images)
+    colors = None
+    if getattr(visual, "kind", None) == "vertex":
+        raw = np.asarray(visual.vertex_colors, dtype=np.float32)
+        if raw.shape == (len(vertices), 4):
+            colors = raw / 255.0
 
     if uv is None:
-        vertices, faces, merged = weld_positions(vertices, faces)
+        welded, faces_welded, merged = weld_positions(vertices, faces)
         if merged:
             normals = None   # unshared (e.g. STL) vertices: normals recomputed after unwrap
+            if colors is not None:   # each welded vertex takes the mean colour of its copies
+                colors = _mean_per_target(colors, faces, faces_welded, len(welded))
+        vertices, faces = welded, faces_welded
     return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
                 base_color=base_color, base_color_factor=factor, material_name=material_name,
-                normals=normals)
+                normals=normals, colors=colors)
+
+
+def _mean_per_target(values: np.ndarray, faces_from: np.ndarray, faces_to: np.ndarray, count: int) -> np.ndarray:
+    """Per-vertex ``values`` carried from one indexing of the same triangles to another: each
+    target vertex gets the mean of the source vertices that map onto it."""
+    src, dst = faces_from.reshape(-1), faces_to.reshape(-1)
+    total = np.zeros((count, values.shape[1]), dtype=np.float64)
+    np.add.at(total, dst, values[src])
+    hits = np.bincount(dst, minlength=count).astype(np.float64)
+    return (total / np.maximum(hits, 1.0)[:, None]).astype(np.float32)
 
 
 def _file_normals(mesh, count: int) -> np.ndarray | None:

@@ -153,6 +153,7 @@ def _remap(part: Part, vmapping: np.ndarray, faces: np.ndarray, uv: np.ndarray) 
     remapped = dataclasses.replace(
         part, vertices=part.vertices[vmapping], faces=faces, uv=uv,
         normals=None if part.normals is None else part.normals[vmapping],
+        colors=None if part.colors is None else part.colors[vmapping],
         base_uv=None if old_uv is None else np.asarray(old_uv, dtype=np.float32)[vmapping])
     return with_normals(remapped)
 
@@ -162,7 +163,7 @@ def with_normals(part: Part) -> Part:
 
     Corner normals are computed on the mesh welded by position (so UV seams do not show in the
     shading) and a vertex whose corners disagree (it spans a crease) is split, so hard edges stay
-    hard; UVs and base UVs are carried to the new vertices.
+    hard; UVs, base UVs and vertex colours are carried to the new vertices.
     """
     if part.normals is not None:
         return part
@@ -171,7 +172,8 @@ def with_normals(part: Part) -> Part:
     return dataclasses.replace(
         part, vertices=part.vertices[keep], faces=faces, normals=normals,
         uv=None if part.uv is None else part.uv[keep],
-        base_uv=None if part.base_uv is None else part.base_uv[keep])
+        base_uv=None if part.base_uv is None else part.base_uv[keep],
+        colors=None if part.colors is None else part.colors[keep])
 
 
 def corner_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_ANGLE_DEG) -> np.ndarray:

@@ -14,8 +14,9 @@ from stainbake.grid import GridSpec
 from stainbake.mesh import Model, Part
 
 
-#: Part arrays that may be absent (None): UVs, vertex normals, the file's UVs kept for the base texture.
-OPTIONAL_PART_ARRAYS = ("uv", "normals", "base_uv")
+#: Part arrays that may be absent (None): UVs, vertex normals, the file's UVs kept for the base
+#: texture, vertex colours.
+OPTIONAL_PART_ARRAYS = ("uv", "normals", "base_uv", "colors")
 
 
 def image_to_array(image: Image.Image) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_model, encode_model
 
-VERSION = 1
+VERSION = 2   # 2: parts carry vertex colours
 PACK_REFERENCE_SIZE = 1024   # px: padding_px is given at this size (BakeSettings.padding_px)
 
 
