@@ -1,0 +1,86 @@
+"""The accuracy study end to end on a tiny mesh, and its level / settings helpers."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+from PIL import Image
+
+from conftest import ledge_tower
+from stainbake.config import load_preset
+from stainbake.errors import ConfigError
+from stainbake.study import accuracy
+from stainbake.study.plot import Chart, draw
+
+TINY_BASE = ["--set", "simulate.duration=0.4", "--set", "bake.texture_size=128", "--set", "voxelize.resolution=32",
+             "--set", "accumulate.resolution=40", "--set", "bake.supersample=1"]
+
+
+def test_factor_levels_end_one_refinement_above_the_base():
+    f = accuracy.FACTORS
+    assert accuracy.factor_levels(f["sdf"], 128, 4) == [32, 64, 128, 256]
+    assert accuracy.factor_levels(f["texture"], 1024, 3) == [512, 1024, 2048]
+    assert accuracy.factor_levels(f["dt"], 0.4, 4) == [0.8, 0.4, 0.2, 0.1]
+    spacing = accuracy.factor_levels(f["spacing"], 0.02, 3)
+    assert spacing == pytest.approx([0.02 * math.sqrt(2), 0.02, 0.02 / math.sqrt(2)], rel=1e-5)
+    # values outside the declared range are left out (cfl <= 1)
+    assert accuracy.factor_levels(f["dt"], 0.4, 5) == [0.8, 0.4, 0.2, 0.1]
+    with pytest.raises(ConfigError):
+        accuracy.factor_levels(f["sdf"], 128, 1)
+
+
+def test_coupled_settings_keep_the_band_and_the_budget():
+    base = load_preset("standard")
+    # 4x finer particles -> 64x the particles; the SDF band still covers h at 256 voxels
+    out = accuracy.coupled_overrides("standard", {"simulate": {"particle_spacing": base.simulate.particle_spacing / 4},
+                                                  "voxelize": {"resolution": 256}}, base)
+    assert out["simulate"]["max_particles"] == 64 * base.simulate.max_particles
+    voxel = (1.0 + 2 * base.voxelize.pad) / 255
+    h = base.simulate.smoothing_ratio * base.simulate.particle_spacing / 4
+    assert out.get("voxelize", {}).get("band", base.voxelize.band) * voxel >= 1.25 * h
+    coarse_h = accuracy.coupled_overrides("standard", {"simulate": {"particle_spacing": 0.08}}, base)
+    assert coarse_h["voxelize"]["band"] * (1.1 / 127) >= 1.25 * 0.16
+    assert accuracy.coupled_overrides("standard", {}, base) == {}
+
+
+def test_pil_plot_draws_log_axes(tmp_path):
+    chart = Chart("t", "time (s)", "error", series={"a": [(1.0, 0.5), (10.0, 0.05)], "b": [(2.0, 0.3), (30.0, 0.2)]},
+                  markers=[("draft", 3.0, 0.2)], band=("noise", 0.01, 0.02))
+    assert draw(chart, tmp_path / "p.png", backend="pil") == "pil"
+    with Image.open(tmp_path / "p.png") as image:
+        pixels = image.convert("RGB").getcolors(1 << 20)
+    colours = {c for _, c in pixels}
+    assert (31, 119, 180) in colours and (214, 39, 40) in colours       # both series drawn
+
+
+def test_study_on_a_tiny_mesh(tmp_path):
+    mesh = ledge_tower(tmp_path / "tower.obj")
+    out = tmp_path / "study"
+    rc = accuracy.run([str(mesh), "--out", str(out), "--quick", "--factors", "sdf,texture", "--levels", "3",
+                       "--seeds", "2", "--compare-size", "128", "--blur", "0.06", "--no-presets",
+                       "--plot-backend", "pil", "--quiet", *TINY_BASE])
+    assert rc == 0
+    for name in ("accuracy.csv", "accuracy.md", "accuracy.png", "study.json"):
+        assert (out / name).stat().st_size > 0
+    with Image.open(out / "accuracy.png") as image:
+        assert image.size[0] > 500
+    rows = list(csv.DictReader(open(out / "accuracy.csv")))
+    study = json.loads((out / "study.json").read_text())
+    for factor, values in (("sdf", ["16", "32", "64"]), ("texture", ["64", "128", "256"])):
+        levels = [r for r in rows if r["factor"] == factor]
+        assert [r["value"] for r in levels] == values
+        errors = [float(r["error"]) for r in levels]
+        assert errors[0] > errors[1] > errors[2] == 0.0, (factor, errors)
+        assert levels[-1]["reference"] == "True"
+        assert all(float(r["peak_rss_mib"]) > 50 and float(r["cold_s"]) > 0 for r in levels)
+    # texture levels reuse the base simulation: cache hits, no Monte Carlo noise between them
+    texture = [r for r in rows if r["factor"] == "texture" and r["value"] != "128"]
+    assert all("simulate" in r["cache_hits"] for r in texture)
+    assert all(r["noisy"] == "False" for r in rows if r["factor"] == "texture")
+    assert study["noise"]["samples"] == 1 and study["noise"]["mean"] > 0
+    assert [p["name"] for p in study["proposals"]] == ["draft", "standard", "final"]
+    md = (out / "accuracy.md").read_text()
+    assert "| sdf | 16 |" in md and "Proposed presets" in md and "cores" in md
