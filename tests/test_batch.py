@@ -24,7 +24,7 @@ from stainbake.errors import ConfigError, InputError
 from stainbake.executors import run_local, run_ray
 
 #: Bakes of about two seconds each on one CPU core (the draft preset, shrunk further).
-TINY_SET = {"simulate": {"duration": 0.2}, "bake": {"texture_size": 128},
+TINY_SET = {"simulate": {"duration": 0.2, "particle_spacing": 0.03}, "bake": {"texture_size": 128},
             "voxelize": {"resolution": 32}, "accumulate": {"resolution": 32}}
 TINY = ["--preset", "draft", "--device", TEST_DEVICE, "--quiet"] + [
     arg for table, values in TINY_SET.items() for key, value in values.items()
