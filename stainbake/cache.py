@@ -17,7 +17,6 @@ import shutil
 import tempfile
 import time
 import uuid
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -214,11 +213,6 @@ class Cache:
                 if child.is_dir():
                     shutil.rmtree(child)
         return freed
-
-
-def is_zip(path: Path) -> bool:
-    """True when ``path`` looks like a complete zip (npz) file."""
-    return zipfile.is_zipfile(path)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
