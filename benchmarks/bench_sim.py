@@ -5,7 +5,9 @@
 
 A block of water resting on a plane (particle spacing l0, h = 2 l0: ~30 neighbours in the bulk)
 is stepped with all effects (rain, adhesion, insoluble and soluble dirt, evaporation, wind).
-Each size and device: warm-up steps (compilation), then the median of many synchronised steps.
+Each size and device: warm-up chunks (compilation, graph capture), then the median of many
+synchronised chunks of ``CHUNK_STEPS`` substeps as a bake runs them (on CUDA: CUDA graphs, the
+per-chunk sort by cell and the host read-back included), and the same chunks launched eagerly.
 Prints ns per particle-substep, the ratio to CPU, and a floor: the bytes the substep's launches
 must move (every per-particle array each launch takes, read or written once) over the card's
 measured copy bandwidth.  Writes benchmarks/results/sim.md.
@@ -30,12 +32,13 @@ from stainbake.sim.settings import SimSettings
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ALL_EFFECTS = ("adhesion", "insoluble_dirt", "soluble_dirt", "evaporation", "wind")
-KERNELS = ("collect_free", "emit", "hash_grid_build", "density", "forces", "exchange_request",
-           "exchange_apply", "finish")
+KERNELS = ("sort_by_cell", "advance_clock", "emit", "hash_grid_build", "density", "forces",
+           "exchange_request", "exchange_apply", "finish")
 
 
-def water_block(n: int, l0: float) -> tuple[np.ndarray, float]:
-    """``n`` particle positions on a cubic lattice of spacing l0 resting on z = 0; (n, 3), side (m)."""
+def water_block(n: int, l0: float) -> tuple[np.ndarray, float, float]:
+    """``n`` particle positions on a cubic lattice of spacing l0 resting on z = 0: (n, 3) m,
+    the domain's width and the block's height (m)."""
     side_x = max(1, round((4 * n) ** (1 / 3)))           # a slab twice as wide as it is tall
     side_z = max(1, math.ceil(n / side_x ** 2))
     idx = np.arange(n)
@@ -43,7 +46,8 @@ def water_block(n: int, l0: float) -> tuple[np.ndarray, float]:
     y = ((idx // side_x) % side_x + 0.5) * l0
     z = (idx // (side_x * side_x) + 0.6) * l0
     pos = np.stack([x, y, z], axis=1) - np.array([0.5 * side_x * l0, 0.5 * side_x * l0, 0.0])
-    return pos.astype(np.float32), side_x * l0 + 4 * l0, side_z * l0
+    # the domain is twice as wide as the block: it slumps and spreads, but stays inside
+    return pos.astype(np.float32), 2 * side_x * l0 + 4 * l0, side_z * l0
 
 
 def make_solver(n: int, device: str, l0: float = 0.01):
@@ -83,7 +87,8 @@ def count_bytes(solver) -> int:
         original(kernel, dim, inputs)
 
     solver._launch = tally
-    solver.step()
+    solver._record_step()
+    wp.synchronize_device(solver.device)
     solver._launch = original
     return total
 
@@ -124,22 +129,27 @@ def launch_overhead(device: str, launches: int, repeats: int = 50) -> float:
     return statistics.median(times)
 
 
-def time_steps(solver, device: str, repeats: int) -> float:
-    for _ in range(3):
-        solver.step()
+def time_chunks(solver, device: str, repeats: int, graphs: bool) -> float:
+    """Median seconds per substep over ``repeats`` chunks of CHUNK_STEPS substeps, each timed
+    with the host read-back that ends it (graphs: as a bake runs them; else eager launches)."""
+    from stainbake.sim.solver import CHUNK_STEPS
+
+    solver.use_graphs = graphs and wp.get_device(device).is_cuda
+    for _ in range(2):
+        solver.advance(CHUNK_STEPS)           # compile, then capture
     wp.synchronize_device(device)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        solver.step()
+        solver.advance(CHUNK_STEPS)
         wp.synchronize_device(device)
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return statistics.median(times) / CHUNK_STEPS
 
 
 def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]:
-    """Median seconds per substep of each launch (synchronised around each one), and of the
-    hash-grid build: where a substep's time goes."""
+    """Median seconds per substep of each launch (synchronised around each one), of the
+    hash-grid build and of one sort by cell: where a substep's time goes."""
     original_launch, original_build = solver._launch, solver.grid.build
     samples: dict[str, list[float]] = {}
 
@@ -154,10 +164,19 @@ def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]
     solver.grid.build = lambda x, h: timed("hash_grid_build", original_build, x, h)
     try:
         for _ in range(repeats):
-            solver.step()
+            solver._record_step()
     finally:
         solver._launch, solver.grid.build = original_launch, original_build
-    return {k: statistics.median(v) * len(v) / repeats for k, v in samples.items()}
+    parts = {k: statistics.median(v) * len(v) / repeats for k, v in samples.items()}
+    sort = []
+    for _ in range(repeats):
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        solver.sort_by_cell()
+        wp.synchronize_device(device)
+        sort.append(time.perf_counter() - t0)
+    parts["sort_by_cell"] = statistics.median(sort)
+    return parts
 
 
 def run(argv=None) -> int:
@@ -182,8 +201,9 @@ def run(argv=None) -> int:
             nbytes = count_bytes(solver)
             launches = sum(solver.launches.values()) - before
             overhead = launch_overhead(device, launches)
-            repeats = args.repeats if device != "cpu" else max(3, min(args.repeats, int(2e6 // n)))
-            seconds = time_steps(solver, device, repeats)
+            repeats = args.repeats if device != "cpu" else max(2, min(args.repeats, int(1e5 // n)))
+            seconds = time_chunks(solver, device, repeats, graphs=True)
+            eager = time_chunks(solver, device, repeats, graphs=False) if device != "cpu" else seconds
             parts = kernel_breakdown(solver, device, repeats=min(repeats, 10))
             breakdown[(device, n)] = parts
             solver.sample_diagnostics()
@@ -194,25 +214,30 @@ def run(argv=None) -> int:
                 cpu_ns[n] = ns
             floor = nbytes / bw
             rows.append({"device": device, "particles": live, "neighbours": neighbours,
-                         "ms": seconds * 1e3, "ns_per_particle": ns,
+                         "ms": seconds * 1e3, "eager_ms": eager * 1e3, "ns_per_particle": ns,
+                         "graphs": solver.graph_note,
                          "cpu_ratio": cpu_ns.get(n, float("nan")) / ns,
                          "floor_ms": floor * 1e3, "above_floor": seconds / floor,
                          "launches": launches, "launch_ms": overhead * 1e3,
                          "bandwidth_gbs": bw / 1e9})
             print(f"{device:7} n={live:>8} nbr={neighbours:5.1f} {seconds * 1e3:9.3f} ms "
-                  f"{ns:8.2f} ns/p  floor {floor * 1e3:.3f} ms  {launches} launches "
-                  f"{overhead * 1e3:.3f} ms", flush=True)
+                  f"(eager {eager * 1e3:.3f}) {ns:8.2f} ns/p  floor {floor * 1e3:.3f} ms  "
+                  f"{launches} launches {overhead * 1e3:.3f} ms  [{solver.graph_note}]", flush=True)
     name = wp.get_device(devices[-1]).name if devices[-1] != "cpu" else platform.processor() or "cpu"
     lines = [f"# Simulation substep, all effects ({time.strftime('%Y-%m-%d')}, {name}, warp {wp.__version__})",
-             "", "| device | particles | neighbours | ms / substep | ns / particle-substep | x CPU "
-             "| floor ms | x floor | copy GB/s | launches | empty launches ms |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "", "| device | particles | neighbours | ms / substep | eager ms | ns / particle-substep "
+             "| x CPU | floor ms | x floor | copy GB/s | launches | empty launches ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['device']} | {r['particles']} | {r['neighbours']:.1f} | {r['ms']:.3f} | "
-                     f"{r['ns_per_particle']:.2f} | {r['cpu_ratio']:.1f} | {r['floor_ms']:.3f} | "
+                     f"{r['eager_ms']:.3f} | {r['ns_per_particle']:.2f} | {r['cpu_ratio']:.1f} | {r['floor_ms']:.3f} | "
                      f"{r['above_floor']:.1f} | {r['bandwidth_gbs']:.0f} | {r['launches']} | "
                      f"{r['launch_ms']:.3f} |")
-    lines += ["", "Where a substep goes (ms, each launch synchronised on its own):", "",
+    notes = sorted({f"{r['device']}: {r['graphs']}" for r in rows})
+    lines += ["", "ms / substep: chunks of substeps as a bake runs them (sort by cell, CUDA graph, "
+              "read-back); eager: the same chunks launched one kernel at a time. " + "; ".join(notes)]
+    lines += ["", "Where a substep goes (ms, each launch synchronised on its own; sort_by_cell "
+              "runs once per chunk):", "",
               "| device | particles | " + " | ".join(KERNELS) + " |", "|---|---|" + "---|" * len(KERNELS)]
     for (device, n), parts in breakdown.items():
         lines.append(f"| {device} | {n} | " + " | ".join(f"{parts.get(k, 0.0) * 1e3:.3f}" for k in KERNELS) + " |")

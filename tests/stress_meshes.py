@@ -225,6 +225,13 @@ def check_invariants(solver, *, expect_nan: int = 0, speed: float | None = None,
     return out
 
 
+def by_id(state: dict) -> dict:
+    """A :meth:`Solver.live_state` with its particles in order of their ids (slots are re-sorted
+    by cell every chunk, so compare states of two steps this way)."""
+    order = np.argsort(state["id"], kind="stable")
+    return {key: value[order] for key, value in state.items()}
+
+
 def run_checked(solver, steps: int, every: int = 10, **kwargs) -> dict:
     """Step ``steps`` times, :func:`check_invariants` every ``every`` steps and at the end;
     returns the worst measured values (max speed/density/penetration over the checks)."""

@@ -24,8 +24,8 @@ def _run(normal, x0, v0, k_w, duration):
                     parse_effects(effects, "effects"), 0, "cpu")
     solver.place(x0, v0)
     start = solver.live_state()
-    slots = np.sort(start["index"])
-    x_start = start["x"][np.argsort(start["index"])]
+    ids = np.sort(start["id"])                       # slots are re-sorted: follow ids
+    x_start = start["x"][np.argsort(start["id"])]
     n = len(x0)
     contact = np.zeros(n)
     moved = np.zeros((n, 3))
@@ -33,9 +33,9 @@ def _run(normal, x0, v0, k_w, duration):
     while solver.time < duration:
         dt = solver.step()
         st = solver.live_state()                     # a drop that fell out of the box is gone
-        alive = np.isin(slots, st["index"])
+        alive = np.isin(ids, st["id"])
         x = x_start + moved
-        x[alive] = st["x"][np.argsort(st["index"])][np.isin(np.sort(st["index"]), slots)]
+        x[alive] = st["x"][np.argsort(st["id"])][np.isin(np.sort(st["id"]), ids)]
         d = x @ normal
         attached &= alive & (d < solver.h)
         contact += dt * ((d < SETTINGS.contact_factor * L0) & attached)

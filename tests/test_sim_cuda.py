@@ -44,3 +44,26 @@ def test_all_effects_on_cuda_close_the_ledgers_and_agree_with_cpu():
     for q in ("insoluble", "soluble"):
         assert gpu.ledgers[q]["surface"] == pytest.approx(cpu.ledgers[q]["surface"], rel=0.1)
     assert np.isfinite(gpu.fields["insoluble"]).all()
+
+
+def test_graph_replay_agrees_with_eager_launches_on_cuda():
+    """The bake's path (chunks captured once as CUDA graphs, replayed) and the same chunks launched
+    kernel by kernel: same rain, same integrals (atomics order differs, so not bit for bit)."""
+    names = [n for n in EFFECTS if n not in ("rain", "adhesion_map")]
+    graphed = _run("cuda", names)
+    assert graphed.graph_replays > 0 and "CUDA graphs" in graphed.graph_note, graphed.graph_note
+    wall, spec = ledge_scene(0.05)
+    table = {n: {} for n in names}
+    table["rain"] = {"rate": 60.0}
+    eager = Solver(wall, spec, SETTINGS, parse_effects(table, "effects"), 4, "cuda")
+    eager.use_graphs = False
+    eager.run(SETTINGS.duration)
+    assert eager.graph_replays == 0
+    a, b = graphed.result(), eager.result()
+    a.check_ledgers(1e-9)
+    assert a.diagnostics["particles_emitted"] == pytest.approx(b.diagnostics["particles_emitted"], rel=0.02)
+    assert a.diagnostics["steps"] == pytest.approx(b.diagnostics["steps"], rel=0.1)
+    for name in ("wetness", "flow"):
+        assert a.fields[name].sum() == pytest.approx(b.fields[name].sum(), rel=0.15)
+    # replays count their captured launches (a run's last chunk idles past the end)
+    assert graphed.launches["forces"] >= a.diagnostics["steps"]

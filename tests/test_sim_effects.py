@@ -150,13 +150,13 @@ def test_non_finite_particle_is_quarantined_alone(scene):
     solver = Solver(wall, spec, SETTINGS, _effects("insoluble_dirt"), 0, "cpu")
     for _ in range(40):
         solver.step()
-    live = solver.live_state()["index"]
-    host = solver.v[0].numpy()
-    host[live[3]] = np.nan
-    solver.v[0].assign(host)
+    state = solver.live_state()
+    host = solver.v.numpy()
+    host[state["index"][3]] = np.nan
+    solver.v.assign(host)
     solver.step()
     after = solver.live_state()
-    assert live[3] not in set(after["index"].tolist())
+    assert state["id"][3] not in set(after["id"].tolist())
     assert np.isfinite(after["x"]).all() and np.isfinite(after["v"]).all()
     diag = solver.diagnostics()
     assert diag["nan_respawned"] == 1 and any("nan" in w.lower() for w in diag["warnings"])

@@ -9,6 +9,7 @@ from stainbake.sim import SimSettings, parse_effects
 from stainbake.sim import tables as T
 from stainbake.sim.analytic import plane, sdf_grid
 from stainbake.sim.solver import Solver
+from stress_meshes import by_id
 
 WALL = GridSpec(origin=(-0.2, -0.2, -0.2), voxel_size=0.04, shape=(11, 11, 11))
 NO_WALL = sdf_grid(plane((0, 0, -10.0), (0, 0, 1)), WALL)
@@ -49,10 +50,10 @@ def test_one_substep_matches_brute_force_and_conserves_momentum(monkeypatch, see
     s = SimSettings(particle_spacing=L0, max_particles=len(x), speed_cap=20.0)  # no capping here
     solver = Solver(NO_WALL, WALL, s, parse_effects({"rain": {"rate": 0.0}}, "effects"), 0, "cpu")
     solver.place(x, v)
-    before = solver.live_state()
+    before = by_id(solver.live_state())
     dt = solver.step()
-    after = solver.live_state()
-    assert np.array_equal(before["index"], after["index"])
+    after = by_id(solver.live_state())
+    assert np.array_equal(before["id"], after["id"])
     a_kernel = (after["v"] - before["v"]) / dt
     a_ref = reference_accelerations(before["x"].astype(np.float64), before["v"].astype(np.float64), solver)
     assert np.abs(a_ref).max() > 10.0                           # the pressure is really acting

@@ -25,6 +25,7 @@ from stainbake.kernels import sph
 from stainbake.sim import SimSettings, parse_effects
 from stainbake.sim.analytic import plane, sdf_grid
 from stainbake.sim.solver import Solver
+import stainbake.sim.solver as solver_module
 from stress_meshes import check_invariants, run_checked, thin_plate, wall_distance
 
 HERE = Path(__file__).resolve().parent
@@ -63,14 +64,15 @@ for _ in range(5):
     solver.step()
 before = solver.live_state()
 victim = int(before["index"][10])
-array = solver.{field}[0]
+victim_id = int(before["id"][10])
+array = solver.{field}
 host = array.numpy()
 host[victim] = np.nan
 array.assign(host)
 solver.step()
 after = solver.live_state()
 out = {{"live_before": len(before["x"]), "live_after": len(after["x"]),
-        "victim_alive": bool(victim in set(after["index"].tolist())),
+        "victim_alive": bool(victim_id in set(after["id"].tolist())),
         "diagnostics": {{k: v for k, v in solver.diagnostics().items() if isinstance(v, (int, float, list))}}}}
 try:
     for _ in range(5):
@@ -165,6 +167,20 @@ def test_dt_history_names_the_limiting_bound():
     limited = solver.diagnostics()["dt_limited_by"]
     assert isinstance(limited, dict) and sum(limited.values()) == 60
     assert set(limited) <= set(solver.dt_bounds(1.0, 1.0))
+
+
+def test_run_ends_at_its_duration_while_chunks_overrun():
+    """A run launches whole chunks; the device clock idles once it reaches the end, so the run
+    stops at the first substep past its duration, and single steps continue after it."""
+    solver = floor_solver(rain_rate=60.0)
+    solver.run(0.0123)
+    dts = np.asarray(solver.dts)
+    assert len(dts) == solver.steps and solver.steps % solver_module.CHUNK_STEPS != 0
+    assert solver.time - dts[-1] < 0.0123 - 1e-12 <= solver.time
+    assert solver.time == pytest.approx(dts.sum(), rel=1e-12)
+    dt = solver.step()
+    assert dt > 0 and solver.steps == len(dts) + 1
+    check_invariants(solver)
 
 
 # --- warnings --------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from stainbake.sim import SimSettings, parse_effects
 from stainbake.sim import tables as tbl
 from stainbake.sim.analytic import plane, sdf_grid
 from stainbake.sim.solver import Solver
+from stress_meshes import by_id
 
 L0 = 0.03
 H = 2.0 * L0
@@ -94,10 +95,10 @@ def test_pair_forces_conserve_momentum(far_wall, x, speed, seed):
     solver.fluid.gravity = wp.vec3(0.0, 0.0, 0.0)
     v = np.random.default_rng(seed).normal(0.0, speed + 1e-9, size=x.shape).astype(np.float32)
     solver.place(x, v)
-    before = solver.live_state()
+    before = by_id(solver.live_state())
     solver.step()
-    after = solver.live_state()
-    assert (after["index"] == before["index"]).all(), "no particle may die in one step"
+    after = by_id(solver.live_state())
+    assert np.array_equal(after["id"], before["id"]), "no particle may die in one step"
     assert solver.diagnostics()["speed_capped"] == 0
     dv = (after["v"].astype(np.float64) - before["v"]) * solver.mass
     v_max = float(np.abs(after["v"]).max())

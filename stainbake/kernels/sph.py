@@ -7,13 +7,18 @@ generated module, and each effect's parameters and arrays travel in its own stru
 float64 kg so the ledgers close to round-off.
 
 Particle status (``alive``): 0 free slot, 1 live, 2 non-finite (respawned, all it carried lost).
+Every per-step kernel reads dt from the device :class:`~stainbake.kernels.clock.Clock` and does
+nothing while it idles (dt = 0), so the substep loop needs no host values.
 """
 
 import functools
 
 import warp as wp
 
+from stainbake.kernels.clock import COUNT_EMIT, COUNT_FIRST, TIME_NOW, Clock
 from stainbake.kernels.field import WallField, sample_wall
+from stainbake.kernels.order import parked_position as parked_position_at
+from stainbake.kernels.order import pop_free_slot, push_free_slot
 
 RHO_WATER = wp.constant(1000.0)   # kg/m^3: particle mass m = RHO_WATER l0^3 (tables.RHO_WATER)
 
@@ -88,7 +93,7 @@ class Rain:
     seed: int
     drop_particles: int
     offsets: wp.array(dtype=wp.vec3)    # cluster offsets of a drop's particles, m
-    drops_per_second: float
+    drops_per_second: wp.float64        # 1/s
     water: float                        # water per particle at emission, kg
 
 
@@ -224,8 +229,7 @@ def surface_cell(s: Surface, p: wp.vec3) -> int:
 @wp.func
 def parked_position(fluid: Fluid, i: int) -> wp.vec3:
     """A free slot's position: its own hash cell far outside the domain."""
-    step = 2.0 * fluid.h
-    return fluid.park + step * wp.vec3(float(i % 64), float((i // 64) % 64), float(i // 4096))
+    return parked_position_at(fluid.park, 2.0 * fluid.h, i)
 
 
 @wp.func
@@ -240,20 +244,6 @@ def exchange_amount(cell_amount: wp.float64, carried: wp.float64, k_up: wp.float
     if k <= wp.float64(0.0):
         return wp.float64(0.0)
     return (k_up * cell_amount - k_down * carried) / k * (wp.float64(1.0) - wp.exp(-k * dt))
-
-
-@wp.kernel(enable_backward=False)
-def quarantine_non_finite(fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
-                          alive: wp.array(dtype=int)):
-    """Before the hash grid is built: a live particle whose position or velocity is not finite
-    gets status 2 (finish counts it, books what it carried as lost and frees the slot) and is
-    parked, so no NaN reaches a neighbour sum or a wall sample."""
-    i = wp.tid()
-    if alive[i] == 1:
-        if not (wp.isfinite(x[i]) and wp.isfinite(v[i])):
-            alive[i] = 2
-            x[i] = parked_position(fluid, i)
-            v[i] = wp.vec3(0.0, 0.0, 0.0)
 
 
 @wp.func
@@ -283,16 +273,6 @@ def wind_drag(v: wp.vec3, wind_velocity: wp.vec3, inv_tau: float) -> wp.vec3:
 
 
 # --- kernels that do not depend on the effect set ---------------------------------------------
-
-@wp.kernel(enable_backward=False)
-def collect_free(alive: wp.array(dtype=int), free_list: wp.array(dtype=int),
-                 free_count: wp.array(dtype=int)):
-    """Append every free slot to free_list (free_count must be zero on entry)."""
-    i = wp.tid()
-    if alive[i] == 0:
-        slot = wp.atomic_add(free_count, 0, 1)
-        free_list[slot] = i
-
 
 @wp.kernel(enable_backward=False)
 def park_all(fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
@@ -379,22 +359,26 @@ def make_kernels(effects: frozenset):
     kernel = functools.partial(wp.kernel, enable_backward=False, module=module)
 
     @kernel
-    def emit(fluid: Fluid, rain: Rain, first_particle: int, t_end: float,
-             free_list: wp.array(dtype=int), free_count: wp.array(dtype=int),
+    def emit(fluid: Fluid, rain: Rain, clock: Clock,
+             free_stack: wp.array(dtype=int), free_top: wp.array(dtype=int),
              x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
              age: wp.array(dtype=float), water: wp.array(dtype=wp.float64),
              emission: wp.array(dtype=int), book: wp.array(dtype=wp.float64),
              counters: wp.array(dtype=int), evap: EvaporationT, ins: InsolubleT, sol: SolubleT):
-        """Emission number first_particle + tid: drop (index // drop_particles) enters the domain
-        at time drop / R through one of the emitter's faces (chosen in proportion to the rain's
-        flux through it), at a point drawn by a counter-based generator keyed by (seed, drop
-        index); it is moved along its velocity to where it is at t_end."""
+        """The clock's emissions of this substep (launched on its capacity; threads past the
+        count return): emission number first + tid takes a free slot; drop (number //
+        drop_particles) enters the domain at time drop / R through one of the emitter's faces
+        (chosen in proportion to the rain's flux through it), at a point drawn by a counter-based
+        generator keyed by (seed, drop index); it is moved along its velocity to where it is at
+        the clock's new time.  No free slot: counted as not emitted."""
         tid = wp.tid()
-        if tid >= free_count[0]:
+        if tid >= clock.count[COUNT_EMIT]:
+            return
+        i = pop_free_slot(free_stack, free_top)
+        if i < 0:
             wp.atomic_add(counters, COUNT_NOT_EMITTED, 1)
             return
-        i = free_list[tid]
-        n = first_particle + tid
+        n = clock.count[COUNT_FIRST] + tid
         drop = n // rain.drop_particles
         member = n - drop * rain.drop_particles
         state = wp.rand_init(rain.seed, drop)
@@ -406,8 +390,8 @@ def make_kernels(effects: frozenset):
             if pick > rain.face_cdf[f]:
                 face = f + 1
         start = rain.face_origin[face] + a * rain.face_u[face] + b * rain.face_v[face]
-        t_drop = float(drop) / rain.drops_per_second
-        flight = wp.max(t_end - t_drop, 0.0)
+        t_drop = wp.float64(drop) / rain.drops_per_second
+        flight = float(wp.max(clock.time[TIME_NOW] - t_drop, wp.float64(0.0)))
         x[i] = start + rain.offsets[member] + flight * rain.velocity
         v[i] = rain.velocity
         alive[i] = 1
@@ -455,7 +439,7 @@ def make_kernels(effects: frozenset):
 
     @kernel
     def forces(grid: wp.uint64, fluid: Fluid, tables: Tables, field: WallField, surf: Surface,
-               dt: float, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+               clock: Clock, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                alive: wp.array(dtype=int), rho: wp.array(dtype=float),
                pressure: wp.array(dtype=float), wall: wp.array(dtype=wp.vec4),
                x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
@@ -463,12 +447,15 @@ def make_kernels(effects: frozenset):
                penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
                adh: AdhesionT, adh_map: AdhesionMapT, wind_: WindT):
         """Pressure, viscosity, wall and effect forces; symplectic Euler; speed cap; projection
-        out of the wall; the contact cell (-1 when d >= r_c) at the new position."""
+        out of the wall; the contact cell (-1 when d >= r_c) at the new position.  The new state
+        goes to x_out, v_out (live particles only; `finish` copies it back); the largest speed
+        and acceleration to stats (read by the next substep's clock)."""
+        dt = clock.dt[0]
+        if dt <= 0.0:
+            return
         tid = wp.tid()
         i = wp.hash_grid_point_id(grid, tid)
         if alive[i] != 1:
-            x_out[i] = x[i]
-            v_out[i] = v[i]
             cell[i] = -1
             return
         h = fluid.h
@@ -561,16 +548,24 @@ def make_kernels(effects: frozenset):
         if has_wall and d < fluid.contact:
             c_new = surface_cell(surf, x_new - d * n)
         cell[i] = c_new
-        wp.atomic_max(stats, STAT_SPEED, wp.length(v_new))
-        wp.atomic_max(stats, STAT_ACCEL, wp.length(a))
+        # the maxima only grow within a substep: most threads see a larger one and skip the atomic
+        speed = wp.length(v_new)
+        if speed > stats[STAT_SPEED]:
+            wp.atomic_max(stats, STAT_SPEED, speed)
+        accel = wp.length(a)
+        if accel > stats[STAT_ACCEL]:
+            wp.atomic_max(stats, STAT_ACCEL, accel)
 
     exchange_request = exchange_apply = None
     if dirt:
         @kernel
-        def exchange_request(dt: float, v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+        def exchange_request(clock: Clock, v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                              cell: wp.array(dtype=int), ins: InsolubleT, sol: SolubleT):
             """Pass 1 of the dirt exchange: each particle in contact computes its exact transfer and
-            adds positive (cell -> particle) requests to its cell's demand."""
+            adds positive (cell -> particle) requests to its cell's demand (v: the new velocities)."""
+            dt = clock.dt[0]
+            if dt <= 0.0:
+                return
             i = wp.tid()
             c = cell[i]
             if alive[i] != 1 or c < 0:
@@ -598,10 +593,12 @@ def make_kernels(effects: frozenset):
                     wp.atomic_add(sol.demand, c, amount_s)
 
         @kernel
-        def exchange_apply(alive: wp.array(dtype=int), cell: wp.array(dtype=int),
+        def exchange_apply(clock: Clock, alive: wp.array(dtype=int), cell: wp.array(dtype=int),
                            ins: InsolubleT, sol: SolubleT):
             """Pass 2: scale positive requests by min(1, U'_k / D_k), U'_k = drawable(U_k), and update
             the particle's load (cells are read only here; pass 3 in `finish` writes them)."""
+            if clock.dt[0] <= 0.0:
+                return
             i = wp.tid()
             c = cell[i]
             if alive[i] != 1 or c < 0:
@@ -626,17 +623,26 @@ def make_kernels(effects: frozenset):
                 sol.carried[i] = sol.carried[i] + amount_s
 
     @kernel
-    def finish(fluid: Fluid, surf: Surface, dt: float, x: wp.array(dtype=wp.vec3),
+    def finish(fluid: Fluid, surf: Surface, clock: Clock, x_new: wp.array(dtype=wp.vec3),
+               v_new: wp.array(dtype=wp.vec3), x: wp.array(dtype=wp.vec3),
                v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), age: wp.array(dtype=float),
                water: wp.array(dtype=wp.float64), cell: wp.array(dtype=int),
                book: wp.array(dtype=wp.float64), counters: wp.array(dtype=int),
+               free_stack: wp.array(dtype=int), free_top: wp.array(dtype=int),
                evap: EvaporationT, ins: InsolubleT, sol: SolubleT):
-        """Pass 3 of the exchange (cell updates), contact fields, evaporation, ageing, and the end
-        of life: deposit at the contact cell, else book as lost; free the slot."""
+        """The new state (x_new, v_new from `forces`) becomes the state (x, v); pass 3 of the
+        exchange (cell updates), contact fields, evaporation, ageing, and the end of life:
+        deposit at the contact cell, else book as lost; park the particle and free its slot."""
+        dt = clock.dt[0]
+        if dt <= 0.0:
+            return
         i = wp.tid()
         status = alive[i]
         if status == 0:
             return
+        if status == 1:
+            x[i] = x_new[i]
+            v[i] = v_new[i]
         c = cell[i]
         if wp.static(insoluble):
             if c >= 0:
@@ -692,6 +698,7 @@ def make_kernels(effects: frozenset):
         alive[i] = 0
         x[i] = parked_position(fluid, i)
         v[i] = wp.vec3(0.0, 0.0, 0.0)
+        push_free_slot(free_stack, free_top, i)
 
     return {
         "emit": emit, "density": density, "forces": forces, "finish": finish,

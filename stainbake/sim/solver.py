@@ -1,8 +1,14 @@
-"""Orchestration of one rain run: allocation, time step choice, kernel launches, read-back.
+"""Orchestration of one rain run: allocation, kernel launches, read-back.
 
 The :class:`Solver` owns the device arrays (only those the enabled effects need), launches the
 kernels of :func:`stainbake.kernels.sph.make_kernels` for the enabled effect set, and keeps a
 launch log so tests can check that a disabled effect costs nothing.
+
+The substep loop runs without the host: the device clock (:mod:`stainbake.kernels.clock`) picks
+each dt and the rain it brings, and free slots come from a device stack.  The host launches
+chunks of :data:`CHUNK_STEPS` substeps, each opened by a sort of the particles by grid cell
+(:mod:`stainbake.kernels.order`); on CUDA a chunk is captured once as a graph and replayed.
+Between chunks the host reads back the time and the step count only.
 """
 
 from __future__ import annotations
@@ -15,13 +21,19 @@ import numpy as np
 import warp as wp
 
 from stainbake.grid import GridSpec
-from stainbake.kernels import sph
+from stainbake.kernels import clock as clk
+from stainbake.kernels import order, sph
 from stainbake.sdf import SdfGrid
 from stainbake.sim import tables as tbl
 from stainbake.sim.result import SimResult
 from stainbake.sim.settings import SimSettings
 
 GRAVITY = 9.81  #: m/s^2, along -z
+
+#: Substeps per chunk: one sort by cell and one host read-back (time, steps) per chunk.
+CHUNK_STEPS = 32
+#: Entries of the device dt log; the host reads it before it could wrap.
+DT_LOG_SIZE = 4096
 
 _tables_cache: dict[tuple[float, float], tbl.WallTables] = {}
 
@@ -59,9 +71,9 @@ class Solver:
         self.launches: Counter = Counter()
         self.dt_limited_by: Counter = Counter()
         self.arrays: dict[str, wp.array] = {}
-        self.time = 0.0
+        self.time = 0.0                   # s, the device clock's as of the last read-back
         self.steps = 0
-        self.dts: list[float] = []
+        self.dts: list[float] = []        # dt of every substep (s), read from the device log
         self.neighbour_samples: list[float] = []
         self.live_samples: list[int] = []
         s = settings
@@ -76,6 +88,14 @@ class Solver:
         self._init_surface()
         shell, up, sheltered = self._init_rain()
         self._init_effects(dict(surface_inputs or {}), shell, up, sheltered)
+        self._init_clock()
+        #: replay chunks as CUDA graphs (CUDA only; the first chunk runs eagerly, compiling the
+        #: kernels; a capture that fails falls back to eager launches and says why)
+        self.use_graphs = wp.get_device(device).is_cuda
+        self.graph_note = "" if self.use_graphs else "not CUDA: eager launches"
+        self.graph_replays = 0
+        self._graphs: dict[int, tuple] = {}
+        self._warm = False
 
     def _init_fluid(self) -> None:
         """Constants of the fluid (units in sph.Fluid)."""
@@ -117,24 +137,33 @@ class Solver:
     def _init_particles(self) -> None:
         """Per-particle arrays every effect set needs; all slots free."""
         s, n = self.settings, self.n
-        self.x = [self._zeros("x", n, wp.vec3), self._zeros("x_next", n, wp.vec3)]
-        self.v = [self._zeros("v", n, wp.vec3), self._zeros("v_next", n, wp.vec3)]
+        self.x = self._zeros("x", n, wp.vec3)
+        self.v = self._zeros("v", n, wp.vec3)
+        self.x_next = self._zeros("x_next", n, wp.vec3)       # forces' output; sort scratch
+        self.v_next = self._zeros("v_next", n, wp.vec3)
         self.alive = self._zeros("alive", n, int)
         self.age = self._zeros("age", n, float)
         self.water = self._zeros("water", n, wp.float64)
-        self.emission = self._zeros("emission", n, int)       # emission number (-1: placed)
+        self.emission = self._zeros("emission", n, int)   # particle id: emission number, or -1, -2.. placed
         self.rho = self._zeros("rho", n, float)
         self.pressure = self._zeros("pressure", n, float)
         self.wall_sample = self._zeros("wall_sample", n, wp.vec4)
         self.cell = self._zeros("cell", n, int)
-        self.free_list = self._zeros("free_list", n, int)
-        self.free_count = self._zeros("free_count", 1, int)
+        self.free_stack = self._zeros("free_stack", n, int)
+        self.free_top = self._zeros("free_top", 1, int)
+        self.sort_keys = self._zeros("sort_keys", 2 * n, int)   # radix sort needs 2n
+        self.sort_perm = self._zeros("sort_perm", 2 * n, int)
+        self.scratch64 = self._zeros("scratch64", n, wp.float64)
         self.book = self._zeros("book", sph.BOOK_SIZE, wp.float64)
         self.counters = self._zeros("counters", sph.COUNT_SIZE, int)
         self.step_stats = self._zeros("step_stats", sph.STAT_SIZE, float)
         self.penetration = self._zeros("penetration", 1, float)
-        self._launch(sph.park_all, n, [self.fluid, self.x[0], self.v[0], self.alive])
+        self._launch(sph.park_all, n, [self.fluid, self.x, self.v, self.alive])
+        self.next_placed_id = -1          # emission numbers of placed particles: -1, -2, ...
         self.grid = wp.HashGrid(s.hash_grid_dim, s.hash_grid_dim, s.hash_grid_dim, device=self.device)
+        if wp.get_device(self.device).is_cuda:
+            self.grid.reserve(n)          # no allocation inside a captured graph
+        self._rebuild_free_stack(np.zeros(n, np.int32))
 
     def _init_surface(self) -> None:
         """Surface grid struct with the wetness and flow fields."""
@@ -184,10 +213,12 @@ class Solver:
         if "adhesion" in self.effects:
             self.adh = structs["adhesion"]()
             self.adh.k_w = self.effects["adhesion"].k_w
+        self.kw_multiplier_max = 1.0
         if "adhesion_map" in self.effects:
             m = surface_inputs.get("kw_multiplier")
             if m is None:
                 m = np.ones(surface.shape, np.float32)
+            self.kw_multiplier_max = float(np.max(m)) if np.size(m) else 1.0
             self.adh_map = structs["adhesion_map"]()
             self.adh_map.multiplier = self._alloc("kw_multiplier", self._cells(m, "kw_multiplier"))
             self.adh_map.strength = self.effects["adhesion_map"].strength
@@ -215,6 +246,35 @@ class Solver:
             self.sol = structs["soluble_dirt"]()
             self._fill_dirt(self.sol, "soluble", initial, p.dissolve_rate, p.deposit_rate, p.settle_speed)
             self.sol.rain_concentration = p.rain_concentration
+
+    def _init_clock(self) -> None:
+        """The device clock (time 0, no end: steps run until a run sets one) and the constants of
+        its time step bounds and rain schedule."""
+        s = self.settings
+        clock = clk.Clock()
+        clock.time = self._alloc("clock_time", np.array([0.0, np.inf]))
+        clock.dt = self._zeros("clock_dt", 1, float)
+        clock.count = self._zeros("clock_count", 4, int)
+        clock.dt_log = self._zeros("dt_log", DT_LOG_SIZE, wp.float64)
+        clock.limit_log = self._zeros("limit_log", DT_LOG_SIZE, int)
+        self.clock = clock
+        self.logged_steps = 0             # substeps whose dt the host has read
+        bounds = self.dt_bounds(0.0, 0.0)
+        limits = clk.StepLimits()
+        limits.dt_max = s.dt_max
+        limits.cfl_h = s.cfl * self.h
+        limits.sound_speed = s.sound_speed
+        limits.geometric = bounds["geometric"]
+        limits.h = self.h
+        limits.viscous = bounds.get("viscous", 0.0)
+        limits.adhesion = bounds.get("adhesion", 0.0)
+        limits.drops_per_second = self.drops_per_second
+        limits.drop_particles = self.drop_particles
+        # at most ceil(dt_max R) + 1 drops start in one substep; one spare
+        per_step = (math.ceil(s.dt_max * self.drops_per_second) + 2) * self.drop_particles
+        self.emit_capacity = int(min(per_step, max(self.n, self.drop_particles)))
+        limits.emit_capacity = self.emit_capacity
+        self.limits = limits
 
     # --- setup helpers ----------------------------------------------------------------------
     def _alloc(self, name: str, host: np.ndarray, dtype=None) -> wp.array:
@@ -328,6 +388,7 @@ class Solver:
         rain.offsets = self._alloc("drop_offsets", cluster_offsets(self.l0), dtype=wp.vec3)
         self.drops_per_second = params.rate * float(area.sum()) / (self.mass * params.drop_particles)
         rain.drops_per_second = max(self.drops_per_second, 1e-30)
+        self.drop_particles = params.drop_particles
         rain.water = self.mass
         self.emitter = {"top_lo": top_lo.tolist(), "top_hi": top_hi.tolist(), "z": z,
                         "face_areas_m2": area.tolist(), "velocity": velocity.tolist(),
@@ -340,7 +401,8 @@ class Solver:
         self.launches[kernel.key.split("__")[-1]] += 1
 
     def dt_bounds(self, v_max: float, a_max: float) -> dict[str, float]:
-        """The time step limits (s) for the current maximum speed and acceleration."""
+        """The time step limits (s) for the current maximum speed and acceleration (the device
+        clock evaluates the same formulas; keys in :data:`stainbake.kernels.clock.LIMITS` order)."""
         s = self.settings
         h = self.h
         nu = s.viscosity / self.rho0
@@ -357,90 +419,170 @@ class Solver:
         if "adhesion" in self.effects:
             a_adh = self.effects["adhesion"].k_w * float(self.table_host.adhesion[0]) / tbl.RHO_WATER
             if "adhesion_map" in self.effects:
-                a_adh *= max(1.0, float(self.arrays["kw_multiplier"].numpy().max()))
+                a_adh *= max(1.0, self.kw_multiplier_max)
             if a_adh > 0.0:
                 bounds["adhesion"] = 0.25 * math.sqrt(h / a_adh)
         return bounds
 
     def step(self) -> float:
-        """Advance one substep; returns dt (s)."""
-        stats = self.step_stats.numpy()
-        v_max, a_max = float(stats[0]), float(stats[1])
-        bounds = self.dt_bounds(v_max, a_max)
-        limit = min(bounds, key=bounds.get)
-        dt = bounds[limit]
-        self.dt_limited_by[limit] += 1
-        k = self.kernels
-        x, v = self.x[0], self.v[0]
-        t_end = self.time + dt
-        # rain: every particle of every drop entering before t_end
-        rain = self.effects["rain"]
-        n_target = int(math.ceil(t_end * self.drops_per_second - 1e-9)) * rain.drop_particles
-        n_emit = n_target - self.emitted
-        if n_emit > 0:
-            self.free_count.zero_()
-            self._launch(sph.collect_free, self.n, [self.alive, self.free_list, self.free_count])
-            self._launch(k["emit"], n_emit, [self.fluid, self.rain, self.emitted, t_end,
-                                             self.free_list, self.free_count, x, v, self.alive,
-                                             self.age, self.water, self.emission, self.book,
-                                             self.counters, self.evap, self.ins, self.sol])
-            self.emitted = n_target
-        self._launch(sph.quarantine_non_finite, self.n, [self.fluid, x, v, self.alive])
-        self.compute_density()
-        self.step_stats.zero_()
-        x_out, v_out = self.x[1], self.v[1]
-        self._launch(k["forces"], self.n, [self.grid.id, self.fluid, self.tables, self.field,
-                                            self.surf, dt, x, v, self.alive, self.rho, self.pressure,
-                                            self.wall_sample, x_out, v_out, self.cell,
-                                            self.step_stats, self.penetration, self.counters,
-                                            self.adh, self.adh_map, self.wind])
-        self.x.reverse()
-        self.v.reverse()
-        x, v = self.x[0], self.v[0]
-        if k["exchange_request"] is not None:
-            self._launch(k["exchange_request"], self.n, [dt, v, self.alive, self.cell, self.ins, self.sol])
-            self._launch(k["exchange_apply"], self.n, [self.alive, self.cell, self.ins, self.sol])
-        self._launch(k["finish"], self.n, [self.fluid, self.surf, dt, x, v, self.alive, self.age,
-                                            self.water, self.cell, self.book, self.counters,
-                                            self.evap, self.ins, self.sol])
-        self.time = t_end
-        self.steps += 1
-        self.dts.append(dt)
-        return dt
+        """Advance one substep and read it back; returns its dt (s)."""
+        self.advance(1)
+        self._read_dt_log()
+        return self.dts[-1]
 
-    emitted = 0
+    def advance(self, steps: int) -> None:
+        """Advance ``steps`` substeps (fewer once the clock reaches a run's end), then read back
+        the time and step count.  On CUDA the chunk runs as a CUDA graph captured on first use."""
+        if self.use_graphs and self._warm:
+            self._replay(steps)
+        else:
+            self._record_chunk(steps)
+            self._warm = True
+        self._read_clock()
+        if self.steps - self.logged_steps > DT_LOG_SIZE - CHUNK_STEPS:
+            self._read_dt_log()
+
+    def _replay(self, steps: int) -> None:
+        """Launch the chunk's graph (captured on first use with the launch counts it makes)."""
+        if steps not in self._graphs:
+            counted, self.launches = self.launches, Counter()
+            try:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._record_chunk(steps)
+            except Exception as exc:          # a Warp or driver that cannot capture: run eagerly
+                self.launches = counted
+                self.use_graphs = False
+                self.graph_note = f"graph capture failed, eager launches: {exc}"
+                self._record_chunk(steps)
+                return
+            counted, self.launches = self.launches, counted
+            self._graphs[steps] = (capture.graph, counted)
+            kind = "CUDA" if wp.get_device(self.device).is_cuda else "CPU"
+            self.graph_note = f"chunks replayed as {kind} graphs"
+        graph, counted = self._graphs[steps]
+        wp.capture_launch(graph)
+        self.graph_replays += 1
+        self.launches.update(counted)
+
+    def _record_chunk(self, steps: int) -> None:
+        """Launch (or record) a sort by cell and ``steps`` substeps; no host reads."""
+        self.sort_by_cell()
+        for _ in range(steps):
+            self._record_step()
+
+    def _record_step(self) -> None:
+        """Launch one substep: clock, rain, hash grid, density, forces, dirt exchange, finish."""
+        k = self.kernels
+        self._launch(clk.advance_clock, 1, [self.limits, self.clock, self.step_stats])
+        self._launch(k["emit"], self.emit_capacity,
+                     [self.fluid, self.rain, self.clock, self.free_stack, self.free_top, self.x,
+                      self.v, self.alive, self.age, self.water, self.emission, self.book,
+                      self.counters, self.evap, self.ins, self.sol])
+        self.compute_density()
+        self._launch(k["forces"], self.n, [self.grid.id, self.fluid, self.tables, self.field,
+                                            self.surf, self.clock, self.x, self.v, self.alive,
+                                            self.rho, self.pressure, self.wall_sample, self.x_next,
+                                            self.v_next, self.cell, self.step_stats,
+                                            self.penetration, self.counters, self.adh,
+                                            self.adh_map, self.wind])
+        if k["exchange_request"] is not None:
+            self._launch(k["exchange_request"], self.n, [self.clock, self.v_next, self.alive,
+                                                         self.cell, self.ins, self.sol])
+            self._launch(k["exchange_apply"], self.n, [self.clock, self.alive, self.cell,
+                                                       self.ins, self.sol])
+        self._launch(k["finish"], self.n, [self.fluid, self.surf, self.clock, self.x_next,
+                                            self.v_next, self.x, self.v, self.alive, self.age,
+                                            self.water, self.cell, self.book, self.counters,
+                                            self.free_stack, self.free_top, self.evap, self.ins,
+                                            self.sol])
+
+    def particle_arrays(self) -> list[wp.array]:
+        """Every per-particle array that carries state from one substep to the next."""
+        arrays = [self.x, self.v, self.alive, self.age, self.water, self.emission]
+        if "evaporation" in self.effects:
+            arrays.append(self.evap.evaporated)
+        for struct in (self.ins, self.sol):
+            if hasattr(struct, "carried"):
+                arrays.append(struct.carried)
+        return arrays
+
+    def sort_by_cell(self) -> None:
+        """Quarantine non-finite particles, sort the slots by hash cell (free slots last),
+        permute every state array and rebuild the free-slot stack.  Values that a substep
+        recomputes (density, pressure, wall samples, contact cells) are not carried; their
+        arrays, and x_next / v_next, serve as the permutation's scratch."""
+        n = self.n
+        keys, perm = self.sort_keys, self.sort_perm
+        self._launch(order.cell_keys, n, [self.fluid.lower, 1.0 / self.h, self.fluid.park,
+                                           2.0 * self.h, self.x, self.v, self.alive, keys, perm])
+        wp.utils.radix_sort_pairs(keys, perm, n)
+        self.launches["radix_sort"] += 1
+        self._launch(order.free_stack_from_sorted, n, [keys, n, self.free_stack, self.free_top])
+        scratch = {wp.vec3: [self.x_next, self.v_next], wp.float32: [self.rho], wp.int32: [self.cell],
+                   wp.float64: [self.scratch64]}
+        for array in self.particle_arrays():
+            pool = scratch[array.dtype]
+            tmp = pool.pop(0)
+            self._launch(order.gather, n, [perm, array, tmp])
+            wp.copy(array, tmp)
+            pool.append(tmp)
 
     def compute_density(self) -> None:
         """Hash grid over the current positions, then density, pressure and wall samples."""
-        x = self.x[0]
-        self.grid.build(x, self.h)
+        self.grid.build(self.x, self.h)
         self.launches["hash_grid_build"] += 1
         self._launch(self.kernels["density"], self.n, [self.grid.id, self.fluid, self.tables,
-                                                        self.field, x, self.alive, self.rho,
+                                                        self.field, self.x, self.alive, self.rho,
                                                         self.pressure, self.wall_sample,
                                                         self.counters])
 
+    def _read_clock(self) -> None:
+        self.time = float(self.clock.time.numpy()[0])
+        self.steps = int(self.clock.count.numpy()[clk.COUNT_STEPS])
+
+    def _read_dt_log(self) -> None:
+        """Append the substeps not yet read to ``dts`` and ``dt_limited_by``."""
+        new = self.steps - self.logged_steps
+        if new <= 0:
+            return
+        slots = np.arange(self.logged_steps, self.steps) % DT_LOG_SIZE
+        self.dts.extend(self.clock.dt_log.numpy()[slots].tolist())
+        for index in self.clock.limit_log.numpy()[slots]:
+            self.dt_limited_by[clk.LIMITS[int(index)]] += 1
+        self.logged_steps = self.steps
+
+    def _set_end(self, end: float) -> None:
+        """Where the device clock stops (s); inf: no end (single steps)."""
+        self.clock.time.assign(np.array([self.time, end]))
+
     def run(self, duration: float, progress=None, sample_every: int = 200) -> None:
-        """Step until ``duration`` simulated seconds; progress(fraction) every ``sample_every``."""
+        """Step until ``duration`` simulated seconds (the last substep may pass it, as a host loop
+        would); progress(fraction) and diagnostics about every ``sample_every`` substeps."""
         end = self.time + duration
-        while self.time < end - 1e-12:
-            self.step()
-            if self.steps % sample_every == 0:
-                self.sample_diagnostics()
-                if progress is not None:
-                    progress(min(1.0, self.time / end))
+        self._set_end(end)
+        next_sample = (self.steps // sample_every + 1) * sample_every
+        try:
+            while self.time < end - 1e-12:
+                self.advance(CHUNK_STEPS)
+                if self.steps >= next_sample:
+                    next_sample = (self.steps // sample_every + 1) * sample_every
+                    self.sample_diagnostics()
+                    if progress is not None:
+                        progress(min(1.0, self.time / end))
+        finally:
+            self._set_end(math.inf)
+        self._read_dt_log()
         self.sample_diagnostics()
         if progress is not None:
             progress(1.0)
 
     def sample_diagnostics(self) -> None:
         """Record the live count and the mean neighbour count (a hash-grid pass)."""
-        x = self.x[0]
         nbr = self.arrays.get("neighbours")
         if nbr is None:
             nbr = self._zeros("neighbours", self.n, int)
-        self.grid.build(x, self.h)
-        self._launch(sph.count_neighbours, self.n, [self.grid.id, x, self.alive, self.h, nbr])
+        self.grid.build(self.x, self.h)
+        self._launch(sph.count_neighbours, self.n, [self.grid.id, self.x, self.alive, self.h, nbr])
         counts = nbr.numpy()
         live = counts >= 0
         self.live_samples.append(int(live.sum()))
@@ -484,6 +626,7 @@ class Solver:
         return out
 
     def diagnostics(self) -> dict:
+        self._read_dt_log()
         counters = self.counters.numpy()
         dts = np.asarray(self.dts) if self.dts else np.zeros(1)
         out = {
@@ -508,6 +651,8 @@ class Solver:
             "emitter": self.emitter,
             "effects": sorted(self.effects),
             "launches": dict(self.launches),
+            "graphs": {"note": self.graph_note, "replays": self.graph_replays,
+                       "steps_per_chunk": CHUNK_STEPS},
         }
         out["warnings"] = self._warnings(out)
         return out
@@ -560,12 +705,17 @@ class Solver:
         self.initial_fields[name] = host.copy()
 
     def live_state(self) -> dict[str, np.ndarray]:
-        """Host copies of the live particles' state: x, v (m, m/s), rho, pressure, wall (d, n)."""
+        """Host copies of the live particles' state: x, v (m, m/s), rho, pressure, wall (d, n).
+
+        ``index`` is each particle's slot now (slots are re-sorted by cell every chunk, so use it
+        only until the next step); ``id`` names a particle for its whole life (its emission
+        number; -1, -2, ... for placed particles)."""
         live = self.alive.numpy() == 1
-        return {"x": self.x[0].numpy()[live], "v": self.v[0].numpy()[live],
+        ids = self.emission.numpy()[live]
+        return {"x": self.x.numpy()[live], "v": self.v.numpy()[live],
                 "rho": self.rho.numpy()[live], "pressure": self.pressure.numpy()[live],
                 "wall": self.wall_sample.numpy()[live], "index": np.nonzero(live)[0],
-                "emission": self.emission.numpy()[live], "age": self.age.numpy()[live]}
+                "id": ids, "emission": ids, "age": self.age.numpy()[live]}
 
     def place(self, x: np.ndarray, v: np.ndarray | None = None) -> None:
         """Put particles at x (P, 3) with velocity v into the first free slots (tests, tanks)."""
@@ -575,22 +725,32 @@ class Solver:
         free = np.nonzero(alive == 0)[0][: len(x)]
         if len(free) < len(x):
             raise ValueError("not enough free particle slots")
-        xs, vs = self.x[0].numpy(), self.v[0].numpy()
+        xs, vs = self.x.numpy(), self.v.numpy()
         xs[free], vs[free] = x, v
         alive[free] = 1
         water = self.water.numpy()
         water[free] = self.mass
         book = self.book.numpy()
         book[sph.BOOK_WATER_RAIN] += self.mass * len(x)
-        for arr, host in ((self.x[0], xs), (self.v[0], vs), (self.alive, alive), (self.water, water),
+        for arr, host in ((self.x, xs), (self.v, vs), (self.alive, alive), (self.water, water),
                           (self.book, book)):
             arr.assign(host)
         age = self.age.numpy()
         age[free] = 0.0
         self.age.assign(age)
         emission = self.emission.numpy()
-        emission[free] = -1
+        emission[free] = self.next_placed_id - np.arange(len(free))
+        self.next_placed_id -= len(free)
         self.emission.assign(emission)
+        self._rebuild_free_stack(alive)
+
+    def _rebuild_free_stack(self, alive: np.ndarray) -> None:
+        """Free-slot stack from host statuses (lowest free slot on top)."""
+        free = np.nonzero(alive == 0)[0].astype(np.int32)
+        stack = np.zeros(self.n, np.int32)
+        stack[: len(free)] = free[::-1]
+        self.free_stack.assign(stack)
+        self.free_top.assign(np.array([len(free)], np.int32))
 
 
 @wp.kernel(enable_backward=False)

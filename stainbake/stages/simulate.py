@@ -12,7 +12,7 @@ from stainbake.sim import simulate
 from stainbake.sim.effects import EFFECT_MODULES
 from stainbake.sim.result import SimResult
 
-VERSION = 3   # 3: WCSPH symmetric pressure, Monaghan viscosity, NaN quarantine, slanted-rain emitter
+VERSION = 4   # 4: device clock, particles sorted by cell (3: WCSPH symmetric pressure, Monaghan, NaN quarantine)
 
 
 def surface_grid(wall_spec: GridSpec, resolution: int) -> GridSpec:
