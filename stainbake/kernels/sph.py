@@ -415,8 +415,7 @@ def make_kernels(effects: frozenset):
                 rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
                 wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int)):
         """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0."""
-        tid = wp.tid()
-        i = wp.hash_grid_point_id(grid, tid)
+        i = wp.tid()     # slots are sorted by cell: neighbouring threads, neighbouring particles
         if alive[i] != 1:
             return
         xi = x[i]
@@ -453,8 +452,7 @@ def make_kernels(effects: frozenset):
         dt = clock.dt[0]
         if dt <= 0.0:
             return
-        tid = wp.tid()
-        i = wp.hash_grid_point_id(grid, tid)
+        i = wp.tid()     # slots are sorted by cell: neighbouring threads, neighbouring particles
         if alive[i] != 1:
             cell[i] = -1
             return
