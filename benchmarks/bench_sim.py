@@ -33,7 +33,7 @@ from stainbake.sim.settings import SimSettings
 RESULTS = Path(__file__).resolve().parent / "results"
 ALL_EFFECTS = ("adhesion", "insoluble_dirt", "soluble_dirt", "evaporation", "wind")
 KERNELS = ("sort_by_cell", "advance_clock", "emit", "hash_grid_build", "density", "forces",
-           "exchange_request", "exchange_apply", "finish")
+           "exchange_apply", "finish")
 
 
 def water_block(n: int, l0: float) -> tuple[np.ndarray, float, float]:

@@ -23,8 +23,7 @@ ARRAYS = {
     "insoluble_dirt": ["insoluble_carried", "insoluble_request", "insoluble_deposit", "insoluble_demand"],
     "soluble_dirt": ["soluble_carried", "soluble_request", "soluble_deposit", "soluble_demand"],
 }
-LAUNCHES = {"insoluble_dirt": ["exchange_request", "exchange_apply"],
-            "soluble_dirt": ["exchange_request", "exchange_apply"]}
+LAUNCHES = {"insoluble_dirt": ["exchange_apply"], "soluble_dirt": ["exchange_apply"]}
 # parameters that make each effect act within a short run
 FAST = {"evaporation": {"rate": 6.0}, "rain": {"rate": 60.0}}
 SETTINGS = SimSettings(particle_spacing=0.03, max_particles=2500, duration=0.3)

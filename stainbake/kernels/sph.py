@@ -436,6 +436,30 @@ def make_kernels(effects: frozenset):
         pressure[i] = tait_pressure(value, fluid.rho0, fluid.tait_b)
         wall[i] = ws
 
+    exchange_request = None
+    if dirt:
+        @wp.func
+        def exchange_request(dt: float, speed: float, i: int, c: int, ins: InsolubleT, sol: SolubleT):
+            """Pass 1 of the dirt exchange (in `forces`, for a particle in contact with cell c):
+            its exact transfer, and positive (cell -> particle) requests added to the cell's
+            demand.  Requests are read only where the particle is in contact."""
+            if wp.static(insoluble):
+                k_down = ins.k_down * ins.settle_speed / (ins.settle_speed + speed)
+                amount = exchange_amount(ins.deposit[c], ins.carried[i], wp.float64(ins.k_up),
+                                         wp.float64(k_down), wp.float64(dt))
+                amount = wp.max(amount, -ins.carried[i])
+                ins.request[i] = amount
+                if amount > wp.float64(0.0):
+                    wp.atomic_add(ins.demand, c, amount)
+            if wp.static(soluble):
+                k_down_s = sol.k_down * sol.settle_speed / (sol.settle_speed + speed)
+                amount_s = exchange_amount(sol.deposit[c], sol.carried[i], wp.float64(sol.k_up),
+                                           wp.float64(k_down_s), wp.float64(dt))
+                amount_s = wp.max(amount_s, -sol.carried[i])
+                sol.request[i] = amount_s
+                if amount_s > wp.float64(0.0):
+                    wp.atomic_add(sol.demand, c, amount_s)
+
     @kernel
     def forces(grid: wp.uint64, fluid: Fluid, tables: Tables, field: WallField, surf: Surface,
                clock: Clock, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
@@ -444,11 +468,12 @@ def make_kernels(effects: frozenset):
                x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
                cell: wp.array(dtype=int), stats: wp.array(dtype=float),
                penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
-               adh: AdhesionT, adh_map: AdhesionMapT, wind_: WindT):
+               adh: AdhesionT, adh_map: AdhesionMapT, wind_: WindT, ins: InsolubleT, sol: SolubleT):
         """Pressure, viscosity, wall and effect forces; symplectic Euler; speed cap; projection
-        out of the wall; the contact cell (-1 when d >= r_c) at the new position.  The new state
-        goes to x_out, v_out (live particles only; `finish` copies it back); the largest speed
-        and acceleration to stats (read by the next substep's clock)."""
+        out of the wall; the contact cell (-1 when d >= r_c) at the new position; with dirt,
+        pass 1 of the exchange there.  The new state goes to x_out, v_out (live particles only;
+        `finish` copies it back); the largest speed and acceleration to stats (read by the next
+        substep's clock)."""
         dt = clock.dt[0]
         if dt <= 0.0:
             return
@@ -546,6 +571,9 @@ def make_kernels(effects: frozenset):
         if has_wall and d < fluid.contact:
             c_new = surface_cell(surf, x_new - d * n)
         cell[i] = c_new
+        if wp.static(dirt):
+            if c_new >= 0:
+                exchange_request(dt, wp.length(v_new), i, c_new, ins, sol)
         # the maxima only grow within a substep: most threads see a larger one and skip the atomic
         speed = wp.length(v_new)
         if speed > stats[STAT_SPEED]:
@@ -554,42 +582,8 @@ def make_kernels(effects: frozenset):
         if accel > stats[STAT_ACCEL]:
             wp.atomic_max(stats, STAT_ACCEL, accel)
 
-    exchange_request = exchange_apply = None
+    exchange_apply = None
     if dirt:
-        @kernel
-        def exchange_request(clock: Clock, v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
-                             cell: wp.array(dtype=int), ins: InsolubleT, sol: SolubleT):
-            """Pass 1 of the dirt exchange: each particle in contact computes its exact transfer and
-            adds positive (cell -> particle) requests to its cell's demand (v: the new velocities)."""
-            dt = clock.dt[0]
-            if dt <= 0.0:
-                return
-            i = wp.tid()
-            c = cell[i]
-            if alive[i] != 1 or c < 0:
-                if wp.static(insoluble):
-                    ins.request[i] = wp.float64(0.0)
-                if wp.static(soluble):
-                    sol.request[i] = wp.float64(0.0)
-                return
-            speed = wp.length(v[i])
-            if wp.static(insoluble):
-                k_down = ins.k_down * ins.settle_speed / (ins.settle_speed + speed)
-                amount = exchange_amount(ins.deposit[c], ins.carried[i], wp.float64(ins.k_up),
-                                         wp.float64(k_down), wp.float64(dt))
-                amount = wp.max(amount, -ins.carried[i])
-                ins.request[i] = amount
-                if amount > wp.float64(0.0):
-                    wp.atomic_add(ins.demand, c, amount)
-            if wp.static(soluble):
-                k_down_s = sol.k_down * sol.settle_speed / (sol.settle_speed + speed)
-                amount_s = exchange_amount(sol.deposit[c], sol.carried[i], wp.float64(sol.k_up),
-                                           wp.float64(k_down_s), wp.float64(dt))
-                amount_s = wp.max(amount_s, -sol.carried[i])
-                sol.request[i] = amount_s
-                if amount_s > wp.float64(0.0):
-                    wp.atomic_add(sol.demand, c, amount_s)
-
         @kernel
         def exchange_apply(clock: Clock, alive: wp.array(dtype=int), cell: wp.array(dtype=int),
                            ins: InsolubleT, sol: SolubleT):
@@ -700,7 +694,6 @@ def make_kernels(effects: frozenset):
 
     return {
         "emit": emit, "density": density, "forces": forces, "finish": finish,
-        "exchange_request": exchange_request,
         "exchange_apply": exchange_apply,
         "module": module,
         "structs": {"adhesion": AdhesionT, "adhesion_map": AdhesionMapT, "wind": WindT,

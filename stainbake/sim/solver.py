@@ -471,7 +471,8 @@ class Solver:
             self._record_step()
 
     def _record_step(self) -> None:
-        """Launch one substep: clock, rain, hash grid, density, forces, dirt exchange, finish."""
+        """Launch one substep: clock, rain, hash grid, density, forces (+ exchange pass 1),
+        exchange pass 2 (with dirt), finish."""
         k = self.kernels
         self._launch(clk.advance_clock, 1, [self.limits, self.clock, self.step_stats])
         self._launch(k["emit"], self.emit_capacity,
@@ -484,10 +485,8 @@ class Solver:
                                             self.rho, self.pressure, self.wall_sample, self.x_next,
                                             self.v_next, self.cell, self.step_stats,
                                             self.penetration, self.counters, self.adh,
-                                            self.adh_map, self.wind])
-        if k["exchange_request"] is not None:
-            self._launch(k["exchange_request"], self.n, [self.clock, self.v_next, self.alive,
-                                                         self.cell, self.ins, self.sol])
+                                            self.adh_map, self.wind, self.ins, self.sol])
+        if k["exchange_apply"] is not None:
             self._launch(k["exchange_apply"], self.n, [self.clock, self.alive, self.cell,
                                                        self.ins, self.sol])
         self._launch(k["finish"], self.n, [self.fluid, self.surf, self.clock, self.x_next,
