@@ -37,15 +37,17 @@ def surface_distance(wall, spec: GridSpec, device: str) -> np.ndarray:
     return out.numpy()[:, 0].reshape(spec.shape)
 
 
-def _masked_blur(values: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian blur (sigma in cells) of ``values`` over ``mask`` only (normalised convolution)."""
+def _masked_blur(values: np.ndarray, mask: np.ndarray, sigma: float,
+                 weight: np.ndarray | None = None) -> np.ndarray:
+    """Gaussian blur (sigma in cells) of ``values`` over ``mask`` only (normalised convolution);
+    ``weight``: the blurred mask, if already computed (it is the same for every field)."""
     from scipy.ndimage import gaussian_filter
 
     if sigma <= 0:
         return values
     m = mask.astype(np.float32)
     num = gaussian_filter(values * m, sigma, mode="constant")
-    den = gaussian_filter(m, sigma, mode="constant")
+    den = gaussian_filter(m, sigma, mode="constant") if weight is None else weight
     return np.where(mask, num / np.maximum(den, 1e-12), 0.0).astype(np.float32)
 
 
@@ -91,7 +93,10 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     surface = np.abs(distance) <= 0.5 * spec.voxel_size * np.sqrt(3.0)   # cells the surface passes through
     if not surface.any():
         raise ValueError("no stain grid cell lies on the surface")
-    smooth = {k: _masked_blur(np.nan_to_num(np.maximum(v, 0.0)).astype(np.float32), surface, blur_cells)
+    from scipy.ndimage import gaussian_filter
+
+    weight = gaussian_filter(surface.astype(np.float32), blur_cells, mode="constant") if blur_cells > 0 else None
+    smooth = {k: _masked_blur(np.nan_to_num(np.maximum(v, 0.0)).astype(np.float32), surface, blur_cells, weight)
               for k, v in fields.items()}
     channels: dict[str, np.ndarray] = {}
     zeros = np.zeros(spec.shape, dtype=np.float32)
