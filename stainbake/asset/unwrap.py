@@ -6,11 +6,18 @@ tile (coordinates outside [0, 1]) or collapse (palette swatches) are replaced by
 layout; the file's UVs then survive as ``Part.base_uv`` to look the base colour texture up.
 xatlas splits vertices along chart seams; its ``vmapping`` (new vertex -> old vertex) carries
 positions, normals and old UVs over, so indices stay consistent.
+
+xatlas charts each connected piece of a mesh on one thread of its own pool, and its cost grows
+faster than the piece's face count, so large parts are first cut into pieces of at most
+``FACES_PER_PIECE`` faces (:func:`cut_pieces`, at narrow places, where a seam costs little).
+The pieces go into one atlas: they are charted in parallel and packed together.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 from typing import Callable
 
 import numpy as np
@@ -24,9 +31,18 @@ UNWRAP_MODES = ("keep", "auto")
 #: Creases sharper than this (degrees) keep separate normals on each side (computed normals).
 CREASE_ANGLE_DEG = 40.0
 
-#: xatlas' cost on one CPU core, s per face (69k-face bunny: ~31 s), for progress messages.
-#: xatlas holds the GIL and has no callback, so progress moves between parts only.
-XATLAS_SECONDS_PER_FACE = 4.5e-4
+#: Parts with more faces than this are cut into pieces that xatlas charts in parallel.
+SPLIT_FACES = 30_000
+#: Most faces in one piece of a cut part (the bunny: 20 pieces of 1.7k-5.7k faces, each < 1 s on
+#: one core).
+FACES_PER_PIECE = 6_000
+#: Each cut lies within this fraction of the faces around the balanced position.
+CUT_WINDOW = 0.2
+
+#: xatlas' rough cost on one CPU core, s per face, for progress messages (divided by the cores
+#: that chart pieces in parallel).  xatlas holds the GIL and has no callback, so progress moves
+#: between parts only.
+XATLAS_SECONDS_PER_FACE = 2e-4
 
 
 def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float, str], None] | None = None,
@@ -76,8 +92,71 @@ def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float,
 
 
 def _estimate(faces: int) -> str:
-    seconds = faces * XATLAS_SECONDS_PER_FACE
+    parallel = 1 if faces <= SPLIT_FACES else min(math.ceil(faces / FACES_PER_PIECE), os.cpu_count() or 1)
+    seconds = faces * XATLAS_SECONDS_PER_FACE / parallel
     return f"{seconds:.0f} s" if seconds >= 1 else "<1 s"
+
+
+def cut_pieces(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> list[np.ndarray]:
+    """Split a mesh by recursive plane cuts into pieces of at most ``max_faces`` faces; returns
+    each piece's face indices.
+
+    A group that needs n pieces is cut by a plane normal to x, y or z into two parts of about
+    floor(n/2) : ceil(n/2) faces (by centroid), give or take ``CUT_WINDOW`` of its faces; of those
+    planes it takes the one whose cut crosses the least edge length, so cuts fall at necks and
+    narrow parts, where the extra seam is short.  Depends on the geometry only (deterministic).
+    """
+    centroids = vertices[faces].mean(axis=1)
+    pairs, edges = _face_pairs(faces)
+    edge_length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    member = np.zeros(len(faces), dtype=bool)
+
+    def split(group: np.ndarray) -> list[np.ndarray]:
+        count = math.ceil(len(group) / max_faces)
+        if count <= 1:
+            return [group]
+        member[:] = False
+        member[group] = True
+        inside = member[pairs[:, 0]] & member[pairs[:, 1]]
+        cuts = [_shortest_cut(centroids[group, axis], centroids[pairs[inside], axis],
+                              edge_length[inside], (count // 2) / count) for axis in range(3)]
+        axis = int(np.argmin([length for length, _ in cuts]))
+        left = centroids[group, axis] < cuts[axis][1]
+        if left.all() or not left.any():          # degenerate (all centroids equal): by order
+            left = np.zeros(len(group), dtype=bool)
+            left[np.argsort(centroids[group, axis], kind="stable")[:len(group) // 2]] = True
+        return split(group[left]) + split(group[~left])
+
+    return split(np.arange(len(faces)))
+
+
+def _face_pairs(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Faces that share an edge, (P, 2), and that edge's vertices, (P, 2)."""
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    face = np.repeat(np.arange(len(faces)), 3)
+    order = np.lexsort((edges[:, 1], edges[:, 0]))
+    edges, face = edges[order], face[order]
+    same = (edges[1:] == edges[:-1]).all(axis=1)
+    return np.c_[face[:-1][same], face[1:][same]], edges[:-1][same]
+
+
+def _shortest_cut(x: np.ndarray, pair_x: np.ndarray, weight: np.ndarray,
+                  fraction: float) -> tuple[float, float]:
+    """(cut length, position) of the plane ``x = t`` crossing the least ``weight``.
+
+    x: the faces' centroid coordinates; pair_x (P, 2): those of faces sharing an edge of length
+    ``weight``; t is a quantile of x within ``CUT_WINDOW`` of ``fraction``.  A face is on the
+    left when x < t, so an edge is cut when its faces' coordinates ``lo < t <= hi``.
+    """
+    quantiles = np.linspace(fraction - CUT_WINDOW, fraction + CUT_WINDOW, 41)
+    candidates = np.quantile(x, quantiles[(quantiles > 0.05) & (quantiles < 0.95)])
+    lo, hi = np.sort(pair_x, axis=1).T
+    lo_order, hi_order = np.argsort(lo), np.argsort(hi)
+    below_lo = np.r_[0.0, np.cumsum(weight[lo_order])][np.searchsorted(lo[lo_order], candidates)]
+    below_hi = np.r_[0.0, np.cumsum(weight[hi_order])][np.searchsorted(hi[hi_order], candidates)]
+    cut = below_lo - below_hi
+    best = int(np.argmin(cut))
+    return float(cut[best]), float(candidates[best])
 
 
 def uv_layout_problem(uv: np.ndarray, faces: np.ndarray, resolution: int = 512) -> str | None:
@@ -114,14 +193,26 @@ def uv_layout_problem(uv: np.ndarray, faces: np.ndarray, resolution: int = 512) 
 
 def _unwrap_parts(model: Model, parts: list[Part], which: list[int], texture_size: int,
                   padding_px: int) -> list[Part]:
-    """Unwrap ``parts[which]`` together in one xatlas atlas; returns ``parts`` with those replaced."""
+    """Unwrap ``parts[which]`` together in one xatlas atlas; returns ``parts`` with those replaced.
+
+    Each part is one xatlas mesh, or several when it has more than ``SPLIT_FACES`` faces
+    (:func:`cut_pieces`).
+    """
     import xatlas
 
     atlas = xatlas.Atlas()
+    slots = []   # per xatlas mesh: (part index, its faces in the part, its vertices in the part)
     for i in which:
         part = parts[i]
         positions = model.sim_vertices(part).astype(np.float32)   # sim metres: same density for all
-        atlas.add_mesh(positions, part.faces.astype(np.uint32))
+        if len(part.faces) <= SPLIT_FACES:
+            atlas.add_mesh(positions, part.faces.astype(np.uint32))
+            slots.append((i, np.arange(len(part.faces)), np.arange(len(positions))))
+            continue
+        for faces in cut_pieces(positions.astype(np.float64), part.faces, FACES_PER_PIECE):
+            used, local = np.unique(part.faces[faces], return_inverse=True)
+            atlas.add_mesh(positions[used], local.reshape(-1, 3).astype(np.uint32))
+            slots.append((i, faces, used))
     chart_options = xatlas.ChartOptions()
     pack_options = xatlas.PackOptions()
     pack_options.resolution = int(texture_size)
@@ -138,12 +229,17 @@ def _unwrap_parts(model: Model, parts: list[Part], which: list[int], texture_siz
     # xatlas packs charts up to the texture's edge; keep a padding-wide border too, so repeat-
     # wrapping samplers (the glTF default) never blend in the opposite edge
     border = min(float(padding_px), 0.25 * texture_size) / texture_size
-    out = list(parts)
-    for slot, i in enumerate(which):
+    layouts = {i: ([], np.empty((len(parts[i].faces), 3), dtype=np.int64), []) for i in which}
+    for slot, (i, faces, used) in enumerate(slots):   # a part's pieces: vertices appended in turn
         vmapping, indices, uvs = atlas.get_mesh(slot)
-        uvs = border + (1.0 - 2.0 * border) * np.asarray(uvs, dtype=np.float64)
-        out[i] = _remap(parts[i], vmapping.astype(np.int64), indices.astype(np.int64).reshape(-1, 3),
-                        uvs.astype(np.float32))
+        mapping, part_faces, part_uvs = layouts[i]
+        part_faces[faces] = indices.astype(np.int64).reshape(-1, 3) + sum(len(m) for m in mapping)
+        mapping.append(used[vmapping.astype(np.int64)])
+        part_uvs.append(np.asarray(uvs, dtype=np.float64))
+    out = list(parts)
+    for i, (mapping, faces, uvs) in layouts.items():
+        uv = border + (1.0 - 2.0 * border) * np.concatenate(uvs)
+        out[i] = _remap(parts[i], np.concatenate(mapping), faces, uv.astype(np.float32))
     return out
 
 

@@ -15,6 +15,8 @@ The albedo is encoded sRGB; every other map stores its linear value * 255.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,7 +118,7 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
                 image = (linear_texture(part.base_color) if part.base_color is not None
                          else np.ones((1, 1, 4), dtype=np.float32))
                 cache[key] = (part.base_color, wp.array(image, dtype=wp.vec4))   # keeps the PIL alive: id stays unique
-            wp.launch(raster.resample_texels, dim=(size, size), inputs=[
+            launch_rows(raster.resample_texels, size, size, device, [
                 mesh.id, wp.array(faces32, dtype=wp.int32),
                 wp.array(model.sim_vertices(part).astype(np.float32), dtype=wp.vec3),
                 wp.array(np.asarray(base_uv, dtype=np.float32), dtype=wp.vec2),
@@ -125,6 +127,23 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
                 volume_wp, wp.vec3(*[float(v) for v in spec.origin]), float(1.0 / spec.voxel_size),
                 int(supersample), out["base"], out["stain"], out["position"], out["count"]])
     return out, names
+
+
+def launch_rows(kernel, rows: int, cols: int, device: str, inputs: list) -> None:
+    """Launch a (rows, cols) texel kernel whose last input is its first row.
+
+    Warp runs a CPU launch on one core but releases the GIL, so on the CPU the rows go in bands
+    to a thread pool (every texel is computed the same way: the result does not change).
+    """
+    if not wp.get_device(device).is_cpu:
+        wp.launch(kernel, dim=(rows, cols), inputs=inputs + [0], device=device)
+        return
+    threads = min(os.cpu_count() or 1, rows)
+    edges = np.linspace(0, rows, 4 * threads + 1).astype(int)     # 4 bands a thread: balance
+    bands = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda band: wp.launch(kernel, dim=(band[1] - band[0], cols),
+                                             inputs=inputs + [band[0]], device=device), bands))
 
 
 def pad_charts(covered: np.ndarray, *maps: np.ndarray) -> list[np.ndarray]:
@@ -138,7 +157,8 @@ def pad_charts(covered: np.ndarray, *maps: np.ndarray) -> list[np.ndarray]:
     if covered.all() or not covered.any():
         return [m.copy() for m in maps]
     iy, ix = ndimage.distance_transform_edt(~covered, return_distances=False, return_indices=True)
-    return [m[iy, ix] for m in maps]
+    nearest = (iy * covered.shape[1] + ix).reshape(-1)      # flat index: np.take is 2x faster
+    return [np.take(m.reshape(nearest.size, -1), nearest, axis=0).reshape(m.shape) for m in maps]
 
 
 def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -210,7 +230,7 @@ def encode_on_device(arrays: dict, covered: np.ndarray, channels: tuple[str, ...
         rough = wp.zeros(size, dtype=wp.uint8)
         dirt = wp.zeros(size, dtype=wp.uint8)
         amounts = wp.zeros(size + (arrays["stain"].shape[2],), dtype=wp.uint8)
-        wp.launch(raster.composite_texels, dim=size, inputs=[
+        launch_rows(raster.composite_texels, size[0], size[1], device, [
             arrays["base"], arrays["stain"], lookup, device_look(look), albedo, rough, dirt, amounts])
         albedo, rough, dirt, amounts = pad_charts(covered, albedo.numpy(), rough.numpy(), dirt.numpy(), amounts.numpy())
     zero = np.zeros(size, dtype=np.uint8)

@@ -86,6 +86,7 @@ def resample_texels(
     out_stain: wp.array3d(dtype=wp.float32),    # (H, W, C) mean stain channels
     out_position: wp.array2d(dtype=wp.vec3),    # (H, W) mean surface point, m
     out_count: wp.array2d(dtype=wp.int32),      # (H, W) covered sub-samples (0: background)
+    row0: int,                                  # first row of this launch (launches in row bands)
 ):
     """One thread per texel: average the covered sub-samples' base colour, stains and position.
 
@@ -93,6 +94,7 @@ def resample_texels(
     background for the dilation pass).
     """
     y, x = wp.tid()
+    y = y + row0
     channels = volume.shape[3]
     count = int(0)
     base_sum = wp.vec4(0.0, 0.0, 0.0, 0.0)
@@ -189,9 +191,11 @@ def composite_texels(
     out_roughness: wp.array2d(dtype=wp.uint8),  # (H, W) linear
     out_dirt: wp.array2d(dtype=wp.uint8),       # (H, W) linear: dirt, else soluble + insoluble
     out_channels: wp.array3d(dtype=wp.uint8),   # (H, W, C) linear copies of the channels
+    row0: int,                                  # first row of this launch (launches in row bands)
 ):
     """The look of :func:`stainbake.bake.maps.composite` (its host reference), per texel, 8-bit."""
     y, x = wp.tid()
+    y = y + row0
     insoluble = channel_or_zero(stain, y, x, channel[0])
     soluble = channel_or_zero(stain, y, x, channel[1])
     dirt = channel_or_zero(stain, y, x, channel[2])

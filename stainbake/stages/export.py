@@ -6,14 +6,13 @@ The artifact is ``{file suffix: bytes}``: ``.glb`` and ``_<map>.png`` for a sing
 
 from __future__ import annotations
 
-import io
 import re
 
 import numpy as np
 
 from stainbake.pipeline import Stage
 
-VERSION = 1
+VERSION = 2   # 2: PNGs encoded once, zlib run-length (data maps) / level 4 (albedo)
 
 #: Maps written beside the .glb (the glb embeds albedo and metallic_roughness).
 PNG_MAPS = ("albedo", "dirt", "dirt_insoluble", "dirt_soluble", "wetness", "flow", "roughness")
@@ -28,22 +27,21 @@ def _params(job) -> dict:
 
 
 def _run(job, inputs, progress):
-    from stainbake.asset.export import build_glb
+    from stainbake.asset.export import GLB_MAPS, build_glb, encode_pngs
 
     model, maps = inputs["unwrap"], inputs["resample"]
-    files = {".glb": build_glb(model, maps)}
+    pngs = encode_pngs(maps, PNG_MAPS + GLB_MAPS)     # each map once: the glb reuses the bytes
     progress(0.7)
-    for k, images in enumerate(maps.images):
+    files = {".glb": build_glb(model, maps, pngs)}
+    for (k, name), data in pngs.items():
+        if name not in PNG_MAPS:
+            continue
         if len(maps.images) == 1:
             prefix = ""
         else:
             owners = [model.parts[i].name for i, img in enumerate(maps.part_image) if img == k]
             prefix = f"_{_safe(owners[0] if owners else str(k))}"
-        for name in PNG_MAPS:
-            if name in images:
-                buf = io.BytesIO()
-                images[name].save(buf, format="PNG")
-                files[f"{prefix}_{name}.png"] = buf.getvalue()
+        files[f"{prefix}_{name}.png"] = data
     return files
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_model, encode_model
 
-VERSION = 2   # 2: parts carry vertex colours
+VERSION = 3   # 2: parts carry vertex colours; 3: large parts are charted in pieces, in parallel
 PACK_REFERENCE_SIZE = 1024   # px: padding_px is given at this size (BakeSettings.padding_px)
 
 
@@ -26,6 +26,7 @@ def _run(job, inputs, progress):
                         atlas=bake.atlas)
 
 
-# xatlas holds the GIL for tens of seconds on large meshes: overlap it with the simulation.
+# xatlas holds the GIL for seconds on large meshes (its own threads chart the pieces): overlap
+# it with the simulation.
 STAGE = Stage("unwrap", VERSION, ("load",), _params, _run, encode_model, decode_model, label="unwrap",
               background=True)
