@@ -32,7 +32,7 @@ from stainbake.sim.settings import SimSettings
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ALL_EFFECTS = ("adhesion", "insoluble_dirt", "soluble_dirt", "evaporation", "wind")
-KERNELS = ("sort_by_cell", "advance_clock", "emit", "hash_grid_build", "density", "forces",
+KERNELS = ("sort_by_cell", "advance_clock", "emit", "hash_grid_build", "pack_positions", "density", "forces",
            "exchange_apply", "finish")
 
 
@@ -50,10 +50,14 @@ def water_block(n: int, l0: float) -> tuple[np.ndarray, float, float]:
     return pos.astype(np.float32), 2 * side_x * l0 + 4 * l0, side_z * l0
 
 
-def make_solver(n: int, device: str, l0: float = 0.01):
+def make_solver(n: int, device: str, l0: float = 0.01, shuffled: bool = False):
+    """The block of ``n`` particles in a solver; ``shuffled``: in random slot order (as rain
+    arrives), else in lattice order (already sorted along x, then y, then z)."""
     from stainbake.sim.solver import Solver
 
     pos, width, height = water_block(n, l0)
+    if shuffled:
+        pos = pos[np.random.default_rng(0).permutation(len(pos))]
     half = 0.5 * width
     lo = np.array([-half, -half, -4 * l0])
     hi = np.array([half, half, height + 8 * l0])
@@ -179,6 +183,36 @@ def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]
     return parts
 
 
+#: Tuning variants (--variants): solver switches, and whether the block starts shuffled.
+VARIANTS = {
+    "sorted, grid order (default)": {},
+    "sorted, slot order": {"grid_order": 0},
+    "unsorted, grid order": {"sort_particles": False},
+    "unsorted, slot order": {"sort_particles": False, "grid_order": 0},
+    "sorted, cell h/2": {"grid_cell": 0.5},
+}
+
+
+def variant_table(sizes: list[int], device: str, repeats: int) -> list[str]:
+    """ms per substep of every variant, on the block in lattice and in shuffled order."""
+    lines = ["", f"Variants on {device} (ms / substep as a bake runs them; neighbours in brackets):", "",
+             "| variant | order | " + " | ".join(f"{n}" for n in sizes) + " |",
+             "|---|---|" + "---|" * len(sizes)]
+    for name, switches in VARIANTS.items():
+        for shuffled in (False, True):
+            cells = []
+            for n in sizes:
+                solver = make_solver(n, device, shuffled=shuffled)
+                for key, value in switches.items():
+                    setattr(solver, key, value * solver.h if key == "grid_cell" else value)
+                seconds = time_chunks(solver, device, repeats, graphs=True)
+                solver.sample_diagnostics()
+                cells.append(f"{seconds * 1e3:.3f} ({solver.neighbour_samples[-1]:.1f})")
+                print(f"{device} {name:24} {'shuffled' if shuffled else 'lattice':8} n={n}: {cells[-1]}", flush=True)
+            lines.append(f"| {name} | {'shuffled' if shuffled else 'lattice'} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def run(argv=None) -> int:
     p = argparse.ArgumentParser(prog="stainbake bench sim", description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="8000,64000,512000,2000000")
@@ -186,6 +220,8 @@ def run(argv=None) -> int:
     p.add_argument("--cpu-max", type=int, default=64000, help="largest size timed on the CPU")
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--out", default=str(RESULTS / "sim.md"))
+    p.add_argument("--variants", default="", help="sizes (comma list) at which to time the tuning "
+                                                  "variants on the last device (none by default)")
     args = p.parse_args(argv)
     wp.init()
     devices = args.devices.split(",") if args.devices else (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
@@ -241,6 +277,8 @@ def run(argv=None) -> int:
               "| device | particles | " + " | ".join(KERNELS) + " |", "|---|---|" + "---|" * len(KERNELS)]
     for (device, n), parts in breakdown.items():
         lines.append(f"| {device} | {n} | " + " | ".join(f"{parts.get(k, 0.0) * 1e3:.3f}" for k in KERNELS) + " |")
+    if args.variants:
+        lines += variant_table([int(v) for v in args.variants.split(",")], devices[-1], max(3, args.repeats // 3))
     text = "\n".join(lines) + "\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)

@@ -30,11 +30,12 @@ SDF_BYTES_PER_VOXEL = 4 + 12 + 8 + (4 + 12)
 #: this many times the area of the grid's bounding cube (bunnies, trucks and buildings stay below).
 SURFACE_AREA_FACTOR = 2.0
 
-#: Per particle: x, v and their next values (4 vec3), wall sample vec4, water f64,
+#: Per particle: x, v and their next values (4 vec3), wall sample and the packed neighbour
+#: state (3 vec4), water f64,
 #: age/rho/pressure f32, alive/emission/cell/free-stack i32, the sort by cell's keys and
 #: permutation (2 x 2 i32) and f64 scratch, evaporated f64, carried + request f64 for two dirt
 #: kinds, and the hash grid's per-point sort buffers (4 i32, 2x for radix sort).
-PARTICLE_BYTES = 4 * 12 + 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 8 + 2 * 16 + 32
+PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 8 + 2 * 16 + 32
 
 #: Per stain cell: on the device, wetness/flow f32, deposit + demand f64 for two dirt kinds,
 #: exposure (shell, up, sheltered) f32; on the host, the initial dirt fields f64 x 2, the six

@@ -130,7 +130,7 @@ def test_the_validator_reports_a_broken_file(building):
 
 @pytest.mark.slow
 def test_full_resolution_bunny_end_to_end(device):
-    """69k faces with holes: xatlas (~30-50 s on one core), bake, valid glb."""
+    """69k faces with holes: split xatlas unwrap (~5 s on two cores), bake, valid glb."""
     model, maps, data = bake(asset("stanford-bunny/stanford-bunny.obj"), device, size=512)
     assert len(model.parts[0].faces) == 69451
     assert maps.coverage[0].mean() > 0.3

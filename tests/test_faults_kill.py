@@ -44,6 +44,7 @@ def hidden_leftovers(out: Path) -> list[str]:
 def consistent_set(out: Path, cache: Path) -> str:
     """'' when the files in ``out`` are one complete bake matching its bake.json, else why not."""
     from stainbake.cache import Cache
+    from stainbake.stages.export import VERSION as EXPORT_VERSION
 
     files = visible_files(out)
     if "bake.json" not in files:
@@ -54,7 +55,7 @@ def consistent_set(out: Path, cache: Path) -> str:
         return "bake.json is not valid JSON"
     stem = Path(report["model"]).stem
     export = next(s for s in report["stages"] if s["name"] == "export")
-    lookup = Cache(cache).load("export", 1, export["key"])
+    lookup = Cache(cache).load("export", EXPORT_VERSION, export["key"])
     if not lookup.hit:
         return f"export artifact of bake.json's key is not in the cache ({lookup.reason})"
     names = lookup.info["names"]

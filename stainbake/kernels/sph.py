@@ -209,6 +209,15 @@ def table_lookup(table: wp.array(dtype=float), inv_step: float, d: float) -> flo
 
 
 @wp.func
+def particle_of_thread(grid: wp.uint64, grid_order: int, tid: int) -> int:
+    """The particle thread ``tid`` works on: the hash grid's order (grid_order = 1) or the
+    slots' own order (0; they are sorted by cell every chunk)."""
+    if grid_order != 0:
+        return wp.hash_grid_point_id(grid, tid)
+    return tid
+
+
+@wp.func
 def tait_pressure(rho: float, rho0: float, b: float) -> float:
     """p = B ((rho/rho0)^7 - 1), clamped >= 0 (Pa)."""
     return wp.max(b * (wp.pow(rho / rho0, 7.0) - 1.0), 0.0)
@@ -273,6 +282,15 @@ def wind_drag(v: wp.vec3, wind_velocity: wp.vec3, inv_tau: float) -> wp.vec3:
 
 
 # --- kernels that do not depend on the effect set ---------------------------------------------
+
+@wp.kernel(enable_backward=False)
+def pack_positions(x: wp.array(dtype=wp.vec3), pos4: wp.array(dtype=wp.vec4)):
+    """pos4 = (x, 0): the positions as one 16-byte load each for the neighbour loops (`density`
+    fills in the w component)."""
+    i = wp.tid()
+    xi = x[i]
+    pos4[i] = wp.vec4(xi[0], xi[1], xi[2], 0.0)
+
 
 @wp.kernel(enable_backward=False)
 def park_all(fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
@@ -410,19 +428,25 @@ def make_kernels(effects: frozenset):
             wp.atomic_add(book, BOOK_SOLUBLE_RAIN, load)
 
     @kernel
-    def density(grid: wp.uint64, fluid: Fluid, tables: Tables, field: WallField,
-                x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+    def density(grid: wp.uint64, grid_order: int, fluid: Fluid, tables: Tables, field: WallField,
+                x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                 rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
-                wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int)):
-        """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0."""
-        i = wp.tid()     # slots are sorted by cell: neighbouring threads, neighbouring particles
+                wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int),
+                pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4)):
+        """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0.
+        Neighbour positions come from pos4 = (x, .) (`pack_positions`); packs what `forces` reads
+        of each neighbour into two 16-byte loads: pos4 = (x, p / rho^2), vel4 = (v, rho).  (A
+        neighbour may read pos4[i] while it is rewritten: its x part does not change.)"""
+        i = particle_of_thread(grid, grid_order, wp.tid())
         if alive[i] != 1:
+            vel4[i] = wp.vec4(0.0, 0.0, 0.0, 0.0)
             return
         xi = x[i]
         h = fluid.h
         r_sum = float(0.0)
         for j in wp.hash_grid_query(grid, xi, h):
-            r2 = wp.length_sq(x[j] - xi)
+            pj = pos4[j]
+            r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
             if r2 < h * h:
                 r_sum += poly6(r2, h, fluid.poly6_coef)
         value = fluid.mass * r_sum
@@ -433,8 +457,12 @@ def make_kernels(effects: frozenset):
                 wp.atomic_add(counters, COUNT_CLAMPED, 1)
             value += table_lookup(tables.density, tables.inv_step, d)
         rho[i] = value
-        pressure[i] = tait_pressure(value, fluid.rho0, fluid.tait_b)
+        p = tait_pressure(value, fluid.rho0, fluid.tait_b)
+        pressure[i] = p
         wall[i] = ws
+        pos4[i] = wp.vec4(xi[0], xi[1], xi[2], p / (value * value))
+        vi = v[i]
+        vel4[i] = wp.vec4(vi[0], vi[1], vi[2], value)
 
     exchange_request = None
     if dirt:
@@ -461,10 +489,12 @@ def make_kernels(effects: frozenset):
                     wp.atomic_add(sol.demand, c, amount_s)
 
     @kernel
-    def forces(grid: wp.uint64, fluid: Fluid, tables: Tables, field: WallField, surf: Surface,
+    def forces(grid: wp.uint64, grid_order: int, fluid: Fluid, tables: Tables, field: WallField,
+               surf: Surface,
                clock: Clock, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                alive: wp.array(dtype=int), rho: wp.array(dtype=float),
                pressure: wp.array(dtype=float), wall: wp.array(dtype=wp.vec4),
+               pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
                x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
                cell: wp.array(dtype=int), stats: wp.array(dtype=float),
                penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
@@ -477,7 +507,7 @@ def make_kernels(effects: frozenset):
         dt = clock.dt[0]
         if dt <= 0.0:
             return
-        i = wp.tid()     # slots are sorted by cell: neighbouring threads, neighbouring particles
+        i = particle_of_thread(grid, grid_order, wp.tid())
         if alive[i] != 1:
             cell[i] = -1
             return
@@ -493,14 +523,16 @@ def make_kernels(effects: frozenset):
         h2 = h * h
         for j in wp.hash_grid_query(grid, xi, h):
             if j != i:
-                r_vec = xi - x[j]
+                pj = pos4[j]                     # (x_j, p_j / rho_j^2): one 16-byte load
+                r_vec = xi - wp.vec3(pj[0], pj[1], pj[2])
                 r2 = wp.length_sq(r_vec)
                 if r2 < h2:
                     r = wp.sqrt(r2)
-                    rj = rho[j]
+                    vj = vel4[j]                 # (v_j, rho_j)
+                    rj = vj[3]
                     grad = spiky_grad(r_vec, r, h, fluid.spiky_coef)
-                    v_ij = vi - v[j]
-                    f_p -= (pi_over_rho2 + pressure[j] / (rj * rj)) * grad
+                    v_ij = vi - wp.vec3(vj[0], vj[1], vj[2])
+                    f_p -= (pi_over_rho2 + pj[3]) * grad
                     f_v -= visc_lap(r, h, fluid.spiky_coef) / rj * v_ij
                     approach = wp.dot(v_ij, r_vec)
                     if approach < 0.0:

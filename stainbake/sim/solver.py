@@ -96,6 +96,11 @@ class Solver:
         self.graph_replays = 0
         self._graphs: dict[int, tuple] = {}
         self._warm = False
+        # tuning switches (benchmarks/bench_sim.py --variants): sort slots by cell each chunk;
+        # threads walk particles in the hash grid's order (1) or the slots' (0); grid cell (m)
+        self.sort_particles = True
+        self.grid_order = 1
+        self.grid_cell = self.h
 
     def _init_fluid(self) -> None:
         """Constants of the fluid (units in sph.Fluid)."""
@@ -148,6 +153,8 @@ class Solver:
         self.rho = self._zeros("rho", n, float)
         self.pressure = self._zeros("pressure", n, float)
         self.wall_sample = self._zeros("wall_sample", n, wp.vec4)
+        self.pos4 = self._zeros("pos4", n, wp.vec4)        # (x, p / rho^2) for neighbour loops
+        self.vel4 = self._zeros("vel4", n, wp.vec4)        # (v, rho)
         self.cell = self._zeros("cell", n, int)
         self.free_stack = self._zeros("free_stack", n, int)
         self.free_top = self._zeros("free_top", 1, int)
@@ -480,12 +487,13 @@ class Solver:
                       self.v, self.alive, self.age, self.water, self.emission, self.book,
                       self.counters, self.evap, self.ins, self.sol])
         self.compute_density()
-        self._launch(k["forces"], self.n, [self.grid.id, self.fluid, self.tables, self.field,
-                                            self.surf, self.clock, self.x, self.v, self.alive,
-                                            self.rho, self.pressure, self.wall_sample, self.x_next,
-                                            self.v_next, self.cell, self.step_stats,
-                                            self.penetration, self.counters, self.adh,
-                                            self.adh_map, self.wind, self.ins, self.sol])
+        self._launch(k["forces"], self.n, [self.grid.id, self.grid_order, self.fluid, self.tables,
+                                            self.field, self.surf, self.clock, self.x, self.v,
+                                            self.alive, self.rho, self.pressure, self.wall_sample,
+                                            self.pos4, self.vel4, self.x_next, self.v_next,
+                                            self.cell, self.step_stats, self.penetration,
+                                            self.counters, self.adh, self.adh_map, self.wind,
+                                            self.ins, self.sol])
         if k["exchange_apply"] is not None:
             self._launch(k["exchange_apply"], self.n, [self.clock, self.alive, self.cell,
                                                        self.ins, self.sol])
@@ -514,6 +522,8 @@ class Solver:
         keys, perm = self.sort_keys, self.sort_perm
         self._launch(order.cell_keys, n, [self.fluid.lower, 1.0 / self.h, self.fluid.park,
                                            2.0 * self.h, self.x, self.v, self.alive, keys, perm])
+        if not self.sort_particles:
+            return                        # quarantine only; the free-slot stack is kept as it is
         wp.utils.radix_sort_pairs(keys, perm, n)
         self.launches["radix_sort"] += 1
         self._launch(order.free_stack_from_sorted, n, [keys, n, self.free_stack, self.free_top])
@@ -528,12 +538,14 @@ class Solver:
 
     def compute_density(self) -> None:
         """Hash grid over the current positions, then density, pressure and wall samples."""
-        self.grid.build(self.x, self.h)
+        self.grid.build(self.x, self.grid_cell)
         self.launches["hash_grid_build"] += 1
-        self._launch(self.kernels["density"], self.n, [self.grid.id, self.fluid, self.tables,
-                                                        self.field, self.x, self.alive, self.rho,
-                                                        self.pressure, self.wall_sample,
-                                                        self.counters])
+        self._launch(sph.pack_positions, self.n, [self.x, self.pos4])
+        self._launch(self.kernels["density"], self.n, [self.grid.id, self.grid_order, self.fluid,
+                                                        self.tables, self.field, self.x, self.v,
+                                                        self.alive, self.rho, self.pressure,
+                                                        self.wall_sample, self.counters, self.pos4,
+                                                        self.vel4])
 
     def _read_clock(self) -> None:
         self.time = float(self.clock.time.numpy()[0])
