@@ -71,3 +71,16 @@ def device():
         if not wp.is_cuda_available():
             pytest.skip(f"STAINBAKE_TEST_DEVICE={TEST_DEVICE} but no CUDA device")
     return TEST_DEVICE
+
+
+def gradient_volume(model, cells: int = 24):
+    """A stain volume over the model with dirt growing downwards and wetness along +x
+    (for map tests that need known, smooth stain values)."""
+    from stainbake.grid import GridSpec
+    from stainbake.stain import StainVolume
+
+    points = np.concatenate([model.sim_vertices(p) for p in model.parts])
+    spec = GridSpec.around(points.min(axis=0), points.max(axis=0), cells, pad=0.05)
+    c = spec.centres()
+    return StainVolume(spec, {"dirt": np.clip(0.5 - c[..., 2], 0, 1).astype(np.float32),
+                              "wetness": np.clip(c[..., 0] + 0.5, 0, 1).astype(np.float32)})

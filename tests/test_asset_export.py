@@ -10,22 +10,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import SAMPLES, asset
+from conftest import SAMPLES, asset, gradient_volume
 from gltf_validator import errors, validate
 from stainbake.asset.export import build_glb
 from stainbake.asset.load import load_model
 from stainbake.asset.unwrap import unwrap_model
 from stainbake.bake import BakeSettings, LookSettings, bake_maps
-from stainbake.grid import GridSpec
-from stainbake.stain import StainVolume
-
-
-def gradient_volume(model) -> StainVolume:
-    points = np.concatenate([model.sim_vertices(p) for p in model.parts])
-    spec = GridSpec.around(points.min(axis=0), points.max(axis=0), 24, pad=0.05)
-    c = spec.centres()
-    return StainVolume(spec, {"dirt": np.clip(0.5 - c[..., 2], 0, 1).astype(np.float32),
-                              "wetness": np.clip(c[..., 0] + 0.5, 0, 1).astype(np.float32)})
 
 
 def bake(path, device, size=128, atlas=False, **load):

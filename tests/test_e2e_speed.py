@@ -11,15 +11,13 @@ import pytest
 import trimesh
 from PIL import Image
 
-from conftest import SAMPLES, asset
+from conftest import SAMPLES, asset, gradient_volume
 from stainbake.asset import export as export_module
 from stainbake.asset import unwrap as unwrap_module
 from stainbake.asset.export import build_glb, encode_pngs
 from stainbake.asset.load import load_model
 from stainbake.asset.unwrap import cut_pieces, unwrap_model, uv_layout_problem
 from stainbake.bake import BakeSettings, LookSettings, bake_maps
-from stainbake.grid import GridSpec
-from stainbake.stain import StainVolume
 
 
 def glb_images(data: bytes) -> tuple[dict, list[bytes]]:
@@ -77,19 +75,11 @@ def test_a_large_part_unwraps_in_pieces_into_one_valid_layout(monkeypatch):
     assert uv_layout_problem(first.uv, first.faces) is None, "the pieces' charts do not overlap"
 
 
-def gradient_volume(model) -> StainVolume:
-    points = np.concatenate([model.sim_vertices(p) for p in model.parts])
-    spec = GridSpec.around(points.min(axis=0), points.max(axis=0), 16, pad=0.05)
-    c = spec.centres()
-    return StainVolume(spec, {"dirt": np.clip(0.5 - c[..., 2], 0, 1).astype(np.float32),
-                              "wetness": np.clip(c[..., 0] + 0.5, 0, 1).astype(np.float32)})
-
-
 @pytest.fixture(scope="module")
 def truck_maps(device):
     """The truck baked per part: five texture sets."""
     model = unwrap_model(load_model(asset("cesium-milk-truck/CesiumMilkTruck.glb")), texture_size=128)
-    maps = bake_maps(model, gradient_volume(model), BakeSettings(texture_size=128, supersample=1),
+    maps = bake_maps(model, gradient_volume(model, 16), BakeSettings(texture_size=128, supersample=1),
                      LookSettings(), device)
     return model, maps
 

@@ -256,6 +256,23 @@ def exchange_amount(cell_amount: wp.float64, carried: wp.float64, k_up: wp.float
 
 
 @wp.func
+def request_transfer(deposit: wp.array(dtype=wp.float64), carried: wp.array(dtype=wp.float64),
+                     request: wp.array(dtype=wp.float64), demand: wp.array(dtype=wp.float64),
+                     k_up: float, k_down: float, settle_speed: float, speed: float, dt: float,
+                     i: int, c: int):
+    """One dirt kind's pass 1 for particle i in contact with cell c: the exact transfer with the
+    deposit rate slowed by speed (k_down v_s / (v_s + |v|)), never more than the particle
+    carries back; positive (cell -> particle) requests are summed into the cell's demand."""
+    k_settle = k_down * settle_speed / (settle_speed + speed)
+    amount = exchange_amount(deposit[c], carried[i], wp.float64(k_up), wp.float64(k_settle),
+                             wp.float64(dt))
+    amount = wp.max(amount, -carried[i])
+    request[i] = amount
+    if amount > wp.float64(0.0):
+        wp.atomic_add(demand, c, amount)
+
+
+@wp.func
 def drawable(deposit: wp.float64) -> wp.float64:
     """What a cell may give away in one step (kg): its deposit less 1e-12 of it.  The margin absorbs
     the rounding of the atomic subtractions of many drawing particles (k of them err by <= k ulps),
@@ -472,21 +489,11 @@ def make_kernels(effects: frozenset):
             its exact transfer, and positive (cell -> particle) requests added to the cell's
             demand.  Requests are read only where the particle is in contact."""
             if wp.static(insoluble):
-                k_down = ins.k_down * ins.settle_speed / (ins.settle_speed + speed)
-                amount = exchange_amount(ins.deposit[c], ins.carried[i], wp.float64(ins.k_up),
-                                         wp.float64(k_down), wp.float64(dt))
-                amount = wp.max(amount, -ins.carried[i])
-                ins.request[i] = amount
-                if amount > wp.float64(0.0):
-                    wp.atomic_add(ins.demand, c, amount)
+                request_transfer(ins.deposit, ins.carried, ins.request, ins.demand, ins.k_up,
+                                 ins.k_down, ins.settle_speed, speed, dt, i, c)
             if wp.static(soluble):
-                k_down_s = sol.k_down * sol.settle_speed / (sol.settle_speed + speed)
-                amount_s = exchange_amount(sol.deposit[c], sol.carried[i], wp.float64(sol.k_up),
-                                           wp.float64(k_down_s), wp.float64(dt))
-                amount_s = wp.max(amount_s, -sol.carried[i])
-                sol.request[i] = amount_s
-                if amount_s > wp.float64(0.0):
-                    wp.atomic_add(sol.demand, c, amount_s)
+                request_transfer(sol.deposit, sol.carried, sol.request, sol.demand, sol.k_up,
+                                 sol.k_down, sol.settle_speed, speed, dt, i, c)
 
     @kernel
     def forces(grid: wp.uint64, grid_order: int, fluid: Fluid, tables: Tables, field: WallField,
