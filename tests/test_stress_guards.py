@@ -276,3 +276,22 @@ def test_plate_thinner_than_a_voxel_is_a_slab():
     d_down = trilinear(grid.sdf, grid.spec, mid - [0, 0, 1.5 * voxel])
     assert (d_mid <= 0.0).all(), d_mid.max()
     assert (d_up > 0.5 * voxel).all() and (d_down > 0.5 * voxel).all()
+
+
+def test_failed_graph_capture_falls_back_to_eager_launches(monkeypatch):
+    """A Warp or driver that cannot capture a chunk: the run goes on with eager launches, gives
+    the same result as an eager run, and says why in its diagnostics."""
+    def no_capture(*args, **kwargs):
+        raise RuntimeError("capture not supported here")
+
+    eager = floor_solver(rain_rate=60.0)
+    eager.run(0.08)
+    solver = floor_solver(rain_rate=60.0)
+    solver.use_graphs = True                       # as on CUDA
+    monkeypatch.setattr(wp, "ScopedCapture", no_capture)
+    solver.run(0.08)                               # several chunks: the second one is captured
+    note = solver.diagnostics()["graphs"]["note"]
+    assert "capture failed" in note and "capture not supported here" in note
+    assert not solver.use_graphs and solver.graph_replays == 0
+    assert solver.steps == eager.steps and solver.time == eager.time
+    np.testing.assert_array_equal(solver.live_state()["x"], eager.live_state()["x"])
