@@ -213,19 +213,30 @@ def variant_table(sizes: list[int], device: str, repeats: int) -> list[str]:
     return lines
 
 
+def _sizes(text: str) -> list[int]:
+    """A comma list of particle counts (argparse type: a bad one is a usage error, exit 2)."""
+    try:
+        sizes = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma list of particle counts, e.g. 8000,64000") from None
+    if any(n < 1 for n in sizes):
+        raise argparse.ArgumentTypeError(f"{text!r}: particle counts must be at least 1")
+    return sizes
+
+
 def run(argv=None) -> int:
     p = argparse.ArgumentParser(prog="stainbake bench sim", description=__doc__.split("\n\n")[0])
-    p.add_argument("--sizes", default="8000,64000,512000,2000000")
+    p.add_argument("--sizes", type=_sizes, default=[8000, 64000, 512000, 2000000])
     p.add_argument("--devices", default=None, help="comma list (default: cpu and cuda when present)")
     p.add_argument("--cpu-max", type=int, default=64000, help="largest size timed on the CPU")
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--out", default=str(RESULTS / "sim.md"))
-    p.add_argument("--variants", default="", help="sizes (comma list) at which to time the tuning "
+    p.add_argument("--variants", type=_sizes, default=[], help="sizes (comma list) at which to time the tuning "
                                                   "variants on the last device (none by default)")
     args = p.parse_args(argv)
     wp.init()
     devices = args.devices.split(",") if args.devices else (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
-    sizes = [int(s) for s in args.sizes.split(",")]
+    sizes = args.sizes
     rows, cpu_ns, breakdown = [], {}, {}
     for device in devices:
         bw = copy_bandwidth(device)
@@ -278,7 +289,7 @@ def run(argv=None) -> int:
     for (device, n), parts in breakdown.items():
         lines.append(f"| {device} | {n} | " + " | ".join(f"{parts.get(k, 0.0) * 1e3:.3f}" for k in KERNELS) + " |")
     if args.variants:
-        lines += variant_table([int(v) for v in args.variants.split(",")], devices[-1], max(3, args.repeats // 3))
+        lines += variant_table(args.variants, devices[-1], max(3, args.repeats // 3))
     text = "\n".join(lines) + "\n"
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)

@@ -45,7 +45,8 @@ def parked_position(park: wp.vec3, spacing: float, i: int) -> wp.vec3:
 
 @wp.kernel(enable_backward=False)
 def cell_keys(lower: wp.vec3, inv_cell: float, park: wp.vec3, park_spacing: float,
-              x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), keys: wp.array(dtype=int), perm: wp.array(dtype=int)):
+              x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+              keys: wp.array(dtype=int), perm: wp.array(dtype=int)):
     """Sort key of each slot: the Morton code of its cell (size 1 / inv_cell m, from the domain's
     lower corner, clamped to 1024 per axis), FREE_KEY for a free slot.  A live particle whose
     state is not finite is quarantined here (status 2, parked) so no NaN reaches the hash grid;

@@ -610,11 +610,11 @@ def make_kernels(effects: frozenset):
         if has_wall and d < fluid.contact:
             c_new = surface_cell(surf, x_new - d * n)
         cell[i] = c_new
+        speed = wp.length(v_new)            # after the projection, for the exchange and dt
         if wp.static(dirt):
             if c_new >= 0:
-                exchange_request(dt, wp.length(v_new), i, c_new, ins, sol)
+                exchange_request(dt, speed, i, c_new, ins, sol)
         # the maxima only grow within a substep: most threads see a larger one and skip the atomic
-        speed = wp.length(v_new)
         if speed > stats[STAT_SPEED]:
             wp.atomic_max(stats, STAT_SPEED, speed)
         accel = wp.length(a)
