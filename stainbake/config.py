@@ -17,7 +17,7 @@ from stainbake.bake import BakeSettings, LookSettings
 from stainbake.errors import ConfigError
 from stainbake.params import build, param
 from stainbake.sdf import VoxelizeSettings
-from stainbake.sim.effects import parse_effects
+from stainbake.effects import parse_effects
 from stainbake.sim.settings import SimSettings
 
 PIPELINES = Path(os.environ.get("STAINBAKE_PIPELINES", Path(__file__).resolve().parent.parent / "pipelines"))

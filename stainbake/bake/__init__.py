@@ -80,11 +80,12 @@ class BakedMaps:
         return self.images[self.part_image[index]]
 
 
-def bake_maps(model, volume, bake: BakeSettings, look: LookSettings, device: str, progress=None) -> BakedMaps:
+def bake_maps(model, volume, bake: BakeSettings, look: LookSettings, device: str, progress=None,
+              layers=None) -> BakedMaps:
     """Bake ``volume`` onto ``model``'s UVs; see :func:`stainbake.bake.maps.bake_maps`."""
     from stainbake.bake.maps import bake_maps as _bake
 
-    return _bake(model, volume, bake, look, device, progress)
+    return _bake(model, volume, bake, look, device, progress, layers)
 
 
 __all__ = ["BakeSettings", "BakedMaps", "LookSettings", "bake_maps"]

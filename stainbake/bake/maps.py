@@ -2,14 +2,17 @@
 look, encode 8-bit maps, pad the charts.  The per-texel work runs in Warp kernels
 (:mod:`.raster`) on the bake's device; :func:`composite` is the look's host reference.
 
-Colour model (all in linear RGB, amounts clamped to [0, 1]; see docs/maps.md):
+Colour model (all in linear RGB, amounts clamped to [0, 1]; see docs/maps.md).  The look is a
+list of tint layers (:class:`~stainbake.effects.base.Tint`), one or more per effect, in registry
+order (``insoluble`` then ``soluble`` for the dirt effects; the combined ``dirt`` channel stands
+for the first dirt layer when the volume has none of the layers' channels):
 
-* ``a_i`` = strength * insoluble dirt (the combined ``dirt`` channel when the volume has no
-  species), ``a_s`` = strength * soluble deposit, ``w`` = wetness, ``f`` = flow.
-* washed streaks lighten what is not dirty: ``c += wash_lightening * f * (1 - min(a_i + a_s, 1)) * (1 - c)``
-* dirt tints toward its colour: ``c = lerp(c, insoluble_color, a_i)``, then ``lerp(c, soluble_color, a_s)``
+* ``a_k`` = strength * amount of dirt layer k (1 * amount for a layer that is not dirt),
+  ``D = min(sum over dirt layers of a_k, 1)``, ``w`` = wetness, ``f`` = flow.
+* washed streaks lighten what is not dirty: ``c += wash_lightening * f * (1 - D) * (1 - c)``
+* each layer tints toward its colour, in order: ``c = lerp(c, color_k, a_k)``
 * damp areas darken: ``c *= 1 - wet_darkening * w``
-* roughness: ``r = lerp(roughness_clean, roughness_dirty, min(a_i + a_s, 1))``, then ``lerp(r, roughness_wet, w)``
+* roughness: ``r = lerp(roughness_clean, roughness_dirty, D)``, then ``lerp(r, roughness_wet, w)``
 The albedo is encoded sRGB; every other map stores its linear value * 255.
 """
 
@@ -27,7 +30,8 @@ from stainbake.bake import BakedMaps, BakeSettings, LookSettings
 from stainbake.bake import raster
 from stainbake.errors import BakeError
 from stainbake.mesh import Model
-from stainbake.stain import CHANNELS, StainVolume
+from stainbake.effects.base import Tint
+from stainbake.stain import CORE_CHANNELS, StainVolume
 
 
 @dataclass
@@ -50,8 +54,9 @@ class TexelBuffers:
 
 
 def volume_array(volume: StainVolume) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Stack the volume's channels (CHANNELS order) into (nx, ny, nz, C) float32."""
-    names = tuple(c for c in CHANNELS if c in volume.channels)
+    """Stack the volume's channels (the core ones first, then the effects') into (nx, ny, nz, C) float32."""
+    names = tuple(c for c in CORE_CHANNELS if c in volume.channels)
+    names += tuple(c for c in volume.channels if c not in names)
     shape = tuple(volume.spec.shape)
     for name in names:
         if volume.channels[name].shape != shape:
@@ -161,32 +166,56 @@ def pad_charts(covered: np.ndarray, *maps: np.ndarray) -> list[np.ndarray]:
     return [np.take(m.reshape(nearest.size, -1), nearest, axis=0).reshape(m.shape) for m in maps]
 
 
-def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettings) -> tuple[np.ndarray, np.ndarray]:
+def default_layers(look: LookSettings) -> tuple[list[Tint], dict[str, str]]:
+    """The tint layers and extra map names of the two dirt effects (for volumes baked without a
+    scene, e.g. in tests): insoluble then soluble, coloured by ``look``."""
+    from stainbake.effects import REGISTRY, look_layers
+
+    return look_layers([(REGISTRY["insoluble_dirt"], None), (REGISTRY["soluble_dirt"], None)], look)
+
+
+def _layer_channels(tints: list[Tint], present) -> list[str | None]:
+    """The channel each layer reads: its own, or ``dirt`` for the first dirt layer when none of
+    the layers' channels is present; None when absent."""
+    chosen = [t.channel if t.channel in present else None for t in tints]
+    if not any(chosen) and "dirt" in present:
+        first = next((k for k, t in enumerate(tints) if t.dirt), None)
+        if first is not None:
+            chosen[first] = "dirt"
+    return chosen
+
+
+def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettings,
+              tints: list[Tint] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Apply the stain look (module docstring) to linear base colours.
 
-    base: (..., 3) linear RGB; amounts: channel name -> (...) in [0, 1].  Returns the albedo
-    (..., 3) linear RGB and the roughness (...) in [0, 1].
+    base: (..., 3) linear RGB; amounts: channel name -> (...) in [0, 1]; tints: the layers
+    (default: :func:`default_layers`).  Returns the albedo (..., 3) linear RGB and the
+    roughness (...) in [0, 1].
     """
+    if tints is None:
+        tints = default_layers(look)[0]
     dtype = np.float32 if np.asarray(base).dtype == np.float32 else np.float64
     zero = np.zeros(base.shape[:-1], dtype=dtype)
-    if "insoluble" in amounts or "soluble" in amounts:
-        insoluble = amounts.get("insoluble", zero)
-        soluble = amounts.get("soluble", zero)
-    else:
-        insoluble, soluble = amounts.get("dirt", zero), zero
 
     def amount(values, scale=1.0):
         return np.clip(scale * np.asarray(values, dtype=dtype), 0, 1)[..., None]
 
-    a_i = amount(np.clip(insoluble, 0, 1), look.strength)
-    a_s = amount(np.clip(soluble, 0, 1), look.strength)
-    dirty = np.minimum(a_i + a_s, 1.0)
+    layers = []
+    for tint, channel in zip(tints, _layer_channels(tints, amounts)):
+        values = amounts[channel] if channel else zero
+        layers.append((tint, amount(np.clip(values, 0, 1), look.strength if tint.dirt else 1.0)))
+    dirty = zero[..., None]
+    for tint, a in layers:
+        if tint.dirt:
+            dirty = dirty + a
+    dirty = np.minimum(dirty, 1.0)
     wet = amount(amounts.get("wetness", zero))
     flow = amount(amounts.get("flow", zero))
     c = np.clip(np.asarray(base, dtype=dtype), 0.0, 1.0)
     c += dtype(look.wash_lightening) * flow * (1.0 - dirty) * (1.0 - c)
-    c += (srgb_to_linear(np.asarray(look.insoluble_color, dtype=dtype)) - c) * a_i
-    c += (srgb_to_linear(np.asarray(look.soluble_color, dtype=dtype)) - c) * a_s
+    for tint, a in layers:
+        c += (srgb_to_linear(np.asarray(tint.color, dtype=dtype)) - c) * a
     c *= 1.0 - dtype(look.wet_darkening) * wet
     rough = look.roughness_clean + (look.roughness_dirty - look.roughness_clean) * dirty
     rough = rough + (look.roughness_wet - rough) * wet
@@ -198,40 +227,49 @@ def to_8bit(values: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(np.asarray(values) * 255.0), 0, 255).astype(np.uint8)
 
 
-def encode_maps(buffers: TexelBuffers, look: LookSettings, device: str = "cpu") -> tuple[dict[str, object], np.ndarray]:
+def encode_maps(buffers: TexelBuffers, look: LookSettings, device: str = "cpu",
+                layers: tuple | None = None) -> tuple[dict[str, object], np.ndarray]:
     """Composite, encode and pad one texture's maps; returns (name -> PIL image, coverage mask)."""
     with wp.ScopedDevice(device):
         arrays = {"base": wp.array(buffers.base, dtype=wp.vec4), "stain": wp.array(buffers.stain, dtype=wp.float32)}
-    return encode_on_device(arrays, buffers.count > 0, buffers.channels, look, device)
+    return encode_on_device(arrays, buffers.count > 0, buffers.channels, look, device, layers)
 
 
 def device_look(look: LookSettings) -> raster.Look:
-    """LookSettings as the kernel's struct (colours decoded to linear)."""
+    """LookSettings as the kernel's struct."""
     s = raster.Look()
-    s.insoluble_color = wp.vec3(*[float(v) for v in srgb_to_linear(look.insoluble_color)])
-    s.soluble_color = wp.vec3(*[float(v) for v in srgb_to_linear(look.soluble_color)])
     for name in ("strength", "wet_darkening", "wash_lightening", "roughness_clean", "roughness_dirty", "roughness_wet"):
         setattr(s, name, float(getattr(look, name)))
     return s
 
 
 def encode_on_device(arrays: dict, covered: np.ndarray, channels: tuple[str, ...], look: LookSettings,
-                     device: str) -> tuple[dict[str, object], np.ndarray]:
+                     device: str, layers: tuple | None = None) -> tuple[dict[str, object], np.ndarray]:
     """Composite the look per texel (:func:`raster.composite_texels`, reference: :func:`composite`),
-    pad the 8-bit maps on the host (:func:`pad_charts`) and wrap them as PIL images."""
+    pad the 8-bit maps on the host (:func:`pad_charts`) and wrap them as PIL images.
+
+    layers: (tints, {channel: extra map name}) of the scene's effects (default: :func:`default_layers`).
+    """
     from PIL import Image
 
+    tints, map_names = layers if layers is not None else default_layers(look)
     size = covered.shape
     index = {name: i for i, name in enumerate(channels)}
+    layer_index = [index[c] if c else -1 for c in _layer_channels(tints, index)]
     with wp.ScopedDevice(device):
-        lookup = wp.array(np.array([index.get(n, -1) for n in ("insoluble", "soluble", "dirt", "wetness", "flow")],
-                                   dtype=np.int32), dtype=wp.int32)
+        lookup = wp.array(np.array([index.get(n, -1) for n in ("dirt", "wetness", "flow")], dtype=np.int32),
+                          dtype=wp.int32)
+        tint_channel = wp.array(np.array(layer_index, dtype=np.int32).reshape(-1), dtype=wp.int32)
+        tint_color = wp.array(np.array([srgb_to_linear(np.asarray(t.color, float)) for t in tints],
+                                       dtype=np.float32).reshape(-1, 3), dtype=wp.vec3)
+        tint_dirt = wp.array(np.array([int(t.dirt) for t in tints], dtype=np.int32).reshape(-1), dtype=wp.int32)
         albedo = wp.zeros(size + (3,), dtype=wp.uint8)
         rough = wp.zeros(size, dtype=wp.uint8)
         dirt = wp.zeros(size, dtype=wp.uint8)
         amounts = wp.zeros(size + (arrays["stain"].shape[2],), dtype=wp.uint8)
         launch_rows(raster.composite_texels, size[0], size[1], device, [
-            arrays["base"], arrays["stain"], lookup, device_look(look), albedo, rough, dirt, amounts])
+            arrays["base"], arrays["stain"], lookup, tint_channel, tint_color, tint_dirt,
+            device_look(look), albedo, rough, dirt, amounts])
         albedo, rough, dirt, amounts = pad_charts(covered, albedo.numpy(), rough.numpy(), dirt.numpy(), amounts.numpy())
     zero = np.zeros(size, dtype=np.uint8)
     maps = {
@@ -242,18 +280,19 @@ def encode_on_device(arrays: dict, covered: np.ndarray, channels: tuple[str, ...
         "wetness": Image.fromarray(amounts[..., index["wetness"]] if "wetness" in index else zero, "L"),
         "flow": Image.fromarray(amounts[..., index["flow"]] if "flow" in index else zero, "L"),
     }
-    for species in ("soluble", "insoluble"):
-        if species in index:
-            maps[f"dirt_{species}"] = Image.fromarray(np.ascontiguousarray(amounts[..., index[species]]), "L")
+    for channel, name in map_names.items():
+        if channel in index:
+            maps[name] = Image.fromarray(np.ascontiguousarray(amounts[..., index[channel]]), "L")
     return maps, covered
 
 
 def bake_maps(model: Model, volume: StainVolume, bake: BakeSettings, look: LookSettings, device: str,
-              progress=None) -> BakedMaps:
+              progress=None, layers: tuple | None = None) -> BakedMaps:
     """Bake every part (or one shared atlas when ``bake.atlas``) into 8-bit maps.
 
     The parts' UVs must be bake-ready (:func:`stainbake.asset.unwrap.unwrap_model`): inside
-    [0, 1], not overlapping within one texture.  progress: ``progress(fraction, message)``.
+    [0, 1], not overlapping within one texture.  progress: ``progress(fraction, message)``;
+    layers: the look's (tints, extra map names) (:func:`stainbake.effects.look_layers`).
     """
     report = progress or (lambda fraction, message: None)
     groups = [list(range(len(model.parts)))] if bake.atlas else [[i] for i in range(len(model.parts))]
@@ -265,7 +304,7 @@ def bake_maps(model: Model, volume: StainVolume, bake: BakeSettings, look: LookS
         arrays, channels = rasterize_on_device(model, group, volume, bake.texture_size, bake.supersample,
                                                device, textures)
         covered = arrays["count"].numpy() > 0
-        maps, covered = encode_on_device(arrays, covered, channels, look, device)
+        maps, covered = encode_on_device(arrays, covered, channels, look, device, layers)
         images.append(maps)
         coverage.append(covered)
         for i in group:

@@ -169,10 +169,8 @@ def channel_or_zero(stain: wp.array3d(dtype=wp.float32), y: int, x: int, c: int)
 
 @wp.struct
 class Look:
-    """LookSettings on the device; colours already decoded to linear RGB."""
+    """The global LookSettings on the device (the tint layers travel as arrays)."""
 
-    insoluble_color: wp.vec3
-    soluble_color: wp.vec3
     strength: float
     wet_darkening: float
     wash_lightening: float
@@ -185,34 +183,43 @@ class Look:
 def composite_texels(
     base: wp.array2d(dtype=wp.vec4),            # (H, W) linear RGBA base colour
     stain: wp.array3d(dtype=wp.float32),        # (H, W, C) stain channels
-    channel: wp.array(dtype=wp.int32),          # index in C of: insoluble, soluble, dirt, wetness, flow (-1: absent)
+    channel: wp.array(dtype=wp.int32),          # index in C of: dirt, wetness, flow (-1: absent)
+    tint_channel: wp.array(dtype=wp.int32),     # (L,) index in C of each tint layer's amount (-1: absent)
+    tint_color: wp.array(dtype=wp.vec3),        # (L,) linear RGB each layer tints toward
+    tint_dirt: wp.array(dtype=wp.int32),        # (L,) 1: the layer counts as dirt
     look: Look,
     out_albedo: wp.array3d(dtype=wp.uint8),     # (H, W, 3) sRGB
     out_roughness: wp.array2d(dtype=wp.uint8),  # (H, W) linear
-    out_dirt: wp.array2d(dtype=wp.uint8),       # (H, W) linear: dirt, else soluble + insoluble
+    out_dirt: wp.array2d(dtype=wp.uint8),       # (H, W) linear: dirt, else the dirt layers' sum
     out_channels: wp.array3d(dtype=wp.uint8),   # (H, W, C) linear copies of the channels
     row0: int,                                  # first row of this launch (launches in row bands)
 ):
     """The look of :func:`stainbake.bake.maps.composite` (its host reference), per texel, 8-bit."""
     y, x = wp.tid()
     y = y + row0
-    insoluble = channel_or_zero(stain, y, x, channel[0])
-    soluble = channel_or_zero(stain, y, x, channel[1])
-    dirt = channel_or_zero(stain, y, x, channel[2])
-    if channel[0] < 0 and channel[1] < 0:
-        insoluble = dirt
-    if channel[2] < 0:
-        dirt = wp.min(insoluble + soluble, 1.0)
-    a_i = wp.clamp(look.strength * insoluble, 0.0, 1.0)
-    a_s = wp.clamp(look.strength * soluble, 0.0, 1.0)
-    dirty = wp.min(a_i + a_s, 1.0)
-    wet = channel_or_zero(stain, y, x, channel[3])
-    flow = channel_or_zero(stain, y, x, channel[4])
+    layers = tint_channel.shape[0]
+    dirty = float(0.0)
+    raw = float(0.0)
+    for t in range(layers):
+        if tint_dirt[t] != 0:
+            amount = channel_or_zero(stain, y, x, tint_channel[t])
+            raw = raw + amount
+            dirty = dirty + wp.clamp(look.strength * amount, 0.0, 1.0)
+    dirty = wp.min(dirty, 1.0)
+    dirt = wp.min(raw, 1.0)
+    if channel[0] >= 0:
+        dirt = channel_or_zero(stain, y, x, channel[0])
+    wet = channel_or_zero(stain, y, x, channel[1])
+    flow = channel_or_zero(stain, y, x, channel[2])
     b = base[y, x]
     c = wp.vec3(wp.clamp(b[0], 0.0, 1.0), wp.clamp(b[1], 0.0, 1.0), wp.clamp(b[2], 0.0, 1.0))
     c = c + look.wash_lightening * flow * (1.0 - dirty) * (wp.vec3(1.0, 1.0, 1.0) - c)
-    c = c + (look.insoluble_color - c) * a_i
-    c = c + (look.soluble_color - c) * a_s
+    for t in range(layers):
+        scale = float(1.0)
+        if tint_dirt[t] != 0:
+            scale = look.strength
+        a = wp.clamp(scale * channel_or_zero(stain, y, x, tint_channel[t]), 0.0, 1.0)
+        c = c + (tint_color[t] - c) * a
     c = c * (1.0 - look.wet_darkening * wet)
     rough = look.roughness_clean + (look.roughness_dirty - look.roughness_clean) * dirty
     rough = rough + (look.roughness_wet - rough) * wet

@@ -12,8 +12,9 @@ returns at once, so a chunk may overrun the end without changing anything.
 import warp as wp
 
 #: Names of the time step bounds, in the order the clock tests them (ties go to the first);
-#: ``limit_log`` holds indices into this tuple.
-LIMITS = ("max", "acoustic", "geometric", "force", "viscous", "adhesion")
+#: ``limit_log`` holds indices into this tuple.  "effect": the tightest bound of the effects'
+#: accelerations (the host names the effect that set it).
+LIMITS = ("max", "acoustic", "geometric", "force", "viscous", "effect")
 
 TIME_NOW = wp.constant(0)       # Clock.time slots (s)
 TIME_END = wp.constant(1)
@@ -47,7 +48,7 @@ class StepLimits:
     geometric: wp.float64         # 0.5 voxel / speed cap (s)
     h: wp.float64                 # m: force bound 0.25 sqrt(h / a_max)
     viscous: wp.float64           # 0.125 h^2 / nu (s); 0 when there is no viscosity
-    adhesion: wp.float64          # 0.25 sqrt(h / a_adhesion) (s); 0 without adhesion
+    effect: wp.float64            # min over effects of 0.25 sqrt(h / a_effect) (s); 0: none
     drops_per_second: wp.float64  # 1/s
     drop_particles: int
     emit_capacity: int            # most emissions one substep can launch
@@ -81,8 +82,8 @@ def advance_clock(limits: StepLimits, clock: Clock, stats: wp.array(dtype=float)
     if limits.viscous > wp.float64(0.0) and limits.viscous < best:
         best = limits.viscous
         which = 4
-    if limits.adhesion > wp.float64(0.0) and limits.adhesion < best:
-        best = limits.adhesion
+    if limits.effect > wp.float64(0.0) and limits.effect < best:
+        best = limits.effect
         which = 5
     dt = float(best)
     if wp.float64(dt) > best:

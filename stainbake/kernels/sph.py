@@ -1,10 +1,11 @@
-"""SPH rain kernels: Müller 2003 kernels, Harada-style wall tables, adhesion, Dorsey exchange.
+"""SPH rain kernels: Müller 2003 kernels, Harada-style wall tables, the particle life cycle.
 
-Pure Warp code.  :func:`make_kernels` builds the per-step kernels for one set of enabled effects;
-each effect's code sits under ``if wp.static(...)`` so a disabled effect leaves nothing in the
-generated module, and each effect's parameters and arrays travel in its own struct, replaced by
-:class:`Disabled` when the effect is off.  Units: SI (m, s, kg); amounts of water and dirt are
-float64 kg so the ledgers close to round-off.
+Pure Warp code for the SPH core.  :func:`make_kernels` builds the per-substep kernels for one
+set of effects: each effect contributes ``wp.func`` hooks (see
+:data:`stainbake.effects.base.HOOKS`) that are called at fixed points of these kernels through
+``wp.static``, so an effect that is not enabled leaves nothing in the generated module.  The
+effects' device state travels in one combined struct ``fx`` (a field per effect).  Units: SI
+(m, s, kg); amounts of water are float64 kg so the ledgers close to round-off.
 
 Particle status (``alive``): 0 free slot, 1 live, 2 non-finite (respawned, all it carried lost).
 Every per-step kernel reads dt from the device :class:`~stainbake.kernels.clock.Clock` and does
@@ -24,13 +25,6 @@ RHO_WATER = wp.constant(1000.0)   # kg/m^3: particle mass m = RHO_WATER l0^3 (ta
 
 
 # --- structs ----------------------------------------------------------------------------------
-
-@wp.struct
-class Disabled:
-    """Placeholder for a disabled effect's struct: no fields used, no code generated."""
-
-    unused: int
-
 
 @wp.struct
 class Fluid:
@@ -97,61 +91,12 @@ class Rain:
     water: float                        # water per particle at emission, kg
 
 
-@wp.struct
-class Adhesion:
-    k_w: float                          # N/m^3
-
-
-@wp.struct
-class AdhesionMap:
-    multiplier: wp.array(dtype=float)   # per surface cell, dimensionless
-    strength: float
-
-
-@wp.struct
-class Wind:
-    velocity: wp.vec3                   # m/s
-    inv_tau: float                      # 1/s
-
-
-@wp.struct
-class Evaporation:
-    rate: float                         # kg/s per particle
-    w_min: float                        # kg
-    evaporated: wp.array(dtype=wp.float64)  # per particle, kg, booked lost at death
-
-
-@wp.struct
-class Insoluble:
-    carried: wp.array(dtype=wp.float64)     # per particle u_i, kg
-    request: wp.array(dtype=wp.float64)     # per particle transfer this step (cell -> particle), kg
-    deposit: wp.array(dtype=wp.float64)     # per cell U_k, kg
-    demand: wp.array(dtype=wp.float64)      # per cell, sum of positive requests, kg
-    k_up: float                             # pick-up rate, 1/s
-    k_down: float                           # deposit rate at rest, 1/s
-    settle_speed: float                     # m/s
-
-
-@wp.struct
-class Soluble:
-    carried: wp.array(dtype=wp.float64)
-    request: wp.array(dtype=wp.float64)
-    deposit: wp.array(dtype=wp.float64)
-    demand: wp.array(dtype=wp.float64)
-    k_up: float
-    k_down: float
-    settle_speed: float
-    rain_concentration: float               # kg dirt per kg water at emission
-
-
-# Ledger slots of the float64 ``book`` array (host sums the rest from the arrays).
+# Slots of the float64 water ``book`` array (the host sums the rest from the arrays); effects
+# keep ledgers of their own.
 BOOK_WATER_RAIN = wp.constant(0)
 BOOK_WATER_SURFACE = wp.constant(1)
 BOOK_WATER_LOST = wp.constant(2)
-BOOK_SOLUBLE_RAIN = wp.constant(3)
-BOOK_SOLUBLE_LOST = wp.constant(4)
-BOOK_INSOLUBLE_LOST = wp.constant(5)
-BOOK_SIZE = 6
+BOOK_SIZE = 3
 
 # Integer counters (diagnostics)
 COUNT_NAN = wp.constant(0)
@@ -242,60 +187,9 @@ def parked_position(fluid: Fluid, i: int) -> wp.vec3:
 
 
 @wp.func
-def exchange_amount(cell_amount: wp.float64, carried: wp.float64, k_up: wp.float64,
-                    k_down: wp.float64, dt: wp.float64) -> wp.float64:
-    """Exact transfer cell -> particle over dt of du/dt = k_up U - k_down u, dU/dt = -du/dt.
-
-    Returns (k_up U - k_down u) / (k_up + k_down) * (1 - exp(-(k_up + k_down) dt)) (kg); it never
-    overshoots the equilibrium, so neither side goes negative.
-    """
-    k = k_up + k_down
-    if k <= wp.float64(0.0):
-        return wp.float64(0.0)
-    return (k_up * cell_amount - k_down * carried) / k * (wp.float64(1.0) - wp.exp(-k * dt))
-
-
-@wp.func
-def request_transfer(deposit: wp.array(dtype=wp.float64), carried: wp.array(dtype=wp.float64),
-                     request: wp.array(dtype=wp.float64), demand: wp.array(dtype=wp.float64),
-                     k_up: float, k_down: float, settle_speed: float, speed: float, dt: float,
-                     i: int, c: int):
-    """One dirt kind's pass 1 for particle i in contact with cell c: the exact transfer with the
-    deposit rate slowed by speed (k_down v_s / (v_s + |v|)), never more than the particle
-    carries back; positive (cell -> particle) requests are summed into the cell's demand."""
-    k_settle = k_down * settle_speed / (settle_speed + speed)
-    amount = exchange_amount(deposit[c], carried[i], wp.float64(k_up), wp.float64(k_settle),
-                             wp.float64(dt))
-    amount = wp.max(amount, -carried[i])
-    request[i] = amount
-    if amount > wp.float64(0.0):
-        wp.atomic_add(demand, c, amount)
-
-
-@wp.func
-def drawable(deposit: wp.float64) -> wp.float64:
-    """What a cell may give away in one step (kg): its deposit less 1e-12 of it.  The margin absorbs
-    the rounding of the atomic subtractions of many drawing particles (k of them err by <= k ulps),
-    so a drained cell ends at >= 0, never at -1e-17; the residue stays in the cell (ledger exact)."""
-    return deposit - deposit * wp.float64(1.0e-12)
-
-
-@wp.func
 def in_domain(fluid: Fluid, x: wp.vec3) -> bool:
     return (x[0] >= fluid.lower[0] and x[1] >= fluid.lower[1] and x[2] >= fluid.lower[2]
             and x[0] <= fluid.upper[0] and x[1] <= fluid.upper[1] and x[2] <= fluid.upper[2])
-
-
-@wp.func
-def adhesion_accel(k_w: float, z_w: float, n: wp.vec3, rho_water: float) -> wp.vec3:
-    """Adhesion acceleration: per-particle force -k_w V Z_w n divided by m = rho_water V."""
-    return (-k_w * z_w / rho_water) * n
-
-
-@wp.func
-def wind_drag(v: wp.vec3, wind_velocity: wp.vec3, inv_tau: float) -> wp.vec3:
-    """Linear drag of an airborne drop toward the wind velocity (m/s^2)."""
-    return (wind_velocity - v) * inv_tau
 
 
 # --- kernels that do not depend on the effect set ---------------------------------------------
@@ -335,62 +229,25 @@ def count_neighbours(grid: wp.uint64, x: wp.array(dtype=wp.vec3), alive: wp.arra
     out[i] = count
 
 
-@wp.kernel(enable_backward=False)
-def surface_exposure(field: WallField, s: Surface, rain_dir: wp.vec3, reach: float,
-                     lower: wp.vec3, upper: wp.vec3, shell: wp.array(dtype=float),
-                     up: wp.array(dtype=float), sheltered: wp.array(dtype=float)):
-    """Per surface cell: shell weight max(0, 1 - |d|/voxel), upward component of the normal and
-    whether a ray from the surface point against the rain direction hits the object (sheltered)."""
-    c = wp.tid()
-    k = c % s.nz
-    j = (c // s.nz) % s.ny
-    i = c // (s.nz * s.ny)
-    voxel = 1.0 / s.inv_voxel
-    centre = s.origin + voxel * wp.vec3(float(i), float(j), float(k))
-    w = sample_wall(field, centre)
-    d = w[0]
-    n = wp.vec3(w[1], w[2], w[3])
-    shell[c] = wp.max(0.0, 1.0 - wp.abs(d) / voxel)
-    up[c] = wp.max(n[2], 0.0)
-    sheltered[c] = 0.0
-    if shell[c] <= 0.0 or wp.length(n) < 0.5:
-        return
-    p = centre - d * n + 2.0 * voxel * n
-    t = float(0.0)
-    while t < reach:
-        q = p - t * rain_dir
-        if (q[0] < lower[0] or q[1] < lower[1] or q[2] < lower[2]
-                or q[0] > upper[0] or q[1] > upper[1] or q[2] > upper[2]):
-            return                                   # left the wall grid: open sky
-        wq = sample_wall(field, q)
-        if wq[0] < 0.25 * voxel:
-            sheltered[c] = 1.0
-            return
-        t += wp.max(wq[0], 0.5 * voxel)
+# --- kernels composed with the effects' hooks -------------------------------------------------
 
+def make_kernels(module: str, Fx, hooks: dict):
+    """The per-substep kernels of one effect set, compiled into the Warp module ``module``.
 
-# --- kernels specialised on the effect set ----------------------------------------------------
-
-@functools.lru_cache(maxsize=None)
-def make_kernels(effects: frozenset):
-    """Per-step kernels for the enabled effect names (a frozenset), compiled into one module
-    named after the set.  Returns a dict name -> kernel plus 'module' and the struct types."""
-    adhesion = "adhesion" in effects
-    adhesion_map = "adhesion_map" in effects
-    wind = "wind" in effects
-    evaporation = "evaporation" in effects
-    insoluble = "insoluble_dirt" in effects
-    soluble = "soluble_dirt" in effects
-    dirt = insoluble or soluble
-
-    AdhesionT = Adhesion if adhesion else Disabled
-    AdhesionMapT = AdhesionMap if adhesion_map else Disabled
-    WindT = Wind if wind else Disabled
-    EvaporationT = Evaporation if evaporation else Disabled
-    InsolubleT = Insoluble if insoluble else Disabled
-    SolubleT = Soluble if soluble else Disabled
-
-    module = "stainbake_sim_" + "_".join(sorted(effects))
+    Fx: the combined effect struct type (one field per effect with device state);
+    hooks: {hook name: tuple of wp.func} in registry order (names in
+    :data:`stainbake.effects.base.HOOKS`; missing names: no hooks).  Returns {"emit",
+    "density", "forces", "exchange" (None when no effect has an exchange hook), "finish"}.
+    """
+    EMIT = tuple(hooks.get("emit", ()))
+    WALL_ACCEL = tuple(hooks.get("wall_accel", ()))
+    ACCEL = tuple(hooks.get("accel", ()))
+    CONTACT = tuple(hooks.get("contact", ()))
+    EXCHANGE = tuple(hooks.get("exchange", ()))
+    SETTLE = tuple(hooks.get("settle", ()))
+    LOSE_WATER = tuple(hooks.get("lose_water", ()))
+    DIES = tuple(hooks.get("dies", ()))
+    DIE = tuple(hooks.get("die", ()))
     kernel = functools.partial(wp.kernel, enable_backward=False, module=module)
 
     @kernel
@@ -399,7 +256,7 @@ def make_kernels(effects: frozenset):
              x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
              age: wp.array(dtype=float), water: wp.array(dtype=wp.float64),
              emission: wp.array(dtype=int), book: wp.array(dtype=wp.float64),
-             counters: wp.array(dtype=int), evap: EvaporationT, ins: InsolubleT, sol: SolubleT):
+             counters: wp.array(dtype=int), fx: Fx):
         """The clock's emissions of this substep (launched on its capacity; threads past the
         count return): emission number first + tid takes a free slot; drop (number //
         drop_particles) enters the domain at time drop / R through one of the emitter's faces
@@ -432,17 +289,12 @@ def make_kernels(effects: frozenset):
         alive[i] = 1
         emission[i] = n
         age[i] = flight
-        water[i] = wp.float64(rain.water)
-        wp.atomic_add(book, BOOK_WATER_RAIN, wp.float64(rain.water))
+        w = wp.float64(rain.water)
+        water[i] = w
+        wp.atomic_add(book, BOOK_WATER_RAIN, w)
         wp.atomic_add(counters, COUNT_EMITTED, 1)
-        if wp.static(evaporation):
-            evap.evaporated[i] = wp.float64(0.0)
-        if wp.static(insoluble):
-            ins.carried[i] = wp.float64(0.0)
-        if wp.static(soluble):
-            load = wp.float64(rain.water * sol.rain_concentration)
-            sol.carried[i] = load
-            wp.atomic_add(book, BOOK_SOLUBLE_RAIN, load)
+        for k in range(wp.static(len(EMIT))):
+            wp.static(EMIT[k])(i, w, fx)
 
     @kernel
     def density(grid: wp.uint64, grid_order: int, fluid: Fluid, tables: Tables, field: WallField,
@@ -481,20 +333,6 @@ def make_kernels(effects: frozenset):
         vi = v[i]
         vel4[i] = wp.vec4(vi[0], vi[1], vi[2], value)
 
-    exchange_request = None
-    if dirt:
-        @wp.func
-        def exchange_request(dt: float, speed: float, i: int, c: int, ins: InsolubleT, sol: SolubleT):
-            """Pass 1 of the dirt exchange (in `forces`, for a particle in contact with cell c):
-            its exact transfer, and positive (cell -> particle) requests added to the cell's
-            demand.  Requests are read only where the particle is in contact."""
-            if wp.static(insoluble):
-                request_transfer(ins.deposit, ins.carried, ins.request, ins.demand, ins.k_up,
-                                 ins.k_down, ins.settle_speed, speed, dt, i, c)
-            if wp.static(soluble):
-                request_transfer(sol.deposit, sol.carried, sol.request, sol.demand, sol.k_up,
-                                 sol.k_down, sol.settle_speed, speed, dt, i, c)
-
     @kernel
     def forces(grid: wp.uint64, grid_order: int, fluid: Fluid, tables: Tables, field: WallField,
                surf: Surface,
@@ -504,11 +342,10 @@ def make_kernels(effects: frozenset):
                pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
                x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
                cell: wp.array(dtype=int), stats: wp.array(dtype=float),
-               penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
-               adh: AdhesionT, adh_map: AdhesionMapT, wind_: WindT, ins: InsolubleT, sol: SolubleT):
+               penetration: wp.array(dtype=float), counters: wp.array(dtype=int), fx: Fx):
         """Pressure, viscosity, wall and effect forces; symplectic Euler; speed cap; projection
-        out of the wall; the contact cell (-1 when d >= r_c) at the new position; with dirt,
-        pass 1 of the exchange there.  The new state goes to x_out, v_out (live particles only;
+        out of the wall; the contact cell (-1 when d >= r_c) at the new position, and the
+        effects' contact hooks there.  The new state goes to x_out, v_out (live particles only;
         `finish` copies it back); the largest speed and acceleration to stats (read by the next
         substep's clock)."""
         dt = clock.dt[0]
@@ -560,17 +397,11 @@ def make_kernels(effects: frozenset):
             wall_factor = rho_i * fluid.rho0 * (1.0 / (rho_i * rho_i) + 1.0 / (fluid.rho0 * fluid.rho0))
             f_p += pi * wall_factor * table_lookup(tables.pressure, tables.inv_step, d) * n
             f_v -= fluid.mu * table_lookup(tables.viscosity, tables.inv_step, d) * vi
-            if wp.static(adhesion):
-                k_w = adh.k_w
-                if wp.static(adhesion_map):
-                    c = surface_cell(surf, xi - d * n)
-                    if c >= 0:
-                        k_w = k_w * (1.0 + adh_map.strength * (adh_map.multiplier[c] - 1.0))
-                a += adhesion_accel(k_w, table_lookup(tables.adhesion, tables.inv_step, d), n, RHO_WATER)
+            for k in range(wp.static(len(WALL_ACCEL))):
+                a += wp.static(WALL_ACCEL[k])(tables, surf, xi, d, n, fx)
         a += (f_p + f_v) / rho_i + fluid.gravity
-        if wp.static(wind):
-            if not (has_wall and d < fluid.contact):
-                a += wind_drag(vi, wind_.velocity, wind_.inv_tau)
+        for k in range(wp.static(len(ACCEL))):
+            a += wp.static(ACCEL[k])(vi, has_wall and d < fluid.contact, fx)
         v_new = vi + dt * a
         speed = wp.length(v_new)
         if speed > fluid.speed_cap:
@@ -611,9 +442,9 @@ def make_kernels(effects: frozenset):
             c_new = surface_cell(surf, x_new - d * n)
         cell[i] = c_new
         speed = wp.length(v_new)            # after the projection, for the exchange and dt
-        if wp.static(dirt):
-            if c_new >= 0:
-                exchange_request(dt, speed, i, c_new, ins, sol)
+        if c_new >= 0:
+            for k in range(wp.static(len(CONTACT))):
+                wp.static(CONTACT[k])(i, c_new, speed, dt, fx)
         # the maxima only grow within a substep: most threads see a larger one and skip the atomic
         if speed > stats[STAT_SPEED]:
             wp.atomic_max(stats, STAT_SPEED, speed)
@@ -621,37 +452,19 @@ def make_kernels(effects: frozenset):
         if accel > stats[STAT_ACCEL]:
             wp.atomic_max(stats, STAT_ACCEL, accel)
 
-    exchange_apply = None
-    if dirt:
+    exchange = None
+    if EXCHANGE:
         @kernel
-        def exchange_apply(clock: Clock, alive: wp.array(dtype=int), cell: wp.array(dtype=int),
-                           ins: InsolubleT, sol: SolubleT):
-            """Pass 2: scale positive requests by min(1, U'_k / D_k), U'_k = drawable(U_k), and update
-            the particle's load (cells are read only here; pass 3 in `finish` writes them)."""
+        def exchange(clock: Clock, alive: wp.array(dtype=int), cell: wp.array(dtype=int), fx: Fx):
+            """Exchange pass 2 of the effects that have one (after every contact hook ran)."""
             if clock.dt[0] <= 0.0:
                 return
             i = wp.tid()
             c = cell[i]
             if alive[i] != 1 or c < 0:
                 return
-            if wp.static(insoluble):
-                amount = ins.request[i]
-                if amount > wp.float64(0.0):
-                    demand = ins.demand[c]
-                    limit = drawable(ins.deposit[c])
-                    if demand > limit:
-                        amount = amount * (limit / demand)
-                ins.request[i] = amount
-                ins.carried[i] = ins.carried[i] + amount
-            if wp.static(soluble):
-                amount_s = sol.request[i]
-                if amount_s > wp.float64(0.0):
-                    demand_s = sol.demand[c]
-                    limit_s = drawable(sol.deposit[c])
-                    if demand_s > limit_s:
-                        amount_s = amount_s * (limit_s / demand_s)
-                sol.request[i] = amount_s
-                sol.carried[i] = sol.carried[i] + amount_s
+            for k in range(wp.static(len(EXCHANGE))):
+                wp.static(EXCHANGE[k])(i, c, fx)
 
     @kernel
     def finish(fluid: Fluid, surf: Surface, clock: Clock, x_new: wp.array(dtype=wp.vec3),
@@ -659,11 +472,11 @@ def make_kernels(effects: frozenset):
                v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), age: wp.array(dtype=float),
                water: wp.array(dtype=wp.float64), cell: wp.array(dtype=int),
                book: wp.array(dtype=wp.float64), counters: wp.array(dtype=int),
-               free_stack: wp.array(dtype=int), free_top: wp.array(dtype=int),
-               evap: EvaporationT, ins: InsolubleT, sol: SolubleT):
-        """The new state (x_new, v_new from `forces`) becomes the state (x, v); pass 3 of the
-        exchange (cell updates), contact fields, evaporation, ageing, and the end of life:
-        deposit at the contact cell, else book as lost; park the particle and free its slot."""
+               free_stack: wp.array(dtype=int), free_top: wp.array(dtype=int), fx: Fx):
+        """The new state (x_new, v_new from `forces`) becomes the state (x, v); the effects'
+        settle hooks (cell updates), the contact fields, water loss, ageing, and the end of
+        life: water booked to the surface at a contact cell, else lost, the effects' die hooks;
+        the particle is parked and its slot freed."""
         dt = clock.dt[0]
         if dt <= 0.0:
             return
@@ -675,26 +488,20 @@ def make_kernels(effects: frozenset):
             x[i] = x_new[i]
             v[i] = v_new[i]
         c = cell[i]
-        if wp.static(insoluble):
-            if c >= 0:
-                wp.atomic_add(ins.deposit, c, -ins.request[i])
-                ins.demand[c] = wp.float64(0.0)
-        if wp.static(soluble):
-            if c >= 0:
-                wp.atomic_add(sol.deposit, c, -sol.request[i])
-                sol.demand[c] = wp.float64(0.0)
+        for k in range(wp.static(len(SETTLE))):
+            wp.static(SETTLE[k])(i, c, fx)
         w = water[i]
         if c >= 0:
             wf = float(w)
             wp.atomic_add(surf.wetness, c, wf * dt)
             wp.atomic_add(surf.flow, c, wf * wp.length(v[i]) * dt)
         dead = status == 2
-        if wp.static(evaporation):
-            loss = wp.min(w, wp.float64(evap.rate * dt))
-            w = w - loss
+        for k in range(wp.static(len(LOSE_WATER))):
+            w = wp.static(LOSE_WATER[k])(i, w, dt, fx)
+        if wp.static(len(LOSE_WATER) > 0):
             water[i] = w
-            evap.evaporated[i] = evap.evaporated[i] + loss
-            if w < wp.float64(evap.w_min):
+        for k in range(wp.static(len(DIES))):
+            if wp.static(DIES[k])(i, w, fx):
                 dead = True
         a = age[i] + dt
         age[i] = a
@@ -710,32 +517,13 @@ def make_kernels(effects: frozenset):
             wp.atomic_add(book, BOOK_WATER_SURFACE, w)
         else:
             wp.atomic_add(book, BOOK_WATER_LOST, w)
-        if wp.static(evaporation):
-            wp.atomic_add(book, BOOK_WATER_LOST, evap.evaporated[i])
-            evap.evaporated[i] = wp.float64(0.0)
-        if wp.static(insoluble):
-            if c >= 0:
-                wp.atomic_add(ins.deposit, c, ins.carried[i])
-            else:
-                wp.atomic_add(book, BOOK_INSOLUBLE_LOST, ins.carried[i])
-            ins.carried[i] = wp.float64(0.0)
-        if wp.static(soluble):
-            if c >= 0:
-                wp.atomic_add(sol.deposit, c, sol.carried[i])
-            else:
-                wp.atomic_add(book, BOOK_SOLUBLE_LOST, sol.carried[i])
-            sol.carried[i] = wp.float64(0.0)
+        for k in range(wp.static(len(DIE))):
+            wp.static(DIE[k])(i, c, book, fx)
         water[i] = wp.float64(0.0)
         alive[i] = 0
         x[i] = parked_position(fluid, i)
         v[i] = wp.vec3(0.0, 0.0, 0.0)
         push_free_slot(free_stack, free_top, i)
 
-    return {
-        "emit": emit, "density": density, "forces": forces, "finish": finish,
-        "exchange_apply": exchange_apply,
-        "module": module,
-        "structs": {"adhesion": AdhesionT, "adhesion_map": AdhesionMapT, "wind": WindT,
-                    "evaporation": EvaporationT, "insoluble_dirt": InsolubleT,
-                    "soluble_dirt": SolubleT},
-    }
+    return {"emit": emit, "density": density, "forces": forces, "exchange": exchange,
+            "finish": finish}

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from stainbake.grid import GridSpec
 from stainbake.sdf import SdfGrid
-from stainbake.sim.effects import EFFECTS, default_effects, parse_effects
+from stainbake.effects import EFFECTS, default_effects, parse_effects
 from stainbake.sim.result import FIELD_UNITS, SimResult
 from stainbake.sim.settings import SimSettings
 

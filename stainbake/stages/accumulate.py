@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from stainbake.effects import enabled, in_stage
 from stainbake.grid import GridSpec
+from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
 from stainbake.stain import StainVolume, build_stain_volume, surface_distance
@@ -11,7 +13,8 @@ VERSION = 3   # 3: surface cells = cells the surface passes through; 2: soluble 
 
 
 def _params(job) -> dict:
-    return {"blur": job.preset.accumulate.blur}
+    return {"blur": job.preset.accumulate.blur,
+            "effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "accumulate").items())}}
 
 
 def _run(job, inputs, progress):
@@ -19,7 +22,7 @@ def _run(job, inputs, progress):
     distance = surface_distance(wall, sim.spec, job.device)
     progress(0.3)
     blur_cells = job.preset.accumulate.blur * job.preset.simulate.particle_spacing / sim.spec.voxel_size
-    return build_stain_volume(sim.fields, sim.spec, distance, blur_cells)
+    return build_stain_volume(sim.fields, sim.spec, distance, blur_cells, enabled(job.scene.effects))
 
 
 def _encode(volume: StainVolume):

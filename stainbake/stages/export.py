@@ -10,12 +10,15 @@ import re
 
 import numpy as np
 
+from stainbake.effects import REGISTRY
 from stainbake.pipeline import Stage
 
 VERSION = 2   # 2: PNGs encoded once, zlib run-length (data maps) / level 4 (albedo)
 
-#: Maps written beside the .glb (the glb embeds albedo and metallic_roughness).
-PNG_MAPS = ("albedo", "dirt", "dirt_insoluble", "dirt_soluble", "wetness", "flow", "roughness")
+#: Maps written beside the .glb (the glb embeds albedo and metallic_roughness): the core maps and
+#: every effect's own (``dirt_insoluble``, ``dirt_soluble``, ``moss``, ...) where the bake has them.
+PNG_MAPS = ("albedo", "dirt", "wetness", "flow", "roughness") + tuple(
+    name for effect in REGISTRY.values() for name in effect.map_names().values())
 
 
 def _safe(name: str) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from stainbake.bake import BakedMaps, bake_maps
+from stainbake.effects import enabled, in_stage, look_layers
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from PIL import Image
@@ -13,12 +14,14 @@ VERSION = 2   # 2: images cached as raw pixel arrays (no PNG encoding on the hot
 
 
 def _params(job) -> dict:
-    return {"bake": as_dict(job.preset.bake), "look": as_dict(job.scene.look)}
+    return {"bake": as_dict(job.preset.bake), "look": as_dict(job.scene.look),
+            "effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "resample").items())}}
 
 
 def _run(job, inputs, progress):
+    layers = look_layers(enabled(job.scene.effects), job.scene.look)
     return bake_maps(inputs["unwrap"], inputs["accumulate"], job.preset.bake, job.scene.look,
-                     job.device, progress)
+                     job.device, progress, layers)
 
 
 def _encode(maps: BakedMaps):

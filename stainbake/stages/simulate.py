@@ -9,7 +9,7 @@ from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.sim import simulate
-from stainbake.sim.effects import EFFECT_MODULES
+from stainbake.effects import enabled, in_stage
 from stainbake.sim.result import SimResult
 
 VERSION = 4   # 4: device clock, particles sorted by cell (3: WCSPH symmetric pressure, Monaghan, NaN quarantine)
@@ -23,10 +23,8 @@ def surface_grid(wall_spec: GridSpec, resolution: int) -> GridSpec:
 def map_sources(job) -> dict:
     """{surface input name: MapSource} asked for by the enabled effects."""
     sources = {}
-    for name, params in job.scene.effects.items():
-        hook = getattr(EFFECT_MODULES[name], "map_sources", None)
-        if hook is not None:
-            sources.update(hook(params))
+    for effect, params in enabled(in_stage(job.scene.effects, "simulate")):
+        sources.update(effect.surface_inputs(params))
     return sources
 
 
@@ -46,9 +44,9 @@ def _texture_digests(job) -> dict:
 
 def _params(job) -> dict:
     # Only enabled effects are in job.scene.effects, so a disabled effect's parameters never
-    # reach this key.
+    # reach this key; effects of later stages enter those stages' keys instead.
     return {"settings": as_dict(job.preset.simulate),
-            "effects": {name: as_dict(p) for name, p in sorted(job.scene.effects.items())},
+            "effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "simulate").items())},
             "surface_resolution": job.preset.accumulate.resolution,
             "textures": _texture_digests(job),
             "seed": job.seed}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from stainbake.effects.base import Effect
 from stainbake.errors import ConfigError
 from stainbake.params import param
 
@@ -33,3 +34,13 @@ class Params:
         if length < 1e-6 or self.direction[2] / length > -0.1:
             raise ConfigError(f"{where}.direction = {self.direction} must point downward "
                               "(z component < 0, at most ~84 degrees from vertical)")
+
+
+class Rain(Effect):
+    """Always on: the emitter (:mod:`stainbake.sim.emitter`) reads these parameters."""
+
+    name = NAME
+    Params = Params
+
+
+EFFECT = Rain()

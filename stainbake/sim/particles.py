@@ -1,0 +1,136 @@
+"""The changing state of a rain run: per-particle arrays, free slots, the sort by cell.
+
+Slots are re-sorted by grid cell at the start of every chunk (:meth:`Particles.sort_by_cell`),
+so a slot index names a particle only until then; ``emission`` names it for its whole life.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from stainbake.kernels import order, sph
+
+
+class Particles:
+    """Per-particle device arrays for ``n`` slots (all free and parked at first).
+
+    x, v (m, m/s) and their next values; alive (0 free, 1 live, 2 non-finite); age (s); water
+    (kg, float64); emission (the particle's id); rho, pressure, wall samples (d, n), packed
+    neighbour state pos4 = (x, p/rho^2), vel4 = (v, rho), contact cell; the free-slot stack;
+    the water ledger ``book`` (sph.BOOK_*), counters and per-step stats.
+    """
+
+    def __init__(self, n: int, model, sim, hash_grid_dim: int):
+        """``sim``: the solver, whose ``zeros``, ``launch`` and ``launches`` it uses."""
+        self.n, self.model, self.device, self.sim = n, model, model.device, sim
+        zeros, launch, device = sim.zeros, sim.launch, model.device
+        self.x = zeros("x", n, wp.vec3)
+        self.v = zeros("v", n, wp.vec3)
+        self.x_next = zeros("x_next", n, wp.vec3)       # forces' output; sort scratch
+        self.v_next = zeros("v_next", n, wp.vec3)
+        self.alive = zeros("alive", n, int)
+        self.age = zeros("age", n, float)
+        self.water = zeros("water", n, wp.float64)
+        self.emission = zeros("emission", n, int)   # particle id: emission number, or -1, -2.. placed
+        self.rho = zeros("rho", n, float)
+        self.pressure = zeros("pressure", n, float)
+        self.wall_sample = zeros("wall_sample", n, wp.vec4)
+        self.pos4 = zeros("pos4", n, wp.vec4)        # (x, p / rho^2) for neighbour loops
+        self.vel4 = zeros("vel4", n, wp.vec4)        # (v, rho)
+        self.cell = zeros("cell", n, int)
+        self.free_stack = zeros("free_stack", n, int)
+        self.free_top = zeros("free_top", 1, int)
+        self.sort_keys = zeros("sort_keys", 2 * n, int)   # radix sort needs 2n
+        self.sort_perm = zeros("sort_perm", 2 * n, int)
+        self.scratch64 = zeros("scratch64", n, wp.float64)
+        self.book = zeros("book", sph.BOOK_SIZE, wp.float64)
+        self.counters = zeros("counters", sph.COUNT_SIZE, int)
+        self.step_stats = zeros("step_stats", sph.STAT_SIZE, float)
+        self.penetration = zeros("penetration", 1, float)
+        launch(sph.park_all, n, [model.fluid, self.x, self.v, self.alive])
+        self.next_placed_id = -1          # emission numbers of placed particles: -1, -2, ...
+        self.grid = wp.HashGrid(hash_grid_dim, hash_grid_dim, hash_grid_dim, device=device)
+        if wp.get_device(device).is_cuda:
+            self.grid.reserve(n)          # no allocation inside a captured graph
+        self.rebuild_free_stack(np.zeros(n, np.int32))
+        #: per-particle arrays of the effects that carry over between substeps
+        self.effect_arrays: list[wp.array] = []
+
+    def carried_arrays(self) -> list[wp.array]:
+        """Every per-particle array that carries state from one substep to the next."""
+        return [self.x, self.v, self.alive, self.age, self.water, self.emission] + self.effect_arrays
+
+    def sort_by_cell(self, sort: bool = True) -> None:
+        """Quarantine non-finite particles, sort the slots by hash cell (free slots last),
+        permute every carried array and rebuild the free-slot stack.  Values that a substep
+        recomputes (density, pressure, wall samples, contact cells) are not carried; their
+        arrays, and x_next / v_next, serve as the permutation's scratch.  ``sort`` False:
+        quarantine only (the free-slot stack is kept as it is)."""
+        n, h = self.n, self.model.h
+        keys, perm = self.sort_keys, self.sort_perm
+        fluid = self.model.fluid
+        self.sim.launch(order.cell_keys, n, [fluid.lower, 1.0 / h, fluid.park, 2.0 * h,
+                                          self.x, self.v, self.alive, keys, perm])
+        if not sort:
+            return
+        wp.utils.radix_sort_pairs(keys, perm, n)
+        self.sim.launches["radix_sort"] += 1
+        self.sim.launch(order.free_stack_from_sorted, n, [keys, n, self.free_stack, self.free_top])
+        scratch = {wp.vec3: [self.x_next, self.v_next], wp.float32: [self.rho], wp.int32: [self.cell],
+                   wp.float64: [self.scratch64]}
+        for array in self.carried_arrays():
+            pool = scratch[array.dtype]
+            tmp = pool.pop(0)
+            self.sim.launch(order.gather, n, [perm, array, tmp])
+            wp.copy(array, tmp)
+            pool.append(tmp)
+
+    def live_state(self) -> dict[str, np.ndarray]:
+        """Host copies of the live particles' state: x, v (m, m/s), rho, pressure, wall (d, n).
+
+        ``index`` is each particle's slot now (slots are re-sorted by cell every chunk, so use it
+        only until the next step); ``id`` names a particle for its whole life (its emission
+        number; -1, -2, ... for placed particles)."""
+        live = self.alive.numpy() == 1
+        ids = self.emission.numpy()[live]
+        return {"x": self.x.numpy()[live], "v": self.v.numpy()[live],
+                "rho": self.rho.numpy()[live], "pressure": self.pressure.numpy()[live],
+                "wall": self.wall_sample.numpy()[live], "index": np.nonzero(live)[0],
+                "id": ids, "emission": ids, "age": self.age.numpy()[live]}
+
+    def place(self, x: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Put particles at x (P, 3) with velocity v into the first free slots (tests, tanks)."""
+        x = np.asarray(x, np.float32)
+        v = np.zeros_like(x) if v is None else np.asarray(v, np.float32)
+        alive = self.alive.numpy()
+        free = np.nonzero(alive == 0)[0][: len(x)]
+        if len(free) < len(x):
+            raise ValueError("not enough free particle slots")
+        mass = self.model.mass
+        xs, vs = self.x.numpy(), self.v.numpy()
+        xs[free], vs[free] = x, v
+        alive[free] = 1
+        water = self.water.numpy()
+        water[free] = mass
+        book = self.book.numpy()
+        book[sph.BOOK_WATER_RAIN] += mass * len(x)
+        for arr, host in ((self.x, xs), (self.v, vs), (self.alive, alive), (self.water, water),
+                          (self.book, book)):
+            arr.assign(host)
+        age = self.age.numpy()
+        age[free] = 0.0
+        self.age.assign(age)
+        emission = self.emission.numpy()
+        emission[free] = self.next_placed_id - np.arange(len(free))
+        self.next_placed_id -= len(free)
+        self.emission.assign(emission)
+        self.rebuild_free_stack(alive)
+
+    def rebuild_free_stack(self, alive: np.ndarray) -> None:
+        """Free-slot stack from host statuses (lowest free slot on top)."""
+        free = np.nonzero(alive == 0)[0].astype(np.int32)
+        stack = np.zeros(self.n, np.int32)
+        stack[: len(free)] = free[::-1]
+        self.free_stack.assign(stack)
+        self.free_top.assign(np.array([len(free)], np.int32))
