@@ -27,13 +27,13 @@ import warp as wp
 
 from stainbake.grid import GridSpec
 from stainbake.sim.analytic import plane, sdf_grid
-from stainbake.sim.effects import default_effects
+from stainbake.effects import default_effects
 from stainbake.sim.settings import SimSettings
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ALL_EFFECTS = ("adhesion", "insoluble_dirt", "soluble_dirt", "evaporation", "wind")
 KERNELS = ("sort_by_cell", "advance_clock", "emit", "hash_grid_build", "pack_positions", "density", "forces",
-           "exchange_apply", "finish")
+           "exchange", "finish")
 
 
 def water_block(n: int, l0: float) -> tuple[np.ndarray, float, float]:
@@ -77,7 +77,7 @@ def make_solver(n: int, device: str, l0: float = 0.01, shuffled: bool = False):
 def count_bytes(solver) -> int:
     """Bytes one substep's launches must move: each per-particle array argument once."""
     total = 0
-    original = solver._launch
+    original = solver.launch
 
     def tally(kernel, dim, inputs):
         nonlocal total
@@ -90,10 +90,10 @@ def count_bytes(solver) -> int:
                         total += v.capacity
         original(kernel, dim, inputs)
 
-    solver._launch = tally
+    solver.launch = tally
     solver._record_step()
     wp.synchronize_device(solver.device)
-    solver._launch = original
+    solver.launch = original
     return total
 
 
@@ -154,7 +154,7 @@ def time_chunks(solver, device: str, repeats: int, graphs: bool) -> float:
 def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]:
     """Median seconds per substep of each launch (synchronised around each one), of the
     hash-grid build and of one sort by cell: where a substep's time goes."""
-    original_launch, original_build = solver._launch, solver.grid.build
+    original_launch, original_build = solver.launch, solver.particles.grid.build
     samples: dict[str, list[float]] = {}
 
     def timed(name, fn, *args):
@@ -164,19 +164,19 @@ def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]
         wp.synchronize_device(device)
         samples.setdefault(name, []).append(time.perf_counter() - t0)
 
-    solver._launch = lambda kernel, dim, inputs: timed(kernel.key.split("__")[-1], original_launch, kernel, dim, inputs)
-    solver.grid.build = lambda x, h: timed("hash_grid_build", original_build, x, h)
+    solver.launch = lambda kernel, dim, inputs: timed(kernel.key.split("__")[-1], original_launch, kernel, dim, inputs)
+    solver.particles.grid.build = lambda x, h: timed("hash_grid_build", original_build, x, h)
     try:
         for _ in range(repeats):
             solver._record_step()
     finally:
-        solver._launch, solver.grid.build = original_launch, original_build
+        solver.launch, solver.particles.grid.build = original_launch, original_build
     parts = {k: statistics.median(v) * len(v) / repeats for k, v in samples.items()}
     sort = []
     for _ in range(repeats):
         wp.synchronize_device(device)
         t0 = time.perf_counter()
-        solver.sort_by_cell()
+        solver.particles.sort_by_cell(solver.sort_particles)
         wp.synchronize_device(device)
         sort.append(time.perf_counter() - t0)
     parts["sort_by_cell"] = statistics.median(sort)

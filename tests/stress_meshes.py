@@ -19,7 +19,7 @@ import trimesh
 
 from stainbake.grid import trilinear
 from stainbake.sim import tables as tbl
-from stainbake.sim.solver import GRAVITY
+from stainbake.sim.model import GRAVITY
 
 # --- hard meshes ---------------------------------------------------------------------------
 
@@ -151,7 +151,7 @@ def adhesion_well_speed(solver) -> float:
     k_w = solver.effects["adhesion"].k_w
     if "adhesion_map" in solver.effects:
         k_w *= max(1.0, float(solver.arrays["kw_multiplier"].numpy().max()))
-    t = solver.table_host
+    t = solver.model.table_host
     depth = k_w / tbl.RHO_WATER * float(np.trapezoid(t.adhesion, t.d))
     return math.sqrt(2.0 * depth)
 
@@ -191,12 +191,11 @@ def check_invariants(solver, *, expect_nan: int = 0, speed: float | None = None,
     for name in ("x", "v", "rho", "pressure"):
         assert np.isfinite(s[name]).all(), f"non-finite {name} on {int((~np.isfinite(s[name])).sum())} entries"
     live = s["index"]
-    amounts = {"water": solver.water.numpy()[live],
-               "wetness": solver.surf.wetness.numpy(), "flow": solver.surf.flow.numpy()}
-    for key, struct in (("insoluble", solver.ins), ("soluble", solver.sol)):
-        if hasattr(struct, "deposit"):
-            amounts[f"{key}_deposit"] = struct.deposit.numpy()
-            amounts[f"{key}_carried"] = struct.carried.numpy()[live]
+    amounts = {"water": solver.particles.water.numpy()[live],
+               "wetness": solver.model.surf.wetness.numpy(), "flow": solver.model.surf.flow.numpy()}
+    for key, struct in solver.deposits.items():
+        amounts[f"{key}_deposit"] = struct.deposit.numpy()
+        amounts[f"{key}_carried"] = struct.carried.numpy()[live]
     for name, values in amounts.items():
         assert np.isfinite(values).all(), f"non-finite {name}"
         assert (values >= 0.0).all(), f"negative {name}: min {values.min():.3g}"
@@ -212,11 +211,11 @@ def check_invariants(solver, *, expect_nan: int = 0, speed: float | None = None,
         out["speed_max"], out["speed_bound"] = float(v.max()), bound
         assert v.max() <= bound * (1 + 1e-5) + 1e-6, f"speed {v.max():.4g} m/s above the bound {bound:.4g} m/s"
         rho_self = solver.mass * float(tbl.poly6(np.zeros(1), solver.h)[0])
-        out["rho_min_over_rho0"] = float(s["rho"].min() / solver.rho0)
-        out["rho_max_over_rho0"] = float(s["rho"].max() / solver.rho0)
+        out["rho_min_over_rho0"] = float(s["rho"].min() / solver.model.rho0)
+        out["rho_max_over_rho0"] = float(s["rho"].max() / solver.model.rho0)
         assert s["rho"].min() >= rho_self * (1 - 1e-5), f"density {s['rho'].min():.4g} below m W(0) = {rho_self:.4g}"
-        assert s["rho"].max() <= density_max * solver.rho0, (
-            f"density {s['rho'].max():.4g} above {density_max} rho0 = {density_max * solver.rho0:.4g}")
+        assert s["rho"].max() <= density_max * solver.model.rho0, (
+            f"density {s['rho'].max():.4g} above {density_max} rho0 = {density_max * solver.model.rho0:.4g}")
     for name, ledger in solver.ledgers().items():
         assert ledger["relative_error"] < LEDGER_TOL, f"{name} ledger open: {ledger}"
         out[f"ledger_{name}"] = ledger["relative_error"]

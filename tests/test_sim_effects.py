@@ -10,12 +10,12 @@ from stainbake.sim.solver import Solver
 
 # what each effect leaves in the generated module, allocates, and launches
 MARKERS = {
-    "adhesion": ["adhesion_accel", "Adhesion_"],
-    "adhesion_map": ["AdhesionMap_"],
-    "wind": ["wind_drag", "Wind_"],
-    "evaporation": ["Evaporation_"],
-    "insoluble_dirt": ["Insoluble_", "exchange_amount"],
-    "soluble_dirt": ["Soluble_", "exchange_amount"],
+    "adhesion": ["adhesion_accel", "AdhesionState_"],
+    "adhesion_map": ["kw_factor", "AdhesionMapState_"],
+    "wind": ["wind_drag", "WindState_"],
+    "evaporation": ["EvaporationState_"],
+    "insoluble_dirt": ["start_clean", "exchange_amount"],
+    "soluble_dirt": ["start_dissolved", "exchange_amount"],
 }
 ARRAYS = {
     "adhesion_map": ["kw_multiplier"],
@@ -23,7 +23,7 @@ ARRAYS = {
     "insoluble_dirt": ["insoluble_carried", "insoluble_request", "insoluble_deposit", "insoluble_demand"],
     "soluble_dirt": ["soluble_carried", "soluble_request", "soluble_deposit", "soluble_demand"],
 }
-LAUNCHES = {"insoluble_dirt": ["exchange_apply"], "soluble_dirt": ["exchange_apply"]}
+LAUNCHES = {"insoluble_dirt": ["exchange"], "soluble_dirt": ["exchange"]}
 # parameters that make each effect act within a short run
 FAST = {"evaporation": {"rate": 6.0}, "rain": {"rate": 60.0}}
 SETTINGS = SimSettings(particle_spacing=0.03, max_particles=2500, duration=0.3)
@@ -49,7 +49,7 @@ def _source_markers(solver):
 
 def test_registry_names():
     assert set(EFFECTS) == {"rain", "adhesion", "adhesion_map", "insoluble_dirt", "soluble_dirt",
-                            "evaporation", "wind"}
+                            "evaporation", "wind", "moss"}
 
 
 def test_parse_effects_defaults_and_errors():
@@ -115,7 +115,7 @@ def test_each_effect_alone(scene, name):
 
 def test_all_effects_together(scene):
     wall, spec = scene
-    effects = _effects(*[n for n in EFFECTS if n != "rain"])
+    effects = _effects(*[n for n in EFFECTS if n not in ("rain", "moss")])
     result = simulate(wall, spec, SETTINGS, effects, 5, "cpu")
     result.check_ledgers(1e-9)
     assert set(result.ledgers) == {"water", "insoluble", "soluble"}
@@ -150,9 +150,9 @@ def test_non_finite_particle_is_quarantined_alone(scene):
     for _ in range(40):
         solver.step()
     state = solver.live_state()
-    host = solver.v.numpy()
+    host = solver.particles.v.numpy()
     host[state["index"][3]] = np.nan
-    solver.v.assign(host)
+    solver.particles.v.assign(host)
     solver.step()
     after = solver.live_state()
     assert state["id"][3] not in set(after["id"].tolist())

@@ -30,11 +30,11 @@ def test_single_particle_exchange_matches_closed_form():
     for _ in range(300):
         solver.step()
     t = solver.time
-    u = solver.ins.carried.numpy()[solver.live_state()["index"][0]]
+    u = solver.states["insoluble_dirt"].carried.numpy()[solver.live_state()["index"][0]]
     expected = u0 * k_p / (k_p + k_d) * (1.0 - np.exp(-(k_p + k_d) * t))
     assert t > 0.3
     assert u == pytest.approx(expected, rel=2e-4)
-    deposit = solver.ins.deposit.numpy()
+    deposit = solver.states["insoluble_dirt"].deposit.numpy()
     assert deposit.sum() + u == pytest.approx(u0, rel=1e-12)
     solver.result().check_ledgers(1e-12)
 
@@ -50,15 +50,15 @@ def test_race_guard_never_overdraws_a_cell():
     xs = np.array([[i * L0, j * L0, 0.5 * L0] for i in (-1, 0, 1) for j in (-1, 0, 1)])
     solver.place(xs)
     solver.step()
-    deposit = solver.ins.deposit.numpy()
-    carried = solver.ins.carried.numpy()
+    deposit = solver.states["insoluble_dirt"].deposit.numpy()
+    carried = solver.states["insoluble_dirt"].carried.numpy()
     # each of 9 particles asked for ~78 % of the cell: without the guard the cell goes to -6 u0
     assert deposit.min() >= -1e-15 * u0
     assert carried.sum() <= u0 * (1 + 1e-12)
     assert carried.sum() == pytest.approx(u0, rel=1e-6)
     for _ in range(20):
         solver.step()
-    assert solver.ins.deposit.numpy().min() >= -1e-15 * u0
+    assert solver.states["insoluble_dirt"].deposit.numpy().min() >= -1e-15 * u0
     solver.result().check_ledgers(1e-12)
 
 

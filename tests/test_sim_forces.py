@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-import stainbake.sim.solver as solver_module
+import stainbake.sim.model as solver_module
 from stainbake.grid import GridSpec
 from stainbake.sim import SimSettings, parse_effects
 from stainbake.sim import tables as T
@@ -22,7 +22,7 @@ def reference_accelerations(x, v, solver):
     r_vec = x[:, None] - x[None]
     r = np.linalg.norm(r_vec, axis=-1)
     rho = m * T.poly6(r, h).sum(1)
-    p = np.maximum(solver.fluid.tait_b * ((rho / solver.rho0) ** 7 - 1), 0)
+    p = np.maximum(solver.model.fluid.tait_b * ((rho / solver.model.rho0) ** 7 - 1), 0)
     np.fill_diagonal(r, 1.0)
     inside = r < h
     np.fill_diagonal(inside, False)
@@ -33,7 +33,7 @@ def reference_accelerations(x, v, solver):
     v_ij = v[:, None] - v[None]
     f_v = s.viscosity * (m * (lap / rho[None])[..., None] * -v_ij).sum(1)
     approach = (v_ij * r_vec).sum(-1)
-    pi_ij = np.where(approach < 0, -solver.fluid.alpha_c_h * approach
+    pi_ij = np.where(approach < 0, -solver.model.fluid.alpha_c_h * approach
                      / ((r * r + 0.01 * h * h) * 0.5 * (rho[:, None] + rho[None])), 0.0)
     f_av = -rho[:, None] * ((m * pi_ij)[..., None] * grad).sum(1)
     return (f_p + f_v + f_av) / rho[:, None]

@@ -9,7 +9,8 @@ import pytest
 from stainbake.grid import GridSpec
 from stainbake.sim import SimSettings, parse_effects
 from stainbake.sim.analytic import container, sdf_grid
-from stainbake.sim.solver import GRAVITY, Solver
+from stainbake.sim.model import GRAVITY
+from stainbake.sim.solver import Solver
 
 L0 = 0.02
 DEPTH = 0.2
@@ -46,7 +47,7 @@ def test_tank_density_near_rest_and_no_gap_at_the_floor(tank):
     state = solver.live_state()
     z = state["x"][:, 2]
     deep = z < z.max() - 2 * L0
-    assert abs(state["rho"][deep].mean() / solver.rho0 - 1.0) < 0.03
+    assert abs(state["rho"][deep].mean() / solver.model.rho0 - 1.0) < 0.03
     centre = np.abs(state["x"][:, :2]).max(axis=1) < 0.04            # 0.08 m square: 16 per layer
     first_layer = np.sort(z[centre])[:16]
     assert 0.4 * L0 <= first_layer.mean() <= 0.75 * L0                 # at ~ l0 / 2: no gap
@@ -60,4 +61,4 @@ def test_tank_pressure_is_hydrostatic(tank):
     inner = (np.abs(state["x"][:, :2]).max(axis=1) < 0.07) & (z < surface - 2 * L0)
     depth = surface - z[inner]
     slope, _ = np.polyfit(depth, state["pressure"][inner], 1)
-    assert slope == pytest.approx(solver.rho0 * GRAVITY, rel=0.25)
+    assert slope == pytest.approx(solver.model.rho0 * GRAVITY, rel=0.25)

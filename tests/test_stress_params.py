@@ -73,7 +73,7 @@ def test_cfl_limit_is_acoustic_limited(scene):
     solver = make_solver(scene, effects, settings)
     limits = []
     for _ in range(100):
-        stats = solver.step_stats.numpy()
+        stats = solver.particles.step_stats.numpy()
         bounds = solver.dt_bounds(float(stats[0]), float(stats[1]))
         limits.append(min(bounds, key=bounds.get))
         dt = solver.step()

@@ -92,7 +92,7 @@ def test_pair_forces_conserve_momentum(far_wall, x, speed, seed):
     sum_i m dv_i = dt sum_i m a_i = 0 up to float32 rounding of the velocities."""
     solver = rain_free_solver(far_wall, speed_cap=50.0, sound_speed_factor=1.0, viscosity=5.0,
                               artificial_viscosity=1.0, dt_max=1e-6)
-    solver.fluid.gravity = wp.vec3(0.0, 0.0, 0.0)
+    solver.model.fluid.gravity = wp.vec3(0.0, 0.0, 0.0)
     v = np.random.default_rng(seed).normal(0.0, speed + 1e-9, size=x.shape).astype(np.float32)
     solver.place(x, v)
     before = by_id(solver.live_state())
@@ -142,7 +142,7 @@ def crowded_exchange(seed, k_up, k_down, crowd, dt_max, deposit_scale, device) -
     for _ in range(8):
         solver.step()
         live = solver.live_state()["index"]
-        for struct in (solver.ins, solver.sol):
+        for struct in solver.deposits.values():
             assert struct.deposit.numpy().min() >= 0.0
             assert struct.carried.numpy()[live].min() >= 0.0
     for name, ledger in solver.ledgers().items():

@@ -22,7 +22,7 @@ class Params:
 
 
 @wp.struct
-class State:
+class AdhesionState:
     k_w: float                          # N/m^3
 
 
@@ -54,13 +54,13 @@ def _mapped_wall_accel():
 class Adhesion(Effect):
     name = "adhesion"
     Params = Params
-    State = State
+    State = AdhesionState
 
     def kernel_pieces(self, enabled):
         return {"wall_accel": _mapped_wall_accel() if "adhesion_map" in enabled else _wall_accel}
 
     def allocate(self, p: Params, sim):
-        s = State()
+        s = AdhesionState()
         s.k_w = p.k_w
         return s
 

@@ -34,7 +34,7 @@ class Params:
 
 
 @wp.struct
-class State:
+class AdhesionMapState:
     multiplier: wp.array(dtype=float)   # per surface cell, dimensionless
     strength: float
 
@@ -52,7 +52,7 @@ class AdhesionMap(Effect):
     name = "adhesion_map"
     Params = Params
     requires = ("adhesion",)
-    State = State
+    State = AdhesionMapState
     cell_bytes = 4
 
     def surface_inputs(self, p: Params):
@@ -65,7 +65,7 @@ class AdhesionMap(Effect):
     def allocate(self, p: Params, sim):
         m = sim.surface_input("kw_multiplier", 1.0)
         sim.kw_multiplier_max = float(np.max(m)) if np.size(m) else 1.0
-        s = State()
+        s = AdhesionMapState()
         s.multiplier = sim.alloc("kw_multiplier", m)
         s.strength = p.strength
         return s

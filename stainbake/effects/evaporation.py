@@ -23,7 +23,7 @@ class Params:
 
 
 @wp.struct
-class State:
+class EvaporationState:
     rate: float                              # kg/s per particle
     w_min: float                             # kg
     evaporated: wp.array(dtype=wp.float64)   # per particle, kg, booked lost at death
@@ -55,14 +55,14 @@ def _die(i: int, c: int, book: wp.array(dtype=wp.float64), fx: Any):
 class Evaporation(Effect):
     name = "evaporation"
     Params = Params
-    State = State
+    State = EvaporationState
     particle_bytes = 8
 
     def kernel_pieces(self, enabled):
         return {"emit": _emit, "lose_water": _lose_water, "dies": _dies, "die": _die}
 
     def allocate(self, p: Params, sim):
-        s = State()
+        s = EvaporationState()
         s.rate = p.rate * sim.model.mass
         s.w_min = p.min_fraction * sim.model.mass
         s.evaporated = sim.zeros("evaporated", sim.n, wp.float64)

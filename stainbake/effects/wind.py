@@ -22,7 +22,7 @@ class Params:
 
 
 @wp.struct
-class State:
+class WindState:
     velocity: wp.vec3                   # m/s
     inv_tau: float                      # 1/s
 
@@ -43,13 +43,13 @@ def _accel(v: wp.vec3, in_contact: bool, fx: Any) -> wp.vec3:
 class Wind(Effect):
     name = "wind"
     Params = Params
-    State = State
+    State = WindState
 
     def kernel_pieces(self, enabled):
         return {"accel": _accel}
 
     def allocate(self, p: Params, sim):
-        s = State()
+        s = WindState()
         s.velocity = wp.vec3(*p.velocity)
         s.inv_tau = 1.0 / p.drag_time
         return s
