@@ -30,18 +30,17 @@ SDF_BYTES_PER_VOXEL = 4 + 12 + 8 + (4 + 12)
 #: this many times the area of the grid's bounding cube (bunnies, trucks and buildings stay below).
 SURFACE_AREA_FACTOR = 2.0
 
-#: Per particle: x, v and their next values (4 vec3), wall sample and the packed neighbour
-#: state (3 vec4), water f64,
-#: age/rho/pressure f32, alive/emission/cell/free-stack i32, the sort by cell's keys and
-#: permutation (2 x 2 i32) and f64 scratch, evaporated f64, carried + request f64 for two dirt
-#: kinds, and the hash grid's per-point sort buffers (4 i32, 2x for radix sort).
-PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 8 + 2 * 16 + 32
+#: Per particle, the SPH core: x, v and their next values (4 vec3), wall sample and the packed
+#: neighbour state (3 vec4), water f64, age/rho/pressure f32, alive/emission/cell/free-stack
+#: i32, the sort by cell's keys and permutation (2 x 2 i32) and f64 scratch, and the hash grid's
+#: per-point sort buffers (4 i32, 2x for radix sort).  Effects add ``Effect.particle_bytes``.
+PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32
 
-#: Per stain cell: on the device, wetness/flow f32, deposit + demand f64 for two dirt kinds,
-#: exposure (shell, up, sheltered) f32; on the host, the initial dirt fields f64 x 2, the six
+#: Per stain cell: on the device, wetness/flow f32 and exposure (shell, up, sheltered) f32
+#: (effects add ``Effect.cell_bytes``); on the host, the initial dirt fields f64 x 2, the six
 #: result fields f32, the surface-distance samples (point vec3 + vec4), the blurred fields and
 #: the five normalised stain channels f32 (with scipy's blur temporaries, f64 x 2).
-STAIN_DEVICE_BYTES = 2 * 4 + 2 * 16 + 3 * 4
+STAIN_DEVICE_BYTES = 2 * 4 + 3 * 4
 STAIN_HOST_BYTES = 2 * 8 + 6 * 4 + 28 + 6 * 4 + 5 * 4 + 2 * 8
 
 #: Per texel of one texture set: device accumulators (base vec4, stain channels 5 f32, position
@@ -72,9 +71,15 @@ def sdf_bricks(resolution: int, band: float) -> int:
     return int(min(total, math.ceil(near)))
 
 
-def estimate_memory(preset) -> list[Part]:
-    """Peak-memory terms of a :class:`~stainbake.config.Preset` (bytes), largest first."""
+def estimate_memory(preset, effects: dict | None = None) -> list[Part]:
+    """Peak-memory terms of a :class:`~stainbake.config.Preset` (bytes), largest first, for the
+    enabled ``effects`` ({name: Params}; None: every registered effect, an upper bound)."""
+    from stainbake.effects import REGISTRY
+
     vox, sim, acc, bake = preset.voxelize, preset.simulate, preset.accumulate, preset.bake
+    active = [e for name, e in REGISTRY.items() if effects is None or name in effects]
+    particle_bytes = PARTICLE_BYTES + sum(e.particle_bytes for e in active)
+    cell_bytes = STAIN_DEVICE_BYTES + sum(e.cell_bytes for e in active)
     bricks = sdf_bricks(vox.resolution, vox.band)
     table = math.ceil(vox.resolution / 8) ** 3 * 3 * 4      # table + near/far flags, i32
     sdf_voxels = bricks * BRICK_VOXELS
@@ -85,8 +90,8 @@ def estimate_memory(preset) -> list[Part]:
         Part(f"voxelize.resolution={vox.resolution}", sdf_voxels * 16 + table,
              sdf_voxels * (SDF_BYTES_PER_VOXEL - 16) + table),
         Part(f"simulate.max_particles={sim.max_particles}", 0.0,
-             sim.max_particles * PARTICLE_BYTES + hash_cells),
-        Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES, cells * STAIN_DEVICE_BYTES),
+             sim.max_particles * particle_bytes + hash_cells),
+        Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES, cells * cell_bytes),
         Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),
     ]
     return sorted(parts, key=lambda p: -p.total())
@@ -124,7 +129,7 @@ def _gb(value: float) -> str:
 def check_memory(job, ram: float | None = None, device_memory: float | None = None) -> None:
     """Raise ConfigError when ``job``'s preset would not fit this machine (``ram`` and
     ``device_memory`` in bytes override what is measured)."""
-    parts = estimate_memory(job.preset)
+    parts = estimate_memory(job.preset, job.scene.effects)
     on_gpu = str(job.device).startswith("cuda")
     ram = available_ram() if ram is None else ram
     host = BASE_BYTES + sum(p.host_bytes + (0.0 if on_gpu else p.device_bytes) for p in parts)
