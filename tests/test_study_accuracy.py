@@ -12,38 +12,38 @@ from PIL import Image
 from conftest import ledge_tower
 from stainbake.config import load_preset
 from stainbake.errors import ConfigError
-from stainbake.study import accuracy
-from stainbake.study.plot import Chart, draw
+from stainbake.study import accuracy, factors
+from stainbake.study.plot import Chart, draw, figure
 
 TINY_BASE = ["--set", "simulate.duration=0.4", "--set", "bake.texture_size=128", "--set", "voxelize.resolution=32",
              "--set", "accumulate.resolution=40", "--set", "bake.supersample=1"]
 
 
 def test_factor_levels_end_one_refinement_above_the_base():
-    f = accuracy.FACTORS
-    assert accuracy.factor_levels(f["sdf"], 128, 4) == [32, 64, 128, 256]
-    assert accuracy.factor_levels(f["texture"], 1024, 3) == [512, 1024, 2048]
-    assert accuracy.factor_levels(f["dt"], 0.4, 4) == [0.8, 0.4, 0.2, 0.1]
-    spacing = accuracy.factor_levels(f["spacing"], 0.02, 3)
+    f = factors.FACTORS
+    assert factors.factor_levels(f["sdf"], 128, 4) == [32, 64, 128, 256]
+    assert factors.factor_levels(f["texture"], 1024, 3) == [512, 1024, 2048]
+    assert factors.factor_levels(f["dt"], 0.4, 4) == [0.8, 0.4, 0.2, 0.1]
+    spacing = factors.factor_levels(f["spacing"], 0.02, 3)
     assert spacing == pytest.approx([0.02 * math.sqrt(2), 0.02, 0.02 / math.sqrt(2)], rel=1e-5)
     # values outside the declared range are left out (cfl <= 1)
-    assert accuracy.factor_levels(f["dt"], 0.4, 5) == [0.8, 0.4, 0.2, 0.1]
+    assert factors.factor_levels(f["dt"], 0.4, 5) == [0.8, 0.4, 0.2, 0.1]
     with pytest.raises(ConfigError):
-        accuracy.factor_levels(f["sdf"], 128, 1)
+        factors.factor_levels(f["sdf"], 128, 1)
 
 
 def test_coupled_settings_keep_the_band_and_the_budget():
     base = load_preset("standard")
     # 4x finer particles -> 64x the particles; the SDF band still covers h at 256 voxels
-    out = accuracy.coupled_overrides("standard", {"simulate": {"particle_spacing": base.simulate.particle_spacing / 4},
+    out = factors.coupled_overrides("standard", {"simulate": {"particle_spacing": base.simulate.particle_spacing / 4},
                                                   "voxelize": {"resolution": 256}}, base)
     assert out["simulate"]["max_particles"] == 64 * base.simulate.max_particles
     voxel = (1.0 + 2 * base.voxelize.pad) / 255
     h = base.simulate.smoothing_ratio * base.simulate.particle_spacing / 4
     assert out.get("voxelize", {}).get("band", base.voxelize.band) * voxel >= 1.25 * h
-    coarse_h = accuracy.coupled_overrides("standard", {"simulate": {"particle_spacing": 0.08}}, base)
+    coarse_h = factors.coupled_overrides("standard", {"simulate": {"particle_spacing": 0.08}}, base)
     assert coarse_h["voxelize"]["band"] * (1.1 / 127) >= 1.25 * 0.16
-    assert accuracy.coupled_overrides("standard", {}, base) == {}
+    assert factors.coupled_overrides("standard", {}, base) == {}
 
 
 def test_pil_plot_draws_log_axes(tmp_path):
@@ -61,7 +61,7 @@ def test_study_on_a_tiny_mesh(tmp_path):
     out = tmp_path / "study"
     rc = accuracy.run([str(mesh), "--out", str(out), "--quick", "--factors", "sdf,texture", "--levels", "3",
                        "--seeds", "2", "--compare-size", "128", "--blur", "0.06", "--no-presets",
-                       "--plot-backend", "pil", "--quiet", *TINY_BASE])
+                       "--quiet", *TINY_BASE])
     assert rc == 0
     for name in ("accuracy.csv", "accuracy.md", "accuracy.png", "study.json"):
         assert (out / name).stat().st_size > 0

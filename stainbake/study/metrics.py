@@ -1,7 +1,7 @@
 """How far a baked map is from a reference map: resolution-independent, scale-free errors.
 
-numpy only.  The recipe (:func:`compare_maps`), for a test map ``t`` and a reference ``r``, both
-(H, W) texel arrays on the same UV layout, possibly of different sizes:
+numpy and ``scipy.ndimage``.  The recipe (:func:`compare_maps`), for a test map ``t`` and a
+reference ``r``, both (H, W) texel arrays on the same UV layout, possibly of different sizes:
 
 1. resample both to a common size (:func:`resample`: box average when shrinking by an integer
    factor, bilinear otherwise); the coverage mask (texels inside a UV chart) likewise;
@@ -10,8 +10,9 @@ numpy only.  The recipe (:func:`compare_maps`), for a test map ``t`` and a refer
 3. divide each by its total over the mask (:func:`normalise_mass`): the maps become
    distributions of the stain over the surface, free of the bake's own [0, 1] scaling;
 4. relative L1 ``sum|a - b| / sum|b|`` (in [0, 2]), relative L2 ``||a - b|| / ||b||``, PSNR
-   against the reference's peak, mean SSIM (Gaussian window, Wang et al. 2004) and the IoU of the
-   stain masks ``a > mean(a)`` and ``b > mean(b)`` (texels with more than the average stain).
+   against the reference's peak, mean SSIM (Wang et al. 2004, Gaussian window restricted to the
+   mask) and the IoU of the stain masks ``a > mean(a)`` and ``b > mean(b)`` (texels with more
+   than the average stain).
 
 Monte Carlo noise and convergence orders are summarised by :func:`standard_error` and
 :func:`observed_order`.
@@ -23,6 +24,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy import ndimage
 
 #: SSIM constants (Wang et al. 2004), relative to the dynamic range L.
 SSIM_K1, SSIM_K2 = 0.01, 0.03
@@ -44,32 +46,19 @@ class MapErrors:
         return asdict(self)
 
 
-def _axis_positions(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bilinear taps for resampling an axis of ``n_in`` texels to ``n_out`` (texel centres aligned):
-    lower index (n_out,), upper index (n_out,), weight of the upper one (n_out,)."""
-    x = (np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5
-    x = np.clip(x, 0.0, n_in - 1.0)
-    lo = np.floor(x).astype(int)
-    hi = np.minimum(lo + 1, n_in - 1)
-    return lo, hi, x - lo
-
-
 def resample(values: np.ndarray, size: int | tuple[int, int]) -> np.ndarray:
     """(H, W) array -> (size, size) float64 (or ``size`` = (H', W')).
 
     Shrinking by an integer factor averages k x k blocks (every texel counts once); anything else
-    is bilinear with texel centres aligned and edges clamped."""
+    is bilinear with texel centres aligned and edges clamped (``scipy.ndimage.zoom``)."""
     values = np.asarray(values, dtype=np.float64)
     out_h, out_w = (size, size) if isinstance(size, int) else size
     h, w = values.shape
     if (h, w) == (out_h, out_w):
         return values.copy()
-    if h % out_h == 0 and w % out_w == 0 and h >= out_h and w >= out_w:
+    if h % out_h == 0 and w % out_w == 0:
         return values.reshape(out_h, h // out_h, out_w, w // out_w).mean(axis=(1, 3))
-    y0, y1, wy = _axis_positions(h, out_h)
-    x0, x1, wx = _axis_positions(w, out_w)
-    rows = values[y0] * (1.0 - wy)[:, None] + values[y1] * wy[:, None]
-    return rows[:, x0] * (1.0 - wx)[None, :] + rows[:, x1] * wx[None, :]
+    return ndimage.zoom(values, (out_h / h, out_w / w), order=1, grid_mode=True, mode="nearest")
 
 
 def resample_mask(mask: np.ndarray, size: int | tuple[int, int]) -> np.ndarray:
@@ -77,33 +66,14 @@ def resample_mask(mask: np.ndarray, size: int | tuple[int, int]) -> np.ndarray:
     return resample(np.asarray(mask, dtype=np.float64), size) >= 0.5
 
 
-def _gaussian_taps(sigma: float) -> np.ndarray:
-    radius = max(1, int(math.ceil(3.0 * sigma)))
-    x = np.arange(-radius, radius + 1, dtype=np.float64)
-    taps = np.exp(-0.5 * (x / sigma) ** 2)
-    return taps / taps.sum()
-
-
-def _convolve_axis(values: np.ndarray, taps: np.ndarray, axis: int) -> np.ndarray:
-    """Zero-padded 1D convolution of a 2D array along ``axis`` (output has the input's shape)."""
-    radius = len(taps) // 2
-    pad = [(0, 0), (0, 0)]
-    pad[axis] = (radius, radius)
-    padded = np.pad(values, pad)
-    n = values.shape[axis]
-    out = np.zeros_like(values, dtype=np.float64)
-    for k, weight in enumerate(taps):
-        out += weight * (padded[k:k + n] if axis == 0 else padded[:, k:k + n])
-    return out
-
-
 def gaussian(values: np.ndarray, sigma: float) -> np.ndarray:
-    """Separable Gaussian blur (sigma in texels, truncated at 3 sigma, zero outside)."""
+    """Gaussian blur, sigma in texels, truncated at ceil(3 sigma) texels (at least 1), zero
+    outside the array (``scipy.ndimage.gaussian_filter``)."""
     values = np.asarray(values, dtype=np.float64)
     if sigma <= 0:
         return values.copy()
-    taps = _gaussian_taps(sigma)
-    return _convolve_axis(_convolve_axis(values, taps, 0), taps, 1)
+    return ndimage.gaussian_filter(values, sigma, mode="constant", cval=0.0,
+                                   radius=max(1, math.ceil(3.0 * sigma)))
 
 
 def masked_blur(values: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:

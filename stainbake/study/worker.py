@@ -1,8 +1,8 @@
 """One bake in a child process, so that its peak memory can be measured on its own.
 
 ``python -m stainbake.study.worker SPEC.json REPORT.json`` reads the keyword arguments of
-:func:`timed_bake` (those of :func:`stainbake.bakery.bake`) from SPEC.json and writes the bake
-report, with every stage's CPU seconds, to REPORT.json.
+:func:`timed_bake` from SPEC.json, runs the bake's stages on the study's stage cache and writes the
+bake report, with every stage's CPU seconds, to REPORT.json.
 :func:`run_bake` starts that child and reads its resource usage with ``os.wait4`` (the child's own
 ``ru_maxrss``, not the maximum over every child this process ever had).
 """
@@ -19,6 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stainbake.errors import BakeError
+
+#: Statuses of a stage that was computed in this bake (not read from the cache).
+COMPUTED = ("miss", "recomputed", "forced")
 
 
 @dataclass
@@ -89,46 +92,41 @@ def _timed(stage, cpu: dict[str, float]):
     return dataclasses.replace(stage, run=run, encode=encode)
 
 
-def timed_bake(model: str, out_dir: str, scene: str = "default", preset: str = "standard",
-               overrides: dict | None = None, device: str | None = None, cache_dir: str | None = None,
-               force: bool = False, seed: int = 0, quiet: bool = True) -> dict:
-    """:func:`stainbake.bakery.bake` with each stage's CPU seconds measured; the report gains
-    ``study``: {cpu_seconds: {stage: s}, background_cpu_seconds, peak_rss_mib, background_peak_rss_mib}.
+def timed_bake(model: str, cache_dir: str, scene: str = "default", preset: str = "standard",
+               overrides: dict | None = None, device: str | None = None, force: bool = False,
+               seed: int = 0, quiet: bool = True) -> dict:
+    """Run every stage of one bake (as :func:`stainbake.bakery.bake` does, on the stage cache at
+    ``cache_dir``, publishing nothing: the study reads the artifacts from that cache) with each
+    stage's CPU seconds measured.  Returns the bake report plus ``study``: {cpu_seconds: {stage: s},
+    background_cpu_seconds, peak_rss_mib, background_peak_rss_mib}.
 
     Stages run in this process are timed by ``time.process_time`` (their run and encode, not the
     cache write); background stages (run in a pool process) by that process's total CPU time."""
     import resource
 
-    from stainbake.bakery import bake_report, make_job, publish
-    from stainbake.cache import Cache, default_cache_dir
+    from stainbake.bakery import bake_report, make_job
+    from stainbake.cache import Cache
     from stainbake.pipeline import Pipeline
     from stainbake.progress import Reporter
     from stainbake.stages import all_stages
 
-    path = Path(model)
-    job = make_job(path, scene, preset, overrides, device, seed, "y", "keep", None)
+    job = make_job(Path(model), scene, preset, overrides, device, seed, "y", "keep", None)
     cpu: dict[str, float] = {}
-    stages = [s if getattr(s, "background", False) else _timed(s, cpu) for s in all_stages()]
-    cache = Cache(cache_dir or default_cache_dir())
-    pipeline = Pipeline(stages, cache, Reporter(quiet=quiet), force=force)
+    stages = [s if s.background else _timed(s, cpu) for s in all_stages()]
+    cache = Cache(cache_dir)
     t0 = time.perf_counter()
-    result = pipeline.run(job, "export")
+    result = Pipeline(stages, cache, Reporter(quiet=quiet), force=force).run(job, "export")
     report = bake_report(job, result, cache, time.perf_counter() - t0)
-    files = dict(result.artifacts["export"])
-    files["bake.json"] = (json.dumps(report, indent=2) + "\n").encode()
-    publish(Path(out_dir), path.stem, files)
-    if "unwrap" in result.artifacts:
-        save_layout(result.artifacts["unwrap"], Path(out_dir).parent / "layout.npz")
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    background = [s.name for s in stages if getattr(s, "background", False)
-                  and result.records[s.name].status not in ("hit", "cached", "pending", "not needed")]
+    background = [s.name for s in stages if s.background and result.records[s.name].status in COMPUTED]
     child_cpu = children.ru_utime + children.ru_stime
     for name in background:       # one background stage computed per bake at most, in practice
         cpu[name] = child_cpu / len(background)
     import stainbake
 
-    report["study"] = {"code": str(Path(stainbake.__file__).parent), "cpu_seconds": cpu, "background_cpu_seconds": child_cpu,
-                       "peak_rss_mib": _rss_mib(own.ru_maxrss), "background_peak_rss_mib": _rss_mib(children.ru_maxrss)}
+    report["study"] = {"code": str(Path(stainbake.__file__).parent), "cpu_seconds": cpu,
+                       "background_cpu_seconds": child_cpu, "peak_rss_mib": _rss_mib(own.ru_maxrss),
+                       "background_peak_rss_mib": _rss_mib(children.ru_maxrss)}
     return report
 
 
@@ -147,19 +145,6 @@ def preload() -> None:
             importlib.import_module(name)
         except ImportError:
             pass
-
-
-def save_layout(model, path: Path) -> None:
-    """The bake's UV layout for the study: per part its name, UVs (N, 2), faces (M, 3) and
-    simulation-frame vertices (N, 3)."""
-    import numpy as np
-
-    arrays = {"names": np.array([p.name for p in model.parts])}
-    for i, part in enumerate(model.parts):
-        arrays[f"uv{i}"] = np.asarray(part.uv, dtype=np.float64)
-        arrays[f"faces{i}"] = np.asarray(part.faces, dtype=np.int64)
-        arrays[f"vertices{i}"] = np.asarray(model.sim_vertices(part), dtype=np.float64)
-    np.savez_compressed(path, **arrays)
 
 
 def main(argv: list[str]) -> int:
