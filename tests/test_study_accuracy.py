@@ -6,6 +6,7 @@ import csv
 import json
 import math
 
+import numpy as np
 import pytest
 from PIL import Image
 
@@ -46,14 +47,38 @@ def test_coupled_settings_keep_the_band_and_the_budget():
     assert factors.coupled_overrides("standard", {}, base) == {}
 
 
-def test_pil_plot_draws_log_axes(tmp_path):
-    chart = Chart("t", "time (s)", "error", series={"a": [(1.0, 0.5), (10.0, 0.05)], "b": [(2.0, 0.3), (30.0, 0.2)]},
-                  markers=[("draft", 3.0, 0.2)], band=("noise", 0.01, 0.02))
-    assert draw(chart, tmp_path / "p.png", backend="pil") == "pil"
+def test_band_covers_h_and_voxels_match_the_voxelize_grid():
+    from stainbake.sdf import VoxelizeSettings, grid_for
+
+    # the study's voxel is the voxelize stage's: a 2 m model at 64 voxels with 0.1 m padding
+    box = np.array([[0.0, 0.0, 0.0], [2.0, 1.0, 0.5]])
+    grid = grid_for(box, VoxelizeSettings(resolution=64, pad=0.1))
+    assert factors.voxel_size(64, 0.1, object_size=2.0) == pytest.approx(grid.voxel_size, rel=1e-12)
+    assert grid.voxel_size == pytest.approx(2.2 / 63)
+    # band * voxel >= 1.25 h, and the smallest whole band that does it
+    voxel, h = 2.2 / 63, 0.1
+    band = factors.band_covering_h(64, 0.1, h, object_size=2.0)
+    assert band * voxel >= 1.25 * h > (band - 1) * voxel
+
+
+def test_plot_draws_every_series_on_log_axes(tmp_path):
+    import matplotlib.pyplot as plt
+
+    chart = Chart("t", "time (s)", "error", series={"a": [(1.0, 0.5), (10.0, 0.05), (20.0, 0.0)],
+                                                   "b": [(2.0, 0.3), (30.0, 0.2)]},
+                  markers=[("draft", 3.0, 0.2)], band=("noise", 0.01, 0.02), point_labels={"a": ["x", "y", "z"]})
+    fig = figure(chart)
+    ax = fig.axes[0]
+    assert ax.get_xscale() == ax.get_yscale() == "log"
+    lines = {line.get_label(): line.get_xydata().tolist() for line in ax.lines}
+    assert lines["a"] == [[1.0, 0.5], [10.0, 0.05]]       # the zero error cannot sit on a log axis
+    assert lines["b"] == [[2.0, 0.3], [30.0, 0.2]]
+    assert [t.get_text() for t in ax.texts] == ["x", "y", "draft"]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["a", "b", "noise"]
+    plt.close(fig)
+    draw(chart, tmp_path / "p.png")
     with Image.open(tmp_path / "p.png") as image:
-        pixels = image.convert("RGB").getcolors(1 << 20)
-    colours = {c for _, c in pixels}
-    assert (31, 119, 180) in colours and (214, 39, 40) in colours       # both series drawn
+        assert image.size == (990, 660)
 
 
 def test_study_on_a_tiny_mesh(tmp_path):
@@ -84,3 +109,15 @@ def test_study_on_a_tiny_mesh(tmp_path):
     assert [p["name"] for p in study["proposals"]] == ["draft", "standard", "final"]
     md = (out / "accuracy.md").read_text()
     assert "| sdf | 16 |" in md and "Proposed presets" in md and "cores" in md
+    # every bake is on the engine's cache: a rerun bakes nothing again (no child process at all)
+    # and finds the same errors from the cached maps
+    bakes = out / "work" / study["code_digest"] / "bakes"
+    folders = sorted(p.name for p in bakes.iterdir())
+    assert len(folders) == 6            # base, 2 sdf + 2 texture levels, 1 other seed
+    assert accuracy.run([str(mesh), "--out", str(out), "--quick", "--factors", "sdf,texture", "--levels", "3",
+                         "--seeds", "2", "--compare-size", "128", "--blur", "0.06", "--no-presets",
+                         "--quiet", *TINY_BASE]) == 0
+    assert sorted(p.name for p in bakes.iterdir()) == folders
+    again = list(csv.DictReader(open(out / "accuracy.csv")))
+    assert [r["error"] for r in again] == [r["error"] for r in rows]
+    assert [r["cold_s"] for r in again] == [r["cold_s"] for r in rows]

@@ -26,6 +26,26 @@ def test_bilinear_upsample_aligns_texel_centres():
     assert metrics.resample(values, 2) is not values and np.array_equal(metrics.resample(values, 2), values)
 
 
+def test_bilinear_resample_matches_brute_force_interpolation():
+    # any ratio that is not an integer shrink: each output texel interpolates the four input texels
+    # around its centre (x_in = (x_out + 0.5) * n_in / n_out - 0.5, clamped to the edge texels)
+    rng = np.random.default_rng(5)
+    values = rng.random((6, 9))
+    for shape in [(10, 4), (4, 6), (13, 13)]:
+        out = metrics.resample(values, shape)
+        assert out.shape == shape
+        for i in range(shape[0]):
+            for j in range(shape[1]):
+                y = min(max((i + 0.5) * 6 / shape[0] - 0.5, 0.0), 5.0)
+                x = min(max((j + 0.5) * 9 / shape[1] - 0.5, 0.0), 8.0)
+                y0, x0 = int(y), int(x)
+                y1, x1 = min(y0 + 1, 5), min(x0 + 1, 8)
+                fy, fx = y - y0, x - x0
+                brute = ((1 - fy) * ((1 - fx) * values[y0, x0] + fx * values[y0, x1])
+                         + fy * ((1 - fx) * values[y1, x0] + fx * values[y1, x1]))
+                assert out[i, j] == pytest.approx(brute, rel=1e-12), (shape, i, j)
+
+
 def test_resample_mask_keeps_half_covered_texels():
     mask = np.zeros((4, 4), bool)
     mask[:2, :2] = True          # block (0, 0) fully covered
@@ -41,6 +61,28 @@ def test_masked_blur_keeps_constants_and_ignores_background():
     out = metrics.masked_blur(values, mask, sigma=2.0)
     np.testing.assert_allclose(out[mask], 2.0)
     assert np.all(out[~mask] == 0.0)
+
+
+def test_masked_blur_matches_brute_force_normalised_convolution():
+    # at a texel beside the mask's edge: sum over covered neighbours of w v / sum of their w,
+    # with w the truncated Gaussian (radius ceil(3 sigma))
+    rng = np.random.default_rng(11)
+    values = rng.random((14, 16))
+    mask = np.zeros((14, 16), bool)
+    mask[2:11, 3:9] = True
+    mask[6, 9:13] = True
+    sigma = 1.7
+    out = metrics.masked_blur(values, mask, sigma)
+    radius = math.ceil(3 * sigma)
+    for i, j in [(6, 8), (2, 3), (6, 12), (10, 5)]:
+        num = den = 0.0
+        for a in range(-radius, radius + 1):
+            for b in range(-radius, radius + 1):
+                if 0 <= i + a < 14 and 0 <= j + b < 16 and mask[i + a, j + b]:
+                    w = math.exp(-0.5 * (a * a + b * b) / sigma ** 2)
+                    num += w * values[i + a, j + b]
+                    den += w
+        assert out[i, j] == pytest.approx(num / den, rel=1e-12), (i, j)
 
 
 def test_gaussian_blur_matches_brute_force_convolution():
@@ -137,3 +179,24 @@ def test_standard_error_and_observed_order():
     # errors against the finest level itself (e1 = 0): C (2^p - 1) h^p, C (4^p - 1) h^p
     assert metrics.observed_order(0.0, c * (2 ** p - 1), c * (4 ** p - 1), 2.0) == pytest.approx(2.0)
     assert metrics.observed_order(0.0, 0.3, 0.2, 2.0) is None      # not monotone
+
+
+def test_texture_sets_coverage_density_and_area():
+    from types import SimpleNamespace
+
+    from stainbake.mesh import Model, Part
+    from stainbake.study.compare import texture_sets
+
+    # a 2 m x 2 m square (4 m^2) on UVs [0.25, 0.75]^2, and a 1 m x 1 m square on [0, 0.5] x [0.5, 1]
+    quad = np.array([[0, 1, 2], [0, 2, 3]])
+    corners = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    big = Part("big", 2.0 * corners, quad, uv=0.25 + 0.5 * corners[:, :2])
+    small = Part("small", corners, quad, uv=np.array([0.0, 0.5]) + 0.5 * corners[:, :2])
+    model = Model([big, small], np.eye(4), 1.0)
+    sets = texture_sets(model, SimpleNamespace(images=[{}, {}], part_image=[0, 1]), 64)
+    assert [s.area for s in sets] == pytest.approx([4.0, 1.0])
+    # 32 x 32 texels of UV hold 4 m^2 (16 texels per m), 32 x 32 hold 1 m^2 (32 per m)
+    assert [s.texels_per_metre for s in sets] == pytest.approx([16.0, 32.0])
+    big_cov, small_cov = sets[0].coverage, sets[1].coverage
+    assert big_cov[16:48, 16:48].all() and not big_cov[:15].any() and not big_cov[:, 49:].any()
+    assert small_cov[0:32, 0:32].all() and not small_cov[33:].any() and not small_cov[:, 33:].any()

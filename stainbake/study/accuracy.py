@@ -30,7 +30,7 @@ from pathlib import Path
 
 from stainbake.errors import BakeError, ConfigError
 from stainbake.study import metrics, report
-from stainbake.study.bakes import Bake, Baker, snapshot_sources, warm_up
+from stainbake.study.bakes import Bake, Baker, snapshot_sources
 from stainbake.study.compare import map_errors, mass_differences, texture_sets
 from stainbake.study.factors import DEFAULT_FACTORS, FACTORS, coupled_overrides, factor_levels, merge
 from stainbake.study.plot import draw, require_matplotlib
@@ -124,7 +124,6 @@ def run(argv: list[str]) -> int:
     log(f"accuracy study of {model.name}: factors {','.join(factors)}, {levels} levels, {seeds} seeds, "
         f"base {preset}, device {device}")
     baker = Baker(model, scene_file, preset_file, device, sources, args.timeout, clock, log)
-    warm_up(baker)
     object_size = load_scene(scene_file).world.object_size
 
     def couple(overrides: dict) -> dict:

@@ -117,6 +117,7 @@ class Baker:
         self.bakes: dict[str, Bake] = {}
         self.failures: list[dict] = []
         self.cold: dict[str, dict] = {}     # "stage:key" -> {"wall": s, "cpu": s}
+        self.warm = False
         for path in sorted((sources.root / "bakes").glob("*/record.json")):
             self._add_cold(Bake(**json.loads(path.read_text())))
 
@@ -149,6 +150,8 @@ class Baker:
             bake = Bake(**json.loads(record.read_text()))
             self.log(f"  {label:<28} reused ({folder})")
         else:
+            if not self.warm:
+                self.warm_up()
             spec = {"model": str(self.model), "cache_dir": str(self.cache.root), "scene": self.scene,
                     "preset": self.preset, "overrides": overrides, "device": self.device, "seed": seed}
             child = run_bake(spec, folder, self.timeout, self.sources.env())
@@ -168,6 +171,21 @@ class Baker:
                      f"{bake.peak_rss_mib:6.0f} MiB  hits: {','.join(bake.hits()) or '-'}")
         self.bakes[key] = bake
         return bake
+
+    def warm_up(self) -> None:
+        """Compile every Warp kernel of the study's scene once with a tiny bake (forced, on the
+        study's cache) before the first bake, so that no level's time includes it."""
+        import trimesh
+
+        folder = self.sources.root / "warmup"
+        folder.mkdir(parents=True, exist_ok=True)
+        mesh = folder / "warmup.obj"
+        trimesh.creation.box(extents=(0.6, 1.0, 0.6)).export(mesh)
+        overrides = {"voxelize": {"resolution": 24}, "simulate": {"duration": 0.05, "particle_spacing": 0.05},
+                     "accumulate": {"resolution": 20}, "bake": {"texture_size": 64, "supersample": 1}}
+        run_bake({"model": str(mesh), "cache_dir": str(self.cache.root), "scene": self.scene, "preset": "draft",
+                  "overrides": overrides, "device": self.device, "force": True}, folder, env=self.sources.env())
+        self.warm = True
 
     def try_bake(self, label: str, overrides: dict, seed: int = 0) -> Bake | None:
         """:meth:`bake`, or None (the failure logged and kept in ``failures``) when the bake fails."""
@@ -204,18 +222,3 @@ class Baker:
         baked = self.artifact(bake, "resample")
         return [{name: np.asarray(images[name].convert("L"), dtype=np.float64) / 255.0 for name in MAPS}
                 for images in baked.images]
-
-
-def warm_up(baker: Baker) -> None:
-    """Compile every Warp kernel of the study's scene once with a tiny bake (forced, on the study's
-    cache), so that no level's time includes it."""
-    import trimesh
-
-    folder = baker.sources.root / "warmup"
-    folder.mkdir(parents=True, exist_ok=True)
-    mesh = folder / "warmup.obj"
-    trimesh.creation.box(extents=(0.6, 1.0, 0.6)).export(mesh)
-    overrides = {"voxelize": {"resolution": 24}, "simulate": {"duration": 0.05, "particle_spacing": 0.05},
-                 "accumulate": {"resolution": 20}, "bake": {"texture_size": 64, "supersample": 1}}
-    run_bake({"model": str(mesh), "cache_dir": str(baker.cache.root), "scene": baker.scene, "preset": "draft",
-              "overrides": overrides, "device": baker.device, "force": True}, folder, env=baker.sources.env())

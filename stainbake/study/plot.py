@@ -47,14 +47,14 @@ def figure(chart: Chart):
 
     fig, ax = plt.subplots(figsize=(9, 6), dpi=110)
     for label, line in chart.series.items():
-        texts = chart.point_labels.get(label, [""] * len(line))
-        pts = [(x, y, t) for (x, y), t in zip(line, texts) if _positive(x) and _positive(y)]
+        pts = [(x, y) for x, y in line if _positive(x) and _positive(y)]
         if not pts:
             continue
-        (drawn,) = ax.plot([p[0] for p in pts], [p[1] for p in pts], "-o", label=label, markersize=4)
-        for x, y, text in pts:
-            ax.annotate(text, (x, y), textcoords="offset points", xytext=(3, -10), fontsize=7,
-                        color=drawn.get_color())
+        (drawn,) = ax.plot(*zip(*pts), "-o", label=label, markersize=4)
+        for (x, y), text in zip(line, chart.point_labels.get(label, [])):
+            if _positive(x) and _positive(y):
+                ax.annotate(text, (x, y), textcoords="offset points", xytext=(3, -10), fontsize=7,
+                            color=drawn.get_color())
     if chart.band is not None and _positive(chart.band[2]):
         label, low, high = chart.band
         if high > low > 0:
