@@ -30,13 +30,12 @@ from pathlib import Path
 
 from stainbake.errors import BakeError, ConfigError
 from stainbake.study import metrics, report
-from stainbake.study.bakes import Bake, Baker, snapshot_sources
+from stainbake.study.bakes import ROOT, Bake, Baker, snapshot_sources
 from stainbake.study.compare import map_errors, mass_differences, texture_sets
 from stainbake.study.factors import DEFAULT_FACTORS, FACTORS, coupled_overrides, factor_levels, merge
 from stainbake.study.plot import draw, require_matplotlib
 from stainbake.study.presets import propose
 
-ROOT = Path(__file__).resolve().parents[2]
 BUNNY = Path(os.environ.get("STAINBAKE_ASSETS", ROOT.parent / "shared" / "assets")) / "stanford-bunny" / "stanford-bunny.obj"
 SAMPLE = ROOT / "sample_meshes" / "box_on_plinth.obj"
 
@@ -132,6 +131,7 @@ def run(argv: list[str]) -> int:
     def level(factor: str, value, overrides: dict = base_overrides) -> dict:
         return merge(overrides, {FACTORS[factor].table: {FACTORS[factor].key: value}})
 
+    # 1. bake the base, every factor's levels and the base with the other seeds
     base_bake = baker.bake("base", couple(base_overrides))
     plan: dict[str, list[tuple[float, Bake]]] = {}
     ladder: dict[str, list] = {}
@@ -149,6 +149,7 @@ def run(argv: list[str]) -> int:
     if not factors:
         raise BakeError("no factor has two levels that baked; see the failures above")
 
+    # 2. compare: the replicas with the base (the noise floor), each level with its factor's finest
     base_maps = baker.maps(base_bake)
     sets = texture_sets(baker.artifact(base_bake, "unwrap"), baker.artifact(base_bake, "resample"), size)
 
@@ -181,6 +182,7 @@ def run(argv: list[str]) -> int:
             stage_seconds[(name, value)] = baker.cold_stage_seconds(bake)
         orders[name] = _order(errors, [v for v, _ in entries], ladder[name], FACTORS[name].ratio, noisy, noise_high)
 
+    # 3. propose presets and time them
     base_stage = baker.cold_stage_seconds(base_bake)
     proposals = propose(rows, noise_high, stage_seconds, base_stage, base, object_size)
     if not args.no_presets:
@@ -192,6 +194,7 @@ def run(argv: list[str]) -> int:
             if bake is not None:
                 p.measured_seconds, p.peak_rss_mib = baker.cold_seconds(bake), bake.peak_rss_mib
 
+    # 4. write
     study = {"model": str(model), "scene": args.scene, "preset": preset, "base_overrides": base_overrides,
              "device": device, "clock": clock, "code_digest": sources.digest, "factors": factors, "levels": levels,
              "seeds": seeds, "compare_size": size, "blur_m": blur_m, "machine": report.machine(),

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stainbake.errors import BakeError
+from stainbake.errors import BakeError, ConfigError
 from stainbake.study.worker import COMPUTED, run_bake
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -188,10 +188,11 @@ class Baker:
         self.warm = True
 
     def try_bake(self, label: str, overrides: dict, seed: int = 0) -> Bake | None:
-        """:meth:`bake`, or None (the failure logged and kept in ``failures``) when the bake fails."""
+        """:meth:`bake`, or None (the failure logged and kept in ``failures``) when the bake fails or
+        its settings are refused (e.g. more memory than the machine has)."""
         try:
             return self.bake(label, overrides, seed)
-        except BakeError as exc:
+        except (BakeError, ConfigError) as exc:
             self.failures.append({"label": label, "overrides": overrides, "seed": seed, "error": str(exc)})
             self.log(f"  {label:<28} FAILED: {exc}")
             return None

@@ -10,13 +10,14 @@ import os
 import platform
 from pathlib import Path
 
+from stainbake.stages import all_stages
 from stainbake.study.bakes import MAPS
 from stainbake.study.factors import FACTORS
 from stainbake.study.plot import Chart
 from stainbake.study.presets import TIERS
 
 #: The stages of a bake in order; those that depend on the model only (once per model).
-STAGES = ("load", "voxelize", "simulate", "accumulate", "unwrap", "resample", "export")
+STAGES = tuple(s.name for s in all_stages())
 MODEL_STAGES = ("load", "unwrap")
 
 
@@ -79,7 +80,8 @@ def markdown(study: dict) -> str:
              f"(compared at {study['compare_size']} px, blurred at {study['blur_m']:g} m, normalised to unit mass).  "
              f"Cold s: {study['clock']} seconds of every stage computed from scratch (its first computation in "
              "this study; summed, so a background stage's overlap is not subtracted); hits: stages this bake "
-             "read from the cache; bake s: cold s without load and unwrap (which depend on the model only); peak MiB: the bake process's max RSS (its background unwrap worker apart).", "",
+             "read from the cache; bake s: cold s without load and unwrap (which depend on the model only); "
+             "peak MiB: the bake process's max RSS (its background unwrap worker apart).", "",
              f"Monte Carlo noise (base level, {noise['samples']} other seeds vs seed 0): error "
              f"{_fmt(noise['mean'])} +- {_fmt(noise['se'])} (SE); within noise: error < {_fmt(noise['high'])}.", ""]
     lines += ["| factor | value | cold s | bake s | (vox / sim / resample) | hits | peak MiB | error | dirt L1 | wet L1 | "
