@@ -5,8 +5,9 @@
 
 A table sits between ``<!-- params:begin NAME -->`` and ``<!-- params:end -->``, NAME being the
 TOML table it documents (``simulate``, ``effects.adhesion``, ...: :func:`param_tables`); everything
-outside the markers is prose and left alone.  tests/test_docs_params.py fails when a table differs
-from the code or a table of :func:`param_tables` has no block in docs/physics.md.
+outside the markers is prose and left alone.  A table without a block (a new effect) gets a heading
+and a block after the last one.  tests/test_docs_params.py fails when docs/physics.md differs from
+what this script writes.
 """
 
 from __future__ import annotations
@@ -21,18 +22,24 @@ PHYSICS = ROOT / "docs" / "physics.md"
 BLOCK = re.compile(r"(<!-- params:begin (\S+) -->\n)(.*?)(<!-- params:end -->)", re.S)
 
 
+def effects() -> dict[str, type]:
+    """Effect name -> its Params class, in registry order."""
+    from stainbake.sim.effects import EFFECTS
+
+    return dict(EFFECTS)
+
+
 def param_tables() -> list[tuple[str, type]]:
     """(TOML table name, its params dataclass) of every table a preset or scene can set: the
     preset's stages, the scene's world and look, then every registered effect in registry order."""
     from stainbake.bake import BakeSettings, LookSettings
     from stainbake.config import AccumulateSettings, WorldSettings
     from stainbake.sdf import VoxelizeSettings
-    from stainbake.sim.effects import EFFECTS
     from stainbake.sim.settings import SimSettings
 
     return [("voxelize", VoxelizeSettings), ("simulate", SimSettings), ("accumulate", AccumulateSettings),
             ("bake", BakeSettings), ("world", WorldSettings), ("look", LookSettings),
-            *((f"effects.{name}", params) for name, params in EFFECTS.items())]
+            *((f"effects.{name}", params) for name, params in effects().items())]
 
 
 def _value(value) -> str:
@@ -61,7 +68,9 @@ def table(params: type) -> str:
 
 
 def render(text: str) -> str:
-    """``text`` with every parameter block regenerated; raises ValueError naming an unknown table."""
+    """``text`` with every parameter block regenerated, and a heading and block for each table that
+    has none appended after the last block (a new effect documents itself); raises ValueError
+    naming an unknown table."""
     tables = dict(param_tables())
 
     def block(match: re.Match) -> str:
@@ -71,13 +80,19 @@ def render(text: str) -> str:
                              f"valid: {', '.join(tables)}")
         return match.group(1) + table(tables[name]) + match.group(4)
 
-    return BLOCK.sub(block, text)
-
-
-def missing(text: str) -> list[str]:
-    """Tables of :func:`param_tables` without a block in ``text``."""
+    text = BLOCK.sub(block, text)
     present = {m.group(2) for m in BLOCK.finditer(text)}
-    return [name for name, _ in param_tables() if name not in present]
+    new = [name for name in tables if name not in present]
+    if not new:
+        return text
+    at = max((m.end() for m in BLOCK.finditer(text)), default=len(text.rstrip("\n")))
+    added = "".join(f"\n\n#### {_heading(name)}\n\n<!-- params:begin {name} -->\n{table(tables[name])}"
+                    "<!-- params:end -->" for name in new)
+    return text[:at] + added + text[at:]
+
+
+def _heading(name: str) -> str:
+    return f"effect `{name.removeprefix('effects.')}`" if name.startswith("effects.") else f"`[{name}]`"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,17 +103,14 @@ def main(argv: list[str] | None = None) -> int:
         sys.path.insert(0, str(ROOT))
     text = PHYSICS.read_text(encoding="utf-8")
     new = render(text)
-    for name in missing(new):
-        print(f"{PHYSICS}: no table for {name}: add '<!-- params:begin {name} -->' and "
-              "'<!-- params:end -->' where it belongs", file=sys.stderr)
     if args.check:
         if new != text:
             print(f"{PHYSICS} is out of date: run `python docs/make_param_tables.py`", file=sys.stderr)
-        return int(new != text or bool(missing(new)))
+        return int(new != text)
     if new != text:
         PHYSICS.write_text(new, encoding="utf-8")
         print(f"rewrote the parameter tables in {PHYSICS}")
-    return int(bool(missing(new)))
+    return 0
 
 
 if __name__ == "__main__":

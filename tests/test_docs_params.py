@@ -18,9 +18,6 @@ _spec.loader.exec_module(tables)
 
 def test_physics_md_tables_match_the_declared_parameters():
     text = tables.PHYSICS.read_text(encoding="utf-8")
-    assert not tables.missing(text), (
-        f"docs/physics.md has no table for {', '.join(tables.missing(text))}: add "
-        "'<!-- params:begin NAME -->' / '<!-- params:end -->' markers, then run `python docs/make_param_tables.py`")
     assert tables.render(text) == text, "docs/physics.md's parameter tables are out of date: " \
                                         "run `python docs/make_param_tables.py`"
     assert tables.main(["--check"]) == 0
@@ -28,11 +25,12 @@ def test_physics_md_tables_match_the_declared_parameters():
 
 def test_every_preset_scene_and_effect_table_is_listed():
     from stainbake.config import PRESET_TABLES, SCENE_TABLES
-    from stainbake.sim.effects import EFFECTS
+    from stainbake.sim.effects import parse_effects
 
     names = [name for name, _ in tables.param_tables()]
-    expected = [t for t in PRESET_TABLES + SCENE_TABLES if t not in ("name", "description", "effects")]
-    assert sorted(names) == sorted(expected + [f"effects.{e}" for e in EFFECTS])
+    settings = [t for t in PRESET_TABLES + SCENE_TABLES if t not in ("name", "description", "effects")]
+    every_effect = {name: {} for name in tables.effects()}
+    assert sorted(names) == sorted(settings + [f"effects.{e}" for e in parse_effects(every_effect, "effects")])
 
 
 @dataclass(frozen=True)
@@ -56,12 +54,26 @@ def test_table_rows_are_toml_defaults_with_escaped_cells():
 
 
 def test_render_replaces_only_the_blocks_and_rejects_unknown_tables():
-    text = ("prose before\n<!-- params:begin world -->\nstale\n<!-- params:end -->\nprose after\n"
-            "<!-- params:begin look -->\n<!-- params:end -->\n")
+    text = ("prose before\n<!-- params:begin world -->\nstale\n<!-- params:end -->\nprose between\n"
+            "<!-- params:begin look -->\n<!-- params:end -->\nprose after\n")
     out = tables.render(text)
     assert out.startswith("prose before\n<!-- params:begin world -->\n| parameter |")
     assert "stale" not in out and "| `object_size` | 1.0 | m | [0.05, 100.0] |" in out
-    assert "<!-- params:end -->\nprose after\n" in out and "| `roughness_wet` | 0.35 |" in out
+    assert "<!-- params:end -->\nprose between\n<!-- params:begin look -->\n" in out
+    # the other tables follow the last block, before the prose after it
+    head, tail = out.split("| `roughness_wet` | 0.35 | - | [0.0, 1.0] | roughness of fully wet marks |\n"
+                           "<!-- params:end -->", 1)
+    assert tail.startswith("\n\n#### `[voxelize]`\n\n<!-- params:begin voxelize -->\n| parameter |")
+    assert tail.endswith("<!-- params:end -->\nprose after\n") and "#### effect `rain`" in tail
     assert tables.render(out) == out
     with pytest.raises(ValueError, match="unknown parameter table 'effects.adhesio'"):
         tables.render("<!-- params:begin effects.adhesio -->\n<!-- params:end -->\n")
+
+
+def test_a_table_without_a_block_gets_one_after_the_last_block():
+    # the last table of physics.md, taken out with its heading, comes back exactly as it was
+    text = tables.PHYSICS.read_text(encoding="utf-8")
+    name = tables.param_tables()[-1][0]
+    start = text.index(f"\n\n#### effect `{name.removeprefix('effects.')}`")
+    end = text.index("<!-- params:end -->", start) + len("<!-- params:end -->")
+    assert tables.render(text[:start] + text[end:]) == text
