@@ -24,7 +24,7 @@ BLOCK = re.compile(r"(<!-- params:begin (\S+) -->\n)(.*?)(<!-- params:end -->)",
 
 def effects() -> dict[str, type]:
     """Effect name -> its Params class, in registry order."""
-    from stainbake.sim.effects import EFFECTS
+    from stainbake.effects import EFFECTS
 
     return dict(EFFECTS)
 

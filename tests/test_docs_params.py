@@ -25,7 +25,7 @@ def test_physics_md_tables_match_the_declared_parameters():
 
 def test_every_preset_scene_and_effect_table_is_listed():
     from stainbake.config import PRESET_TABLES, SCENE_TABLES
-    from stainbake.sim.effects import parse_effects
+    from stainbake.effects import parse_effects
 
     names = [name for name, _ in tables.param_tables()]
     settings = [t for t in PRESET_TABLES + SCENE_TABLES if t not in ("name", "description", "effects")]
