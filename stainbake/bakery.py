@@ -167,6 +167,15 @@ def _sim_summary(result: RunResult, cache: Cache) -> dict:
     return {"ledgers": info.get("ledgers", {}), "diagnostics": info.get("diagnostics", {})}
 
 
+def _exposure_summary(result: RunResult, cache: Cache) -> dict:
+    """Ledgers and report of the expose stage, from memory or the cached artifact's meta."""
+    exposure = result.artifacts.get("expose")
+    if exposure is not None:
+        return {"ledgers": exposure.ledgers, "report": exposure.report}
+    info = _stage_info(result, cache, "expose")
+    return {"ledgers": info.get("ledgers", {}), "report": info.get("report", {})}
+
+
 def _model_warnings(result: RunResult, cache: Cache) -> list[str]:
     """Warnings of the loaded and unwrapped model (the unwrap stage adds its own to the load's)."""
     for name in ("unwrap", "load"):
@@ -181,6 +190,7 @@ def _model_warnings(result: RunResult, cache: Cache) -> list[str]:
 
 def bake_report(job: Job, result: RunResult, cache: Cache, seconds: float) -> dict:
     summary = _sim_summary(result, cache)
+    exposure = _exposure_summary(result, cache)
     warnings = _model_warnings(result, cache) + list(summary.get("diagnostics", {}).get("warnings", []))
     return {
         "model": str(job.model),
@@ -198,8 +208,9 @@ def bake_report(job: Job, result: RunResult, cache: Cache, seconds: float) -> di
         "stages": [{"name": r.name, "key": r.key, "status": r.status, "hit": r.hit,
                     "seconds": round(r.seconds, 4), "reason": r.reason} for r in result.records.values()],
         "total_seconds": round(seconds, 3),
-        "ledgers": summary.get("ledgers", {}),
+        "ledgers": {**summary.get("ledgers", {}), **exposure.get("ledgers", {})},
         "simulation": summary.get("diagnostics", {}),
+        "exposure": exposure.get("report", {}),
         "warnings": warnings,
     }
 

@@ -29,6 +29,9 @@ class WorldSettings:
 
     object_size: float = param(1.0, lo=0.05, hi=100.0, unit="m",
                                doc="largest extent of the model in the simulation (results are scale-free)")
+    rain_mm: float = param(500.0, lo=0.0, hi=100000.0, unit="mm",
+                           doc="exposure: millimetres of rain the asset has weathered (a temperate "
+                               "climate has ~800 a year); the dirt effects integrate over it")
 
 
 @dataclass(frozen=True)

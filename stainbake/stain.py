@@ -9,10 +9,24 @@ import numpy as np
 from stainbake.grid import GridSpec
 
 #: Channels every stain volume carries, each (nx, ny, nz) float32 in [0, 1]: ``dirt``: visible
-#: grime (the sum of the dirt effects' channels); ``wetness``: how long water stayed; ``flow``:
-#: how much water ran past (washed, streak direction).  Effects add their own (``insoluble``,
+#: grime (the sum of the dirt effects' channels); ``wetness``: the fraction of the rain's time
+#: the surface is wet; ``flow``: how much water runs past, 1 - exp(-q / q_ref); ``drip``: where
+#: water drips from, 1 - exp(-drip flux / rain rate).  Effects add their own (``insoluble``,
 #: ``soluble``, ``moss``, ...; :attr:`stainbake.effects.base.Effect.channel_names`).
-CORE_CHANNELS = ("dirt", "wetness", "flow")
+CORE_CHANNELS = ("dirt", "wetness", "flow", "drip")
+
+#: q_ref of the flow channel: the runoff of this length of surface under the rain (m): the
+#: water of a 10 cm tall catchment running past reads 63 %.
+RUNOFF_LENGTH = 0.1
+
+
+@dataclass(frozen=True)
+class WaterScale:
+    """What makes the water channels absolute: the averaging window (s) and the simulated rain
+    rate (kg/(m^2 s))."""
+
+    window: float
+    rain_rate: float
 
 
 @dataclass
@@ -62,18 +76,48 @@ def scale_to_unit(values: np.ndarray, mask: np.ndarray, reference: float | None,
     return np.clip(values / reference, 0.0, 1.0).astype(np.float32)
 
 
-def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: np.ndarray,
-                       blur_cells: float, effects: list = (), extend_cells: int = 4) -> StainVolume:
-    """Turn the simulator's surface fields (physical units) into a :class:`StainVolume`.
+def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: GridSpec,
+                   scale: WaterScale | None) -> dict[str, np.ndarray]:
+    """``wetness``, ``flow`` and ``drip`` in [0, 1] from the blurred water statistics.
 
-    fields: the simulator's per-cell arrays (``wetness``, ``flow`` and the effects' fields),
+    With ``scale`` (and the statistics present): wetness = wet_time / window; flow = 1 -
+    exp(-q / q_ref), q = |flow vector| / (window voxel^2) the runoff per width (kg/(m s)),
+    q_ref = rain_rate RUNOFF_LENGTH; drip = 1 - exp(-d / rain_rate), d = drip / (window area)
+    (kg/(m^2 s)).  Without: wetness and flow relative to their 99th percentile (older artifacts).
+    """
+    zeros = np.zeros(spec.shape, dtype=np.float32)
+    if scale is None or "wet_time" not in smooth or scale.window <= 0:
+        return {"wetness": scale_to_unit(smooth.get("wetness", zeros), surface, None, 99),
+                "flow": np.sqrt(scale_to_unit(smooth.get("flow", zeros), surface, None, 99)),
+                "drip": zeros}
+    rate = max(scale.rain_rate, 1e-12)
+    wet = np.clip(smooth["wet_time"] / scale.window, 0.0, 1.0)
+    vec = np.sqrt(sum(smooth.get(f"flow_{a}", zeros).astype(np.float64) ** 2 for a in "xyz"))
+    runoff = vec / (scale.window * spec.voxel_size ** 2)
+    flow = 1.0 - np.exp(-runoff / (rate * RUNOFF_LENGTH))
+    area = smooth.get("area")
+    if area is not None:
+        drip_flux = np.where(area > 0, smooth.get("drip", zeros) / (scale.window * np.maximum(area, 1e-30)), 0.0)
+    else:
+        drip_flux = smooth.get("drip", zeros) / (scale.window * spec.voxel_size ** 2)
+    drip = 1.0 - np.exp(-drip_flux / rate)
+    return {name: np.where(surface, v, 0.0).astype(np.float32)
+            for name, v in (("wetness", wet), ("flow", flow), ("drip", drip))}
+
+
+def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: np.ndarray,
+                       blur_cells: float, effects: list = (), water: WaterScale | None = None,
+                       extend_cells: int = 4) -> StainVolume:
+    """Turn the simulation's and exposure's surface fields (physical units) into a :class:`StainVolume`.
+
+    fields: per-cell arrays (the water statistics, the exposure's ``area`` and deposits),
     (nx, ny, nz); distance: signed wall distance at the cell centres (m); effects: [(Effect,
     Params)] of the scene, whose :meth:`~stainbake.effects.base.Effect.channels` add their
-    channels.  Surface cells are those the surface passes through; values are blurred over
-    surface cells (``blur_cells``), wetness and flow mapped to [0, 1] relative to their 99th
-    percentile (flow then square-rooted), ``dirt`` is the sum of the dirt effects' channels, and
-    every channel is copied to cells up to ``extend_cells`` away by nearest surface cell.
-    Invariant: every channel is finite and within [0, 1].
+    channels; water: what makes the water channels absolute (:func:`water_channels`).  Surface
+    cells are those the surface passes through; every field is blurred over surface cells
+    (``blur_cells``; ratios such as kg/m^2 are ratios of blurred fields), ``dirt`` is the sum of
+    the dirt effects' channels, and every channel is copied to cells up to ``extend_cells`` away
+    by nearest surface cell.  Invariant: every channel is finite and within [0, 1].
     """
     from scipy.ndimage import distance_transform_edt, gaussian_filter
 
@@ -81,13 +125,11 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     if not surface.any():
         raise ValueError("no stain grid cell lies on the surface")
     weight = gaussian_filter(surface.astype(np.float32), blur_cells, mode="constant") if blur_cells > 0 else None
-    smooth = {k: _masked_blur(np.nan_to_num(np.maximum(v, 0.0)).astype(np.float32), surface, blur_cells, weight)
+    smooth = {k: _masked_blur(np.nan_to_num(v if k.startswith("flow_") else np.maximum(v, 0.0)).astype(np.float32),
+                              surface, blur_cells, weight)
               for k, v in fields.items()}
     zeros = np.zeros(spec.shape, dtype=np.float32)
-    channels: dict[str, np.ndarray] = {
-        "wetness": scale_to_unit(smooth.get("wetness", zeros), surface, None, 99),
-        "flow": np.sqrt(scale_to_unit(smooth.get("flow", zeros), surface, None, 99)),
-    }
+    channels = water_channels(smooth, surface, spec, water)
     dirt = zeros
     for effect, params in effects:
         added = effect.channels(params, smooth, surface, channels)

@@ -134,3 +134,25 @@ def _sampled(model: Model, source: MapSource, part_index: np.ndarray, tri: np.nd
             lum = rgb @ np.array([0.2126, 0.7152, 0.0722])
             result[sel] = (lum[local] * weights[sel]).sum(axis=1) * source.texture_scale
     return result
+
+
+def sources_for(effects: dict, stage: str) -> dict[str, MapSource]:
+    """{surface input name: MapSource} asked for by the enabled ``effects`` of ``stage``."""
+    from stainbake.effects import enabled, in_stage
+
+    sources = {}
+    for effect, params in enabled(in_stage(effects, stage)):
+        sources.update(effect.surface_inputs(params))
+    return sources
+
+
+def texture_digests(sources: dict[str, MapSource], base_dir: Path) -> dict[str, str]:
+    """Content hashes of the textures ``sources`` read (an edited mask is a cache miss)."""
+    import hashlib
+
+    out = {}
+    for name, source in sorted(sources.items()):
+        if source.texture:
+            path = base_dir / source.texture
+            out[name] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
+    return out

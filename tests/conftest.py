@@ -17,7 +17,7 @@ SAMPLES = ROOT / "sample_meshes"
 TEST_DEVICE = os.environ.get("STAINBAKE_TEST_DEVICE", "cpu")
 
 #: A bake small enough for CI: the draft preset with fewer particles and a shorter rain.
-TINY = ["--preset", "draft", "--set", "simulate.duration=0.4", "--set", "simulate.particle_spacing=0.03",
+TINY = ["--preset", "draft", "--set", "simulate.duration=0.4", "--set", "simulate.spinup_max=0.4", "--set", "simulate.particle_spacing=0.03",
         "--set", "bake.texture_size=128",
         "--set", "voxelize.resolution=48", "--set", "accumulate.resolution=40", "--device", TEST_DEVICE,
         "--quiet"]

@@ -14,19 +14,15 @@ MARKERS = {
     "adhesion_map": ["kw_factor", "AdhesionMapState_"],
     "wind": ["wind_drag", "WindState_"],
     "evaporation": ["EvaporationState_"],
-    "insoluble_dirt": ["start_clean", "exchange_amount"],
-    "soluble_dirt": ["start_dissolved", "exchange_amount"],
 }
 ARRAYS = {
     "adhesion_map": ["kw_multiplier"],
     "evaporation": ["evaporated"],
-    "insoluble_dirt": ["insoluble_carried", "insoluble_request", "insoluble_deposit", "insoluble_demand"],
-    "soluble_dirt": ["soluble_carried", "soluble_request", "soluble_deposit", "soluble_demand"],
 }
-LAUNCHES = {"insoluble_dirt": ["exchange"], "soluble_dirt": ["exchange"]}
+LAUNCHES = {}
 # parameters that make each effect act within a short run
 FAST = {"evaporation": {"rate": 6.0}, "rain": {"rate": 60.0}}
-SETTINGS = SimSettings(particle_spacing=0.03, max_particles=2500, duration=0.3)
+SETTINGS = SimSettings(particle_spacing=0.03, max_particles=2500, duration=0.3, spinup_max=0.3)
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +46,15 @@ def _source_markers(solver):
 def test_registry_names():
     assert set(EFFECTS) == {"rain", "adhesion", "adhesion_map", "insoluble_dirt", "soluble_dirt",
                             "evaporation", "wind", "moss"}
+
+
+def test_effects_of_later_stages_leave_nothing_in_the_simulation(scene):
+    """The dirt effects act in the exposure, moss in accumulate: the rain is the same without them."""
+    wall, spec = scene
+    later = Solver(wall, spec, SETTINGS, _effects("insoluble_dirt", "soluble_dirt", "moss"), 0, "cpu")
+    plain = Solver(wall, spec, SETTINGS, _effects(), 0, "cpu")
+    assert later.kernels["module"] == plain.kernels["module"] and set(later.arrays) == set(plain.arrays)
+    assert later.kernels["exchange"] is None
 
 
 def test_parse_effects_defaults_and_errors():
@@ -80,8 +85,7 @@ def test_rain_only_has_no_effect_code_arrays_or_launches(scene):
         assert not set(solver.launches) & set(names)
 
 
-@pytest.mark.parametrize("name", ["adhesion", "adhesion_map", "wind", "evaporation",
-                                  "insoluble_dirt", "soluble_dirt"])
+@pytest.mark.parametrize("name", ["adhesion", "adhesion_map", "wind", "evaporation"])
 def test_each_effect_alone(scene, name):
     wall, spec = scene
     effects = _effects(name)
@@ -95,22 +99,13 @@ def test_each_effect_alone(scene, name):
     allocated = set(solver.arrays)
     for other, names in ARRAYS.items():
         assert (set(names) <= allocated) == (other in effects)
-    launched = set(solver.launches)
-    wanted = {k for n in effects for k in LAUNCHES.get(n, [])}
-    assert wanted <= launched
-    assert not (set().union(*LAUNCHES.values()) - wanted) & launched
+    assert "exchange" not in solver.launches        # no shipped simulate-stage effect has that hook
     result = solver.result()
     result.check_ledgers(1e-9)
     assert result.fields["wetness"].sum() > 0 and result.fields["flow"].sum() > 0
     assert result.diagnostics["nan_respawned"] == 0
     if name == "evaporation":
         assert result.ledgers["water"]["lost"] > 0.2 * result.ledgers["water"]["rain_borne"]
-    if name == "insoluble_dirt":
-        moved = result.fields["insoluble_initial"] - result.fields["insoluble"]
-        assert moved.max() > 0 and result.fields["insoluble"].min() >= -1e-12
-    if name == "soluble_dirt":
-        assert result.ledgers["soluble"]["rain_borne"] > 0 and result.ledgers["soluble"]["initial"] > 0
-        assert result.fields["soluble"].min() >= -1e-12
 
 
 def test_all_effects_together(scene):
@@ -118,8 +113,9 @@ def test_all_effects_together(scene):
     effects = _effects(*[n for n in EFFECTS if n not in ("rain", "moss")])
     result = simulate(wall, spec, SETTINGS, effects, 5, "cpu")
     result.check_ledgers(1e-9)
-    assert set(result.ledgers) == {"water", "insoluble", "soluble"}
-    assert {"wetness", "flow", "insoluble", "insoluble_initial", "soluble"} <= set(result.fields)
+    assert set(result.ledgers) == {"water"}
+    assert {"wetness", "flow", "flow_x", "wet_time", "arrival", "drip", "water_loss"} <= set(result.fields)
+    assert result.diagnostics["spinup"]["seconds"] > 0 and result.diagnostics["window_s"] >= SETTINGS.duration
     for v in result.fields.values():
         assert v.shape == tuple(spec.shape) and v.dtype == np.float32 and np.isfinite(v).all()
     arrays, meta = result.to_arrays()
@@ -146,7 +142,7 @@ def test_slanted_rain_enters_through_the_upwind_face_and_wets_the_windward_side(
 
 def test_non_finite_particle_is_quarantined_alone(scene):
     wall, spec = scene
-    solver = Solver(wall, spec, SETTINGS, _effects("insoluble_dirt"), 0, "cpu")
+    solver = Solver(wall, spec, SETTINGS, _effects("evaporation"), 0, "cpu")
     for _ in range(40):
         solver.step()
     state = solver.live_state()

@@ -65,7 +65,7 @@ for _ in range(5):
 before = solver.live_state()
 victim = int(before["index"][10])
 victim_id = int(before["id"][10])
-array = solver.{field}
+array = solver.particles.{field}
 host = array.numpy()
 host[victim] = np.nan
 array.assign(host)

@@ -280,6 +280,8 @@ def encode_on_device(arrays: dict, covered: np.ndarray, channels: tuple[str, ...
         "wetness": Image.fromarray(amounts[..., index["wetness"]] if "wetness" in index else zero, "L"),
         "flow": Image.fromarray(amounts[..., index["flow"]] if "flow" in index else zero, "L"),
     }
+    if "drip" in index:
+        maps["drip"] = Image.fromarray(np.ascontiguousarray(amounts[..., index["drip"]]), "L")
     for channel, name in map_names.items():
         if channel in index:
             maps[name] = Image.fromarray(np.ascontiguousarray(amounts[..., index[channel]]), "L")

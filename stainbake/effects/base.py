@@ -8,7 +8,9 @@ adds nothing, so an effect overrides only the places it acts in:
   :meth:`kernel_pieces` (``wp.func`` hooks composed into the step kernels at compile time, see
   :data:`HOOKS`), :meth:`particle_arrays`, :meth:`accel_bound`, :meth:`rain_velocity`,
   :meth:`ledger`, :meth:`fields`, :meth:`surface_inputs`;
-* **accumulate**: :meth:`channels` (stain channels from the simulation's fields);
+* **expose**: :meth:`expose` (what the exposure does with the rain's steady water paths, see
+  :mod:`stainbake.exposure`), :meth:`surface_inputs`;
+* **accumulate**: :meth:`channels` (stain channels from the simulation's and exposure's fields);
 * **resample**: :meth:`tints` (how its channels colour the albedo and change the roughness).
 
 ``stage`` names the first stage whose output the effect changes: its parameters enter that
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 #: Stages an effect can act in, in pipeline order.
-STAGES = ("simulate", "accumulate", "resample")
+STAGES = ("simulate", "expose", "accumulate", "resample")
 
 #: Kernel hook points (:meth:`Effect.kernel_pieces`).  Each hook is a ``wp.func`` whose last
 #: argument ``fx`` is the bake's combined effect struct (one field per effect with a ``State``,
@@ -112,6 +114,14 @@ class Effect:
     def fields(self, state, sim) -> dict[str, np.ndarray]:
         """Surface fields this effect leaves, each (nx, ny, nz) float32 on the stain grid."""
         return {}
+
+    # --- expose ---------------------------------------------------------------------------
+    def expose(self, params, context) -> dict:
+        """This effect over the exposure.  ``context``: :class:`stainbake.stages.expose.Context`
+        (``water``: the :class:`~stainbake.exposure.SurfaceWater`, ``seconds`` of simulated
+        rain the exposure stands for, ``surface_input(name, default)`` on its cells).  Returns
+        {"fields": {name: grid-shaped float32}, "ledger": terms (optional), "report": {...}}."""
+        return {"fields": {}}
 
     # --- accumulate -----------------------------------------------------------------------
     def channels(self, params, smooth: dict[str, np.ndarray], surface: np.ndarray,

@@ -16,7 +16,7 @@ import functools
 
 import warp as wp
 
-from stainbake.kernels.clock import COUNT_EMIT, COUNT_FIRST, TIME_NOW, Clock
+from stainbake.kernels.clock import COUNT_EMIT, COUNT_FIRST, COUNT_STEPS, TIME_NOW, Clock
 from stainbake.kernels.field import WallField, sample_wall
 from stainbake.kernels.order import parked_position as parked_position_at
 from stainbake.kernels.order import pop_free_slot, push_free_slot
@@ -62,7 +62,8 @@ class Tables:
 
 @wp.struct
 class Surface:
-    """Surface cells (flattened (nx, ny, nz) C order) and the always-present contact fields."""
+    """Surface cells (flattened (nx, ny, nz) C order) and the water statistics every run keeps
+    on them (zeroed when the averaging window starts; the exposure stage reads them)."""
 
     origin: wp.vec3
     inv_voxel: float
@@ -71,6 +72,15 @@ class Surface:
     nz: int
     wetness: wp.array(dtype=float)      # water mass x contact time, kg s
     flow: wp.array(dtype=float)         # water mass x distance moved in contact, kg m
+    flow_vec: wp.array(dtype=wp.vec3)   # water mass x displacement in contact, kg m (vector)
+    wet_time: wp.array(dtype=float)     # time some water touched the cell, s
+    wet_step: wp.array(dtype=int)       # last substep that counted wet_time (marker)
+    arrival: wp.array(dtype=float)      # water arriving from the air (rain, splashes), kg
+    drip: wp.array(dtype=float)         # water that left contact here and fell (drips), kg
+    water_loss: wp.array(dtype=float)   # water lost in contact here (evaporation, drying), kg
+    links: wp.array(dtype=wp.vec3i)     # drip events (from cell, to cell, slot of link_mass)
+    link_mass: wp.array(dtype=float)    # water of each drip event, kg
+    link_count: wp.array(dtype=int)     # [events written, events dropped (buffer full)]
 
 
 @wp.struct
@@ -96,7 +106,8 @@ class Rain:
 BOOK_WATER_RAIN = wp.constant(0)
 BOOK_WATER_SURFACE = wp.constant(1)
 BOOK_WATER_LOST = wp.constant(2)
-BOOK_SIZE = 3
+BOOK_WATER_CONTACT = wp.constant(3)    # water in contact x time, kg s (the spin-up's measure)
+BOOK_SIZE = 4
 
 # Integer counters (diagnostics)
 COUNT_NAN = wp.constant(0)
@@ -180,6 +191,51 @@ def surface_cell(s: Surface, p: wp.vec3) -> int:
     return (i * s.ny + j) * s.nz + k
 
 
+#: A particle that leaves contact and touches again more than this many cells away dripped.
+DRIP_CELLS = wp.constant(2)
+
+
+@wp.func
+def cell_distance(s: Surface, a: int, b: int) -> int:
+    """Chebyshev distance between surface cells a and b (cells)."""
+    ak = a % s.nz
+    aj = (a // s.nz) % s.ny
+    ai = a // (s.nz * s.ny)
+    bk = b % s.nz
+    bj = (b // s.nz) % s.ny
+    bi = b // (s.nz * s.ny)
+    return wp.max(wp.abs(ai - bi), wp.max(wp.abs(aj - bj), wp.abs(ak - bk)))
+
+
+@wp.func
+def record_contact(s: Surface, i: int, c: int, w: float, dx: wp.vec3, dt: float, step: int,
+                   last_cell: wp.array(dtype=int)):
+    """Statistics of particle i (water w kg, moved dx m this substep) now at contact cell c (-1:
+    airborne).  last_cell[i]: its contact cell last substep, or -(k + 2) airborne since leaving
+    cell k, or -1 never in contact.  A landing more than DRIP_CELLS from where it left is a
+    drip from there (recorded as an event); a shorter flight is a bounce (nothing recorded)."""
+    prev = last_cell[i]
+    if c >= 0:
+        wp.atomic_add(s.flow_vec, c, w * dx)
+        if wp.atomic_max(s.wet_step, c, step) < step:
+            wp.atomic_add(s.wet_time, c, dt)
+        if prev == -1:
+            wp.atomic_add(s.arrival, c, w)
+        elif prev <= -2:
+            origin = -(prev + 2)
+            if cell_distance(s, origin, c) > DRIP_CELLS:
+                wp.atomic_add(s.drip, origin, w)
+                slot = wp.atomic_add(s.link_count, 0, 1)
+                if slot < s.link_mass.shape[0]:
+                    s.links[slot] = wp.vec3i(origin, c, slot)
+                    s.link_mass[slot] = w
+                else:
+                    wp.atomic_add(s.link_count, 1, 1)
+        last_cell[i] = c
+    elif prev >= 0:
+        last_cell[i] = -(prev + 2)
+
+
 @wp.func
 def parked_position(fluid: Fluid, i: int) -> wp.vec3:
     """A free slot's position: its own hash cell far outside the domain."""
@@ -256,7 +312,7 @@ def make_kernels(module: str, Fx, hooks: dict):
              x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
              age: wp.array(dtype=float), water: wp.array(dtype=wp.float64),
              emission: wp.array(dtype=int), book: wp.array(dtype=wp.float64),
-             counters: wp.array(dtype=int), fx: Fx):
+             counters: wp.array(dtype=int), last_cell: wp.array(dtype=int), fx: Fx):
         """The clock's emissions of this substep (launched on its capacity; threads past the
         count return): emission number first + tid takes a free slot; drop (number //
         drop_particles) enters the domain at time drop / R through one of the emitter's faces
@@ -288,6 +344,7 @@ def make_kernels(module: str, Fx, hooks: dict):
         v[i] = rain.velocity
         alive[i] = 1
         emission[i] = n
+        last_cell[i] = -1
         age[i] = flight
         w = wp.float64(rain.water)
         water[i] = w
@@ -472,7 +529,8 @@ def make_kernels(module: str, Fx, hooks: dict):
                v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), age: wp.array(dtype=float),
                water: wp.array(dtype=wp.float64), cell: wp.array(dtype=int),
                book: wp.array(dtype=wp.float64), counters: wp.array(dtype=int),
-               free_stack: wp.array(dtype=int), free_top: wp.array(dtype=int), fx: Fx):
+               free_stack: wp.array(dtype=int), free_top: wp.array(dtype=int),
+               last_cell: wp.array(dtype=int), fx: Fx):
         """The new state (x_new, v_new from `forces`) becomes the state (x, v); the effects'
         settle hooks (cell updates), the contact fields, water loss, ageing, and the end of
         life: water booked to the surface at a contact cell, else lost, the effects' die hooks;
@@ -484,7 +542,9 @@ def make_kernels(module: str, Fx, hooks: dict):
         status = alive[i]
         if status == 0:
             return
+        dx = wp.vec3(0.0, 0.0, 0.0)
         if status == 1:
+            dx = x_new[i] - x[i]
             x[i] = x_new[i]
             v[i] = v_new[i]
         c = cell[i]
@@ -495,11 +555,17 @@ def make_kernels(module: str, Fx, hooks: dict):
             wf = float(w)
             wp.atomic_add(surf.wetness, c, wf * dt)
             wp.atomic_add(surf.flow, c, wf * wp.length(v[i]) * dt)
+            wp.atomic_add(book, BOOK_WATER_CONTACT, wp.float64(wf * dt))
+        if status == 1:
+            record_contact(surf, i, c, float(w), dx, dt, clock.count[COUNT_STEPS], last_cell)
         dead = status == 2
+        w_before = w
         for k in range(wp.static(len(LOSE_WATER))):
             w = wp.static(LOSE_WATER[k])(i, w, dt, fx)
         if wp.static(len(LOSE_WATER) > 0):
             water[i] = w
+            if c >= 0:
+                wp.atomic_add(surf.water_loss, c, float(w_before - w))
         for k in range(wp.static(len(DIES))):
             if wp.static(DIES[k])(i, w, fx):
                 dead = True
@@ -515,8 +581,12 @@ def make_kernels(module: str, Fx, hooks: dict):
             c = -1
         if c >= 0:
             wp.atomic_add(book, BOOK_WATER_SURFACE, w)
+            wp.atomic_add(surf.water_loss, c, float(w))     # dries where it ends
         else:
             wp.atomic_add(book, BOOK_WATER_LOST, w)
+            prev = last_cell[i]
+            if prev <= -2:
+                wp.atomic_add(surf.drip, -(prev + 2), float(w))     # fell off the object
         for k in range(wp.static(len(DIE))):
             wp.static(DIE[k])(i, c, book, fx)
         water[i] = wp.float64(0.0)

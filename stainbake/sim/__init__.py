@@ -18,7 +18,9 @@ __all__ = ["EFFECTS", "FIELD_UNITS", "SimResult", "SimSettings", "default_effect
 
 def simulate(wall: SdfGrid, surface: GridSpec, settings: SimSettings, effects: dict[str, object],
              seed: int, device: str, progress=None, surface_inputs: dict | None = None) -> SimResult:
-    """Rain on the object of ``wall`` for ``settings.duration`` simulated seconds.
+    """Rain on the object of ``wall``: a spin-up until the water on the wall is steady (at most
+    ``settings.spinup_max`` s), then an averaging window of ``settings.duration`` simulated
+    seconds whose surface water statistics the result holds.
 
     wall: SDF + normal grid in the simulation frame (z up, m); the domain is its box.
     surface: grid of the surface fields (the stain volume grid, same box, often coarser).
@@ -36,5 +38,10 @@ def simulate(wall: SdfGrid, surface: GridSpec, settings: SimSettings, effects: d
     from stainbake.sim.solver import Solver
 
     solver = Solver(wall, surface, settings, effects, seed, device, surface_inputs)
-    solver.run(settings.duration, progress)
+    total = settings.spinup_max + settings.duration
+    report = (lambda f: None) if progress is None else progress
+    solver.spin_up(lambda f: report(f * settings.spinup_max / max(total, 1e-12)))
+    start = solver.time
+    solver.run(settings.duration,
+               lambda f: report((start + f * settings.duration) / max(start + settings.duration, 1e-12)))
     return solver.result()

@@ -21,6 +21,12 @@ GRAVITY = 9.81  #: m/s^2, along -z
 
 _tables_cache: dict[tuple[float, float], tbl.WallTables] = {}
 
+#: Scalar water statistics kept per surface cell over the averaging window (see sph.Surface):
+#: wetness (kg s), flow (kg m), wet_time (s), arrival, drip, water_loss (kg).
+SURFACE_FIELDS = ("wetness", "flow", "wet_time", "arrival", "drip", "water_loss")
+#: Most drip events one run records (beyond: counted as dropped, warned about).
+LINK_CAPACITY = 4_000_000
+
 
 def wall_tables_for(l0: float, h: float) -> tbl.WallTables:
     """Wall tables for (l0, h), computed once per process and spacing."""
@@ -85,14 +91,52 @@ class SimModel:
         return tables
 
     def _surface(self, alloc) -> sph.Surface:
-        surface = self.surface
+        surface, n = self.surface, self.ncell
         surf = sph.Surface()
         surf.origin = wp.vec3(*surface.origin)
         surf.inv_voxel = 1.0 / surface.voxel_size
         surf.nx, surf.ny, surf.nz = (int(v) for v in surface.shape)
-        surf.wetness = alloc("wetness", np.zeros(self.ncell, np.float32))
-        surf.flow = alloc("flow", np.zeros(self.ncell, np.float32))
+        for name in SURFACE_FIELDS:
+            setattr(surf, name, alloc(name, np.zeros(n, np.float32)))
+        surf.flow_vec = alloc("flow_vec", np.zeros((n, 3), np.float32), dtype=wp.vec3)
+        surf.wet_step = alloc("wet_step", np.zeros(n, np.int32))
+        capacity = min(LINK_CAPACITY, 4 * self.settings.max_particles + 65536)
+        surf.links = alloc("links", np.zeros((capacity, 3), np.int32), dtype=wp.vec3i)
+        surf.link_mass = alloc("link_mass", np.zeros(capacity, np.float32))
+        surf.link_count = alloc("link_count", np.zeros(2, np.int32))
         return surf
+
+    def reset_statistics(self) -> None:
+        """Zero the surface statistics (the start of the averaging window)."""
+        surf = self.surf
+        for name in SURFACE_FIELDS + ("flow_vec", "wet_step", "link_count"):
+            getattr(surf, name).zero_()
+
+    def statistics(self) -> dict[str, np.ndarray]:
+        """The surface statistics as grid-shaped float32 arrays ({name: (nx, ny, nz)}, flow_vec
+        as flow_x/y/z), see :data:`SURFACE_FIELDS`."""
+        shape = tuple(self.surface.shape)
+        surf = self.surf
+        out = {name: getattr(surf, name).numpy().reshape(shape).astype(np.float32) for name in SURFACE_FIELDS}
+        vec = surf.flow_vec.numpy()
+        for axis, name in enumerate(("flow_x", "flow_y", "flow_z")):
+            out[name] = vec[:, axis].reshape(shape).astype(np.float32)
+        return out
+
+    def drip_links(self) -> tuple[dict[str, np.ndarray], int]:
+        """Drip events merged by (from, to) cell: {"from", "to": (E,) int32 flat cell indices,
+        "mass": (E,) float64 kg}, and the number of events the buffer dropped."""
+        count, dropped = (int(v) for v in self.surf.link_count.numpy())
+        count = min(count, self.surf.link_mass.shape[0])
+        links = self.surf.links.numpy()[:count]
+        mass = self.surf.link_mass.numpy()[:count].astype(np.float64)
+        if count == 0:
+            empty = np.zeros(0, np.int32)
+            return {"from": empty, "to": empty, "mass": np.zeros(0)}, dropped
+        pairs, inverse = np.unique(links[:, :2], axis=0, return_inverse=True)
+        merged = np.bincount(inverse.reshape(-1), weights=mass, minlength=len(pairs))
+        return {"from": pairs[:, 0].astype(np.int32), "to": pairs[:, 1].astype(np.int32),
+                "mass": merged}, dropped
 
     def surface_distance(self, launch) -> np.ndarray:
         """Wall distance at each surface cell centre (m), (ncell,) float32."""

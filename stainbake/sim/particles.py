@@ -39,6 +39,7 @@ class Particles:
         self.pos4 = zeros("pos4", n, wp.vec4)        # (x, p / rho^2) for neighbour loops
         self.vel4 = zeros("vel4", n, wp.vec4)        # (v, rho)
         self.cell = zeros("cell", n, int)
+        self.last_cell = zeros("last_cell", n, int)   # contact cell last substep, -(k+2) airborne since k, -1 never
         self.free_stack = zeros("free_stack", n, int)
         self.free_top = zeros("free_top", 1, int)
         self.sort_keys = zeros("sort_keys", 2 * n, int)   # radix sort needs 2n
@@ -59,7 +60,8 @@ class Particles:
 
     def carried_arrays(self) -> list[wp.array]:
         """Every per-particle array that carries state from one substep to the next."""
-        return [self.x, self.v, self.alive, self.age, self.water, self.emission] + self.effect_arrays
+        return [self.x, self.v, self.alive, self.age, self.water, self.emission,
+                self.last_cell] + self.effect_arrays
 
     def sort_by_cell(self, sort: bool = True) -> None:
         """Quarantine non-finite particles, sort the slots by hash cell (free slots last),

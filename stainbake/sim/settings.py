@@ -17,7 +17,15 @@ class SimSettings:
                                    doc="kernel support h / l0 (2.0: ~30 neighbours in bulk)")
     max_particles: int = param(20000, lo=1, hi=50_000_000, unit="",
                                doc="live particle budget (rain beyond it is not emitted, counted)")
-    duration: float = param(2.0, lo=0.0, hi=600.0, unit="s", doc="simulated seconds of rain")
+    duration: float = param(2.0, lo=0.0, hi=600.0, unit="s",
+                            doc="averaging window: simulated seconds of steady rain whose surface "
+                                "water statistics the exposure integrates")
+    spinup_max: float = param(3.0, lo=0.0, hi=600.0, unit="s",
+                              doc="longest spin-up before the window starts; the window starts "
+                                  "earlier once the water on the wall is steady")
+    steady_tolerance: float = param(0.05, lo=0.0, hi=1.0, unit="",
+                                    doc="wall water is steady when it changes by less than this "
+                                        "fraction between two spin-up intervals of 0.2 s")
     cfl: float = param(0.4, lo=0.05, hi=1.0, unit="", doc="acoustic CFL factor C in C h / (c + v_max)")
     speed_cap: float = param(3.0, lo=0.1, hi=50.0, unit="m/s",
                              doc="particle speeds are clamped to this (keeps c and dt affordable)")

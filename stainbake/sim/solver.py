@@ -36,6 +36,8 @@ from stainbake.sim.settings import SimSettings
 CHUNK_STEPS = 32
 #: Entries of the device dt log; the host reads it before it could wrap.
 DT_LOG_SIZE = 4096
+#: Spin-up: the water on the wall is compared between successive intervals of this length (s).
+STEADY_INTERVAL = 0.2
 
 
 class Solver:
@@ -80,6 +82,8 @@ class Solver:
             model, rain, self.rain_velocity, self.seed, model.surface_distance(self.launch), self.alloc)
         self.drop_particles = rain.drop_particles
         self.kw_multiplier_max = 1.0      # set by effect adhesion_map
+        self.window_start = 0.0           # s: when the surface statistics were last zeroed
+        self.spinup: dict = {}
         self.states: dict[str, object] = {}
         self.fx = self.kernels["Effects"]()
         for effect, params in self.active:
@@ -244,7 +248,7 @@ class Solver:
         self.launch(clk.advance_clock, 1, [self.limits, self.clock, p.step_stats])
         self.launch(k["emit"], self.emit_capacity,
                     [m.fluid, self.rain, self.clock, p.free_stack, p.free_top, p.x, p.v, p.alive,
-                     p.age, p.water, p.emission, p.book, p.counters, self.fx])
+                     p.age, p.water, p.emission, p.book, p.counters, p.last_cell, self.fx])
         self.compute_density()
         self.launch(k["forces"], self.n, [p.grid.id, self.grid_order, m.fluid, m.tables, m.field,
                                           m.surf, self.clock, p.x, p.v, p.alive, p.rho, p.pressure,
@@ -254,7 +258,7 @@ class Solver:
             self.launch(k["exchange"], self.n, [self.clock, p.alive, p.cell, self.fx])
         self.launch(k["finish"], self.n, [m.fluid, m.surf, self.clock, p.x_next, p.v_next, p.x,
                                           p.v, p.alive, p.age, p.water, p.cell, p.book, p.counters,
-                                          p.free_stack, p.free_top, self.fx])
+                                          p.free_stack, p.free_top, p.last_cell, self.fx])
 
     def compute_density(self) -> None:
         """Hash grid over the current positions, then density, pressure and wall samples."""
@@ -306,6 +310,33 @@ class Solver:
         self.sample_diagnostics()
         if progress is not None:
             progress(1.0)
+
+    def wall_water_seconds(self) -> float:
+        """Water in contact with the wall x time since the start (kg s)."""
+        return float(self.particles.book.numpy()[sph.BOOK_WATER_CONTACT])
+
+    def spin_up(self, progress=None) -> dict:
+        """Rain until the water on the wall is steady: its mean over an interval of
+        STEADY_INTERVAL differs from the previous interval's by less than ``steady_tolerance``
+        of it (and is not zero), or ``spinup_max`` seconds have passed.  Then the surface
+        statistics are zeroed: the averaging window starts.  Returns what happened (bake.json)."""
+        s = self.settings
+        means: list[float] = []
+        steady = self.drops_per_second <= 0        # no rain: nothing to wait for
+        while not steady and self.time < s.spinup_max - 1e-12:
+            before, t0 = self.wall_water_seconds(), self.time
+            self.run(min(STEADY_INTERVAL, s.spinup_max - self.time))
+            means.append((self.wall_water_seconds() - before) / max(self.time - t0, 1e-12))
+            if progress is not None:
+                progress(min(1.0, self.time / max(s.spinup_max, 1e-12)))
+            if len(means) >= 2 and means[-1] > 0 and abs(means[-1] - means[-2]) <= s.steady_tolerance * means[-1]:
+                steady = True
+                break
+        self.model.reset_statistics()
+        self.window_start = self.time
+        self.spinup = {"seconds": self.time, "steady": steady, "wall_water_kg": means,
+                       "interval_s": STEADY_INTERVAL, "tolerance": s.steady_tolerance}
+        return self.spinup
 
     def sample_diagnostics(self) -> None:
         """Record the live count and the mean neighbour count (a hash-grid pass)."""
@@ -368,16 +399,22 @@ class Solver:
         return out
 
     def result(self) -> SimResult:
-        shape = tuple(self.surface.shape)
-        surf = self.model.surf
-        fields = {
-            "wetness": surf.wetness.numpy().reshape(shape).astype(np.float32),
-            "flow": surf.flow.numpy().reshape(shape).astype(np.float32),
-        }
+        fields = self.model.statistics()
         for effect, params in self.active:
             fields.update(effect.fields(self.states.get(effect.name), self))
+        drips, dropped = self.model.drip_links()
+        diagnostics = self.diagnostics()
+        diagnostics["window_s"] = self.time - self.window_start
+        diagnostics["spinup"] = self.spinup
+        diagnostics["drip_events_dropped"] = dropped
+        if dropped:
+            diagnostics["warnings"].append(f"{dropped} drip events did not fit the record; drips are undercounted")
+        if self.spinup and not self.spinup["steady"]:
+            diagnostics["warnings"].append(
+                f"the water on the wall was not steady after {self.spinup['seconds']:.2f} s of spin-up; "
+                "raise simulate.spinup_max")
         return SimResult(spec=self.surface, fields=fields, ledgers=self.ledgers(),
-                         diagnostics=self.diagnostics())
+                         diagnostics=diagnostics, drips=drips)
 
     # --- inspection helpers for tests -------------------------------------------------------
     def set_surface_amount(self, kind: str, amount: np.ndarray) -> None:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 
 def all_stages():
-    """[load, voxelize, simulate, accumulate, unwrap, resample, export] as Stage objects."""
-    from stainbake.stages import accumulate, export, load, resample, simulate, unwrap, voxelize
+    """[load, voxelize, simulate, expose, accumulate, unwrap, resample, export] as Stage objects."""
+    from stainbake.stages import accumulate, export, expose, load, resample, simulate, unwrap, voxelize
 
-    return [load.STAGE, voxelize.STAGE, simulate.STAGE, accumulate.STAGE, unwrap.STAGE,
+    return [load.STAGE, voxelize.STAGE, simulate.STAGE, expose.STAGE, accumulate.STAGE, unwrap.STAGE,
             resample.STAGE, export.STAGE]

@@ -1,4 +1,4 @@
-"""accumulate: the simulator's surface ledgers become a normalised stain volume."""
+"""accumulate: the rain's water statistics and the exposure's deposits become the stain volume."""
 
 from __future__ import annotations
 
@@ -7,22 +7,27 @@ from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
-from stainbake.stain import StainVolume, build_stain_volume, surface_distance
+from stainbake.stain import StainVolume, WaterScale, build_stain_volume, surface_distance
 
-VERSION = 3   # 3: surface cells = cells the surface passes through; 2: soluble channel scales what stays on sources and what the water carried apart
+VERSION = 4   # 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
     return {"blur": job.preset.accumulate.blur,
+            "particle_spacing": job.preset.simulate.particle_spacing,
+            "rain_rate": job.scene.effects["rain"].rate,
             "effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "accumulate").items())}}
 
 
 def _run(job, inputs, progress):
-    sim, wall = inputs["simulate"], inputs["voxelize"]
+    sim, exposure, wall = inputs["simulate"], inputs["expose"], inputs["voxelize"]
     distance = surface_distance(wall, sim.spec, job.device)
     progress(0.3)
     blur_cells = job.preset.accumulate.blur * job.preset.simulate.particle_spacing / sim.spec.voxel_size
-    return build_stain_volume(sim.fields, sim.spec, distance, blur_cells, enabled(job.scene.effects))
+    water = WaterScale(window=float(sim.diagnostics.get("window_s", job.preset.simulate.duration)),
+                       rain_rate=job.scene.effects["rain"].rate)
+    fields = dict(sim.fields, **exposure.fields)
+    return build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water)
 
 
 def _encode(volume: StainVolume):
@@ -33,5 +38,5 @@ def _decode(arrays, info):
     return StainVolume(GridSpec.from_dict(info["spec"]), decode_channels(arrays))
 
 
-STAGE = Stage("accumulate", VERSION, ("simulate", "voxelize"), _params, _run, _encode, _decode,
+STAGE = Stage("accumulate", VERSION, ("simulate", "expose", "voxelize"), _params, _run, _encode, _decode,
               label="accumulate")

@@ -17,7 +17,7 @@ VERSION = 2   # 2: PNGs encoded once, zlib run-length (data maps) / level 4 (alb
 
 #: Maps written beside the .glb (the glb embeds albedo and metallic_roughness): the core maps and
 #: every effect's own (``dirt_insoluble``, ``dirt_soluble``, ``moss``, ...) where the bake has them.
-PNG_MAPS = ("albedo", "dirt", "wetness", "flow", "roughness") + tuple(
+PNG_MAPS = ("albedo", "dirt", "wetness", "flow", "drip", "roughness") + tuple(
     name for effect in REGISTRY.values() for name in effect.map_names().values())
 
 

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.sim import simulate
-from stainbake.effects import enabled, in_stage
+from stainbake.effects import in_stage
 from stainbake.sim.result import SimResult
+from stainbake.surface_maps import sources_for, texture_digests
 
-VERSION = 4   # 4: device clock, particles sorted by cell (3: WCSPH symmetric pressure, Monaghan, NaN quarantine)
+VERSION = 5   # 5: spin-up to steady wall flow, then a window of surface water statistics; no dirt (4: device clock)
 
 
 def surface_grid(wall_spec: GridSpec, resolution: int) -> GridSpec:
@@ -20,26 +20,9 @@ def surface_grid(wall_spec: GridSpec, resolution: int) -> GridSpec:
     return GridSpec.around(wall_spec.lower, wall_spec.upper, resolution, pad=0.0)
 
 
-def map_sources(job) -> dict:
-    """{surface input name: MapSource} asked for by the enabled effects."""
-    sources = {}
-    for effect, params in enabled(in_stage(job.scene.effects, "simulate")):
-        sources.update(effect.surface_inputs(params))
-    return sources
-
-
-def _scene_dir(job) -> Path:
+def scene_dir(job) -> Path:
+    """The folder paths in the scene are relative to."""
     return Path(job.scene.source).parent if job.scene.source else Path.cwd()
-
-
-def _texture_digests(job) -> dict:
-    """Content hashes of the textures the surface inputs read (an edited mask is a miss)."""
-    out = {}
-    for name, source in sorted(map_sources(job).items()):
-        if source.texture:
-            path = _scene_dir(job) / source.texture
-            out[name] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
-    return out
 
 
 def _params(job) -> dict:
@@ -48,7 +31,7 @@ def _params(job) -> dict:
     return {"settings": as_dict(job.preset.simulate),
             "effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "simulate").items())},
             "surface_resolution": job.preset.accumulate.resolution,
-            "textures": _texture_digests(job),
+            "textures": texture_digests(sources_for(job.scene.effects, "simulate"), scene_dir(job)),
             "seed": job.seed}
 
 
@@ -58,11 +41,11 @@ def _run(job, inputs, progress):
 
     wall, model = inputs["voxelize"], inputs["load"]
     surface = surface_grid(wall.spec, job.preset.accumulate.resolution)
-    sources = map_sources(job)
+    sources = sources_for(job.scene.effects, "simulate")
     surface_inputs = {}
     if sources:
         distance = surface_distance(wall, surface, job.device)
-        surface_inputs = {name: paint(model, source, surface, distance, job.device, _scene_dir(job))
+        surface_inputs = {name: paint(model, source, surface, distance, job.device, scene_dir(job))
                           for name, source in sources.items()}
     return simulate(wall, surface, job.preset.simulate, job.scene.effects, job.seed,
                     job.device, progress, surface_inputs=surface_inputs)

@@ -1,0 +1,111 @@
+"""expose: the dirt effects over the scene's exposure, on the rain's steady water paths.
+
+Reads the simulate stage's surface water statistics and the model's surface (its area per stain
+cell), runs each enabled effect of this stage (:meth:`stainbake.effects.base.Effect.expose`),
+and keeps their fields (kg per stain cell), the cells' surface ``area`` (m^2) and ledgers.
+Changing a dirt parameter or the exposure reruns this stage onward, never the rain.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stainbake.effects import enabled, in_stage
+from stainbake.grid import GridSpec
+from stainbake.params import as_dict
+from stainbake.pipeline import Stage
+from stainbake.stages.simulate import scene_dir
+from stainbake.surface_maps import sources_for, texture_digests
+
+VERSION = 1
+
+
+@dataclass
+class Exposure:
+    """Fields on ``spec`` (grid-shaped float32): ``area`` (m^2 of surface per cell) and each
+    effect's (e.g. ``insoluble``, ``insoluble_initial``, kg per cell); closed ledgers and a
+    report per effect (bake.json)."""
+
+    spec: GridSpec
+    fields: dict[str, np.ndarray]
+    ledgers: dict[str, dict] = field(default_factory=dict)
+    report: dict = field(default_factory=dict)
+
+
+@dataclass
+class Context:
+    """What an effect's ``expose`` reads: the steady water, the exposure's length in seconds of
+    the simulation's rain, and its surface inputs on the water's cells."""
+
+    water: object
+    seconds: float
+    inputs: dict
+
+    def surface_input(self, name: str, default: float) -> np.ndarray:
+        """Surface input ``name`` on the water's cells, (K,) float64 (``default`` if absent)."""
+        values = self.inputs.get(name)
+        if values is None:
+            return np.full(len(self.water.cells), default, np.float64)
+        return np.asarray(values, np.float64).reshape(-1)[self.water.cells]
+
+
+def exposure_seconds(job) -> float:
+    """The exposure in seconds of the simulation's rain: rain_mm / rate (mm/s)."""
+    rate = job.scene.effects["rain"].rate
+    return job.scene.world.rain_mm / rate if rate > 0 else 0.0
+
+
+def _params(job) -> dict:
+    return {"effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "expose").items())},
+            "rain_mm": job.scene.world.rain_mm,
+            "textures": texture_digests(sources_for(job.scene.effects, "expose"), scene_dir(job))}
+
+
+def _run(job, inputs, progress):
+    from stainbake.exposure import SurfaceWater, surface_area
+    from stainbake.sim.diagnostics import close
+    from stainbake.stain import surface_distance
+    from stainbake.surface_maps import paint
+
+    sim, wall, model = inputs["simulate"], inputs["voxelize"], inputs["load"]
+    spec = sim.spec
+    vertices, faces, _ = model.sim_mesh()
+    area, up = surface_area(vertices, faces, spec, seed=job.seed)
+    progress(0.2)
+    window = float(sim.diagnostics.get("window_s", job.preset.simulate.duration))
+    water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up)
+    sources = sources_for(job.scene.effects, "expose")
+    painted = {}
+    if sources:
+        distance = surface_distance(wall, spec, job.device)
+        painted = {name: paint(model, source, spec, distance, job.device, scene_dir(job))
+                   for name, source in sources.items()}
+    context = Context(water=water, seconds=exposure_seconds(job), inputs=painted)
+    progress(0.4)
+    out = Exposure(spec=spec, fields={"area": area.astype(np.float32)},
+                   report={"seconds_of_simulated_rain": context.seconds, "rain_mm": job.scene.world.rain_mm,
+                           "cells": int(len(water.cells)), "window_s": window})
+    for effect, params in enabled(in_stage(job.scene.effects, "expose")):
+        result = effect.expose(params, context)
+        out.fields.update(result.get("fields", {}))
+        for kind, terms in ([(effect.channel_names[0], result["ledger"])] if "ledger" in result else []):
+            out.ledgers[kind] = close(terms)
+        out.report[effect.name] = result.get("report", {})
+    progress(1.0)
+    return out
+
+
+def _encode(exposure: Exposure):
+    arrays = {f"field_{k}": np.asarray(v, np.float32) for k, v in exposure.fields.items()}
+    return arrays, {"spec": exposure.spec.to_dict(), "ledgers": exposure.ledgers, "report": exposure.report}
+
+
+def _decode(arrays, info):
+    fields = {k[len("field_"):]: v for k, v in arrays.items() if k.startswith("field_")}
+    return Exposure(GridSpec.from_dict(info["spec"]), fields, info.get("ledgers", {}), info.get("report", {}))
+
+
+STAGE = Stage("expose", VERSION, ("simulate", "voxelize", "load"), _params, _run, _encode, _decode,
+              label="expose")
