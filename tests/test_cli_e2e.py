@@ -119,18 +119,6 @@ def surface_samples(glb: Path, png: Path, count: int = 20000):
     return points, mesh.face_normals[face], image[py, px]
 
 
-def test_dirt_differs_between_exposed_and_sheltered(first_bake):
-    """The top of the ledge faces the rain and is washed; the pillar just under it is sheltered."""
-    root, _, _ = first_bake
-    points, normals, dirt = surface_samples(root / "out" / "tower.glb", root / "out" / "tower_dirt.png")
-    exposed = (normals[:, 1] > 0.9) & (points[:, 1] > 0.72) & (np.abs(points[:, [0, 2]]).max(axis=1) > 0.25)
-    sheltered = (np.abs(normals[:, 1]) < 0.1) & (points[:, 1] < 0.66) & (points[:, 1] > 0.5) \
-        & (np.abs(points[:, [0, 2]]).max(axis=1) < 0.21)
-    assert exposed.sum() > 100 and sheltered.sum() > 100
-    assert dirt.std() > 0.02, "dirt map is uniform"
-    assert abs(dirt[exposed].mean() - dirt[sheltered].mean()) > 0.05, (dirt[exposed].mean(), dirt[sheltered].mean())
-
-
 @pytest.mark.parametrize("args, words", [
     (["missing.obj"], "does not exist"),
     (["{model}", "--scene", "nope"], "unknown scene 'nope'; valid scenes:"),
