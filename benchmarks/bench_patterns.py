@@ -49,6 +49,7 @@ FRONT = np.array([0.0, 0.0, 1.0])       # the samples' front (design -y) in the 
 SAMPLE_COUNT = 200_000
 GRID_SPACING = 0.01                     # m, on the 1 m samples
 EDGE_WITHIN = 0.05                      # m from the drip edge
+CONTRAST_FLOOR = 2 / 255                # one 8-bit grey level on each side: fainter is invisible
 TARGETS = "facade: dirt ratio > 2, contrast > 0.15 (rain off < 0.05); bunny: R2 < 0.3"
 
 
@@ -86,12 +87,13 @@ def plate_regions(p: np.ndarray) -> dict:
 
 
 def bracket_regions(p: np.ndarray) -> dict:
-    """Below the bracket's ledge on the stone (0.01-0.3 m under the ledge, outside its plate) and
+    """Below the bracket's ledge on the stone (0.04-0.3 m under the ledge, 0.03 m in from its
+    ends, 0.04 m clear of its plate: two draft stain cells, so that no metal cell is read) and
     beside it (0.1-0.25 m to either side), same heights."""
     (x0, x1), _, (z0, _) = samples.BRACKET_METAL[0]
     (px0, px1), _, (pz0, _) = samples.BRACKET_METAL[1]
-    band = (z0 - 0.3, z0 - 0.01)
-    below = box(p, (x0 + 0.03, x1 - 0.03), band) & ~box(p, (px0 - 0.01, px1 + 0.01), (pz0 - 0.01, z0))
+    band = (z0 - 0.3, z0 - 0.04)
+    below = box(p, (x0 + 0.03, x1 - 0.03), band) & ~box(p, (px0 - 0.04, px1 + 0.04), (pz0 - 0.04, z0))
     beside = box(p, (x0 - 0.25, x0 - 0.1), band) | box(p, (x1 + 0.1, x1 + 0.25), band)
     return {"below": below, "beside": beside}
 
@@ -175,6 +177,8 @@ def bake(case: Case, scene: str, out: Path, args) -> dict:
     report = run_bake(case.model, out, scene=scene, preset=args.preset, overrides=overrides,
                       device=args.device, cache_dir=args.cache_dir, quiet=True)
     seconds = time.perf_counter() - t0
+    if all(st["hit"] for st in report["stages"]):
+        seconds = None                           # read from the cache: no bake time to report
     job = make_job(case.model, scene, args.preset, overrides, args.device, 0, "y", "keep", None)
     pipe = Pipeline(all_stages(), Cache(args.cache_dir or default_cache_dir()), Reporter(quiet=True))
     return {"report": report, "seconds": seconds, "sim": pipe.run(job, "simulate").artifacts["simulate"],
@@ -220,7 +224,7 @@ def measure(case: Case, on: dict, off: dict) -> dict:
         row["region_points"] = [int(below.sum()), int(beside.sum())]
         for k in case.contrast_maps:
             for tag in ("on", "off"):
-                row[f"contrast_{k}_{tag}"] = pt.contrast(at[k, tag], below, beside)
+                row[f"contrast_{k}_{tag}"] = pt.contrast(at[k, tag], below, beside, CONTRAST_FLOOR)
                 row[f"mean_{k}_{tag}"] = [float(at[k, tag][below].mean()), float(at[k, tag][beside].mean())]
 
     up_facing = s.normals @ UP > 0.9
@@ -245,15 +249,16 @@ def measure(case: Case, on: dict, off: dict) -> dict:
 # ------------------------------------------------------------------------------------- images
 
 def images(case: Case, on: dict, off: dict, folder: Path, preset: str) -> list[str]:
-    """Before (rain off) | after (rain on) renders of the dirt map (and the rust map of the
-    bracket), each made by ``stainbake preview --map``; returns the files written."""
+    """Before (rain off) | after (rain on) renders of the case's last contrast map (dirt; the
+    rust map of the bracket, whose scene has no other dirt), each made by ``stainbake preview
+    --map``; returns the files written."""
     from PIL import Image
 
     from stainbake.preview import render_preview
 
     stem, written = case.model.stem, []
     view = "iso" if case.name == "bunny" else "front"
-    for k in case.contrast_maps:
+    for k in case.contrast_maps[-1:]:
         tiles = []
         with tempfile.TemporaryDirectory() as tmp:
             for tag, b in (("before: rain off", off), ("after: rain on", on)):
@@ -290,16 +295,32 @@ def table(rows: dict) -> list[str]:
                      f"| {fmt(r.get('ratio_dirt_off'))} | {fmt(r.get(f'contrast_{key}_on'), 3)}{label} "
                      f"| {fmt(r.get(f'contrast_{key}_off'), 3)} | {fmt(r.get('washed_on'), 3)} "
                      f"| {fmt(r.get('washed_off'), 3)} | {edge} | {fmt(r.get('r2_rain_off'))} "
-                     f"| {r['seconds'][0]:.0f} + {r['seconds'][1]:.0f} |")
+                     f"| {' + '.join('cached' if t is None else f'{t:.0f}' for t in r['seconds'])} |")
     return lines
+
+
+def rust_lines(rows: dict) -> list[str]:
+    """The rust check: mean rust map value below the metal part and beside it, rain on and off."""
+    out = []
+    for name, r in rows.items():
+        if "mean_dirt_soluble_on" in r:
+            (b_on, s_on), (b_off, s_off) = r["mean_dirt_soluble_on"], r["mean_dirt_soluble_off"]
+            out.append(f"Rust ({name}, `dirt_soluble` map, mean over {r['region_points'][0]} / "
+                       f"{r['region_points'][1]} samples): below the metal part {b_on:.3f} with the "
+                       f"rain on, {b_off:.3f} with it off; beside it {s_on:.3f} and {s_off:.3f}.")
+    return out
 
 
 def write_results(results: dict, out: Path) -> None:
     lines = ["# Stain patterns, measured (`stainbake bench patterns`)", "",
-             "Definitions: docs/patterns.md.  Targets of issue 17: " + TARGETS + ".", ""]
+             "Definitions: docs/patterns.md.  Targets of issue 17: " + TARGETS + ".  Every metric is",
+             "also given for the same bake with the rain off: what survives it was not made by the rain.",
+             "Bake s: wall time of each bake (rain on + rain off); one read from the cache keeps the",
+             "time of the run that baked it.", ""]
     for preset, run in results.items():
         lines += [f"## preset {preset}", "", f"{run['machine']}; {run['date']}.", ""]
         lines += table(run["cases"])
+        lines += [""] + rust_lines(run["cases"])
         lines += [""] + [f"- {name}: {', '.join(r['images'])}" for name, r in run["cases"].items() if r.get("images")]
         lines += [""]
     (out / "patterns.md").write_text("\n".join(lines))
@@ -341,7 +362,10 @@ def run(argv: list[str] | None = None) -> int:
             on = bake(case, case.scene, work / name / "on", args)
             off = bake(case, str(off_scene), work / name / "off", args)
             row = measure(case, on, off)
-            row["scene"], row["seconds"] = case.scene, [on["seconds"], off["seconds"]]
+            before = entry["cases"].get(name, {}).get("seconds", [None, None])
+            row["scene"] = case.scene
+            # a bake read from the cache keeps the time of the run that baked it, if known
+            row["seconds"] = [t if t is not None else b for t, b in zip((on["seconds"], off["seconds"]), before)]
             row["ledgers_on"] = on["report"].get("ledgers", {})
             if not args.no_images:
                 row["images"] = images(case, on, off, out / "patterns", preset)

@@ -5,6 +5,7 @@ Definitions (docs/patterns.md has the same with the sign conventions and caveats
 * :func:`correlation_lengths`: e-folding lengths (m) of a map's autocorrelation along height and
   along a vertical face; their ratio > 1 means vertical streaks.
 * :func:`contrast`: (below - beside) / (below + beside) of mean map values, in [-1, 1];
+  the denominator at least ``floor``;
   > 0 means the region below a protrusion is darker (dirtier) than beside it.
 * :func:`washed_share`: 1 - sum(final) / sum(initial) of a deposit (kg) over sample points.
 * :func:`edge_share`: share of a deposit within a distance of an edge, and the area share.
@@ -107,16 +108,19 @@ def correlation_lengths(grids: list[tuple[np.ndarray, np.ndarray]], spacing: flo
     return Correlation(lv, lh, rv, rh)
 
 
-def contrast(values: np.ndarray, below: np.ndarray, beside: np.ndarray) -> float:
-    """(mean below - mean beside) / (mean below + mean beside), in [-1, 1] for values >= 0.
+def contrast(values: np.ndarray, below: np.ndarray, beside: np.ndarray, floor: float = 0.0) -> float:
+    """(mean below - mean beside) / max(mean below + mean beside, floor), in [-1, 1] for
+    values >= 0.
 
     values: (N,) map values (dirt: 1 = full grime) at sample points; below, beside: (N,) bool
-    regions.  > 0: the region below is dirtier.  nan if a region is empty or both means are 0.
+    regions; floor: the smallest denominator, so that two means too faint to see (an 8-bit map:
+    2/255, one grey level each) give a contrast near 0, not +-1.  > 0: the region below is
+    dirtier.  nan if a region is empty or the denominator is 0.
     """
     if not below.any() or not beside.any():
         return float("nan")
     a, b = float(values[below].mean()), float(values[beside].mean())
-    return (a - b) / (a + b) if a + b > 0 else float("nan")
+    return (a - b) / max(a + b, floor) if max(a + b, floor) > 0 else float("nan")
 
 
 def washed_share(final: np.ndarray, initial: np.ndarray, where: np.ndarray) -> float:
