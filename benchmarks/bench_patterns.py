@@ -30,8 +30,9 @@ import sys
 import tempfile
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -108,14 +109,15 @@ def overhang_underside(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.nda
 
 @dataclass
 class Case:
+    """One pattern case: the model, its scene and the regions its metrics read."""
+
     name: str
     model: Path
     scene: str = "default"
-    regions: object = None          # design points (N, 3) -> {"below", "beside"} masks
-    underside: object = None        # design points, normals -> (mask, distance to drip edge)
-    faces: bool = True              # has planar front faces for the correlation lengths
-    contrast_maps: tuple = ("dirt",)
-    notes: list = field(default_factory=list)
+    regions: Callable | None = None     # design points (N, 3) -> {"below", "beside"}: (N,) bool
+    underside: Callable | None = None   # design points, normals -> (mask, distance to drip edge)
+    faces: bool = True                  # has planar front faces for the correlation lengths
+    contrast_maps: tuple = ("dirt",)    # maps whose below/beside contrast is measured
 
 
 def cases() -> dict[str, Case]:
