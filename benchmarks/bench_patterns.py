@@ -1,7 +1,11 @@
 """Stain patterns, measured: bake the pattern cases with the rain on and off and score the maps.
 
-    stainbake bench patterns [--preset standard|draft|FILE] [--cases facade bunny ...]
-                             [--cache-dir DIR] [--device cpu|cuda] [--no-images]
+    stainbake bench patterns [--preset standard|draft|FILE] [--set TABLE.KEY=VALUE ...]
+                             [--cases facade bunny ...] [--cache-dir DIR] [--device cpu|cuda]
+                             [--work-dir DIR] [--no-images]
+
+A test of a pattern target can bake and score one case itself:
+``measure(case, *bake_pair(case, tmp_path, Settings("draft", overrides, "cpu", cache)))``.
 
 Cases: the sample meshes facade, overhang, plate and bracket (sample_meshes/make_samples.py,
 whose CASE regions are used here) and the Stanford bunny from the shared assets (skipped when
@@ -165,26 +169,51 @@ def rain_off_scene(scene: str, folder: Path) -> Path:
     return out
 
 
-def bake(case: Case, scene: str, out: Path, args) -> dict:
-    """Bake ``case`` with ``scene`` into ``out``; returns the report plus the simulate and load
-    artifacts (read back from the cache)."""
+@dataclass
+class Settings:
+    """How the cases are baked: preset name or file, ``overrides`` {table: {key: value}} (as
+    ``stainbake --set``), Warp device (None: cuda when present) and stage cache folder."""
+
+    preset: str = "standard"
+    overrides: dict | None = None
+    device: str | None = None
+    cache_dir: str | None = None
+
+    def preset_overrides(self) -> dict:
+        """The overrides plus ``bake.atlas = true``: one texture for every part (the bracket has two)."""
+        out = {table: dict(values) for table, values in (self.overrides or {}).items()}
+        out.setdefault("bake", {})["atlas"] = True
+        return out
+
+
+def bake(case: Case, scene: str, out: Path, settings: Settings) -> dict:
+    """Bake ``case`` with ``scene`` into ``out``; returns the report, the bake's wall time (None
+    when every stage came from the cache) and the simulate and load artifacts (from the cache)."""
     from stainbake.bakery import bake as run_bake, make_job
     from stainbake.cache import Cache, default_cache_dir
     from stainbake.pipeline import Pipeline
     from stainbake.progress import Reporter
     from stainbake.stages import all_stages
 
-    overrides = {"bake": {"atlas": True}}        # one texture for every part (the bracket has two)
+    overrides = settings.preset_overrides()
     t0 = time.perf_counter()
-    report = run_bake(case.model, out, scene=scene, preset=args.preset, overrides=overrides,
-                      device=args.device, cache_dir=args.cache_dir, quiet=True)
+    report = run_bake(case.model, out, scene=scene, preset=settings.preset, overrides=overrides,
+                      device=settings.device, cache_dir=settings.cache_dir, quiet=True)
     seconds = time.perf_counter() - t0
     if all(st["hit"] for st in report["stages"]):
         seconds = None                           # read from the cache: no bake time to report
-    job = make_job(case.model, scene, args.preset, overrides, args.device, 0, "y", "keep", None)
-    pipe = Pipeline(all_stages(), Cache(args.cache_dir or default_cache_dir()), Reporter(quiet=True))
+    job = make_job(case.model, scene, settings.preset, overrides, settings.device, 0, "y", "keep", None)
+    pipe = Pipeline(all_stages(), Cache(settings.cache_dir or default_cache_dir()), Reporter(quiet=True))
     return {"report": report, "seconds": seconds, "sim": pipe.run(job, "simulate").artifacts["simulate"],
             "model": pipe.run(job, "load").artifacts["load"], "dir": out}
+
+
+def bake_pair(case: Case, work: Path, settings: Settings) -> tuple[dict, dict]:
+    """The case baked with its scene and with the rain off, in ``work/<case>/on`` and ``off``."""
+    work.mkdir(parents=True, exist_ok=True)
+    off_scene = rain_off_scene(case.scene, work)
+    return (bake(case, case.scene, work / case.name / "on", settings),
+            bake(case, str(off_scene), work / case.name / "off", settings))
 
 
 def cell_values(field_: np.ndarray, spec, model, points: np.ndarray) -> np.ndarray:
@@ -329,9 +358,27 @@ def write_results(results: dict, out: Path) -> None:
     (out / "patterns.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
 
 
+def parse_set(items: list[str]) -> dict:
+    """``--set TABLE.KEY=VALUE`` items as {table: {key: value}} (values parsed as TOML, else text)."""
+    out: dict[str, dict] = {}
+    for item in items:
+        name, _, text = item.partition("=")
+        table, _, key = name.partition(".")
+        if not (table and key and _):
+            raise SystemExit(f"--set {item!r} must look like TABLE.KEY=VALUE")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text
+        out.setdefault(table, {})[key] = value
+    return out
+
+
 def run(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="stainbake bench patterns", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="standard", help="quality preset (default standard)")
+    parser.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                        help="override one preset setting, as for stainbake (repeatable)")
     parser.add_argument("--cases", nargs="+", default=list(cases()), choices=list(cases()))
     parser.add_argument("--cache-dir", default=None, help="stage cache (default: ~/.cache/stainbake)")
     parser.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda when present)")
@@ -342,27 +389,24 @@ def run(argv: list[str] | None = None) -> int:
     from stainbake.device import quiet_warp, resolve_device
 
     quiet_warp()
+    settings = Settings(args.preset, parse_set(args.set), args.device, args.cache_dir)
     out = Path(args.out)
     (out / "patterns").mkdir(parents=True, exist_ok=True)
     path = out / "patterns.json"
     results = json.loads(path.read_text()) if path.exists() else {}
-    preset = Path(args.preset).stem
-    device = resolve_device(args.device)
+    preset = " ".join([Path(args.preset).stem] + args.set)
     entry = results.setdefault(preset, {"cases": {}})
-    entry["machine"] = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, device {device}, "
-                        f"load average {os.getloadavg()[0]:.1f} at the start")
+    entry["machine"] = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+                        f"device {resolve_device(args.device)}, load average {os.getloadavg()[0]:.1f} at the start")
     entry["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.work_dir) if args.work_dir else Path(tmp)
-        work.mkdir(parents=True, exist_ok=True)
         for name in args.cases:
             case = cases()[name]
             if not case.model.exists():
                 print(f"{name}: {case.model} not found, skipped", flush=True)
                 continue
-            off_scene = rain_off_scene(case.scene, work)
-            on = bake(case, case.scene, work / name / "on", args)
-            off = bake(case, str(off_scene), work / name / "off", args)
+            on, off = bake_pair(case, work, settings)
             row = measure(case, on, off)
             before = entry["cases"].get(name, {}).get("seconds", [None, None])
             row["scene"] = case.scene
@@ -370,7 +414,7 @@ def run(argv: list[str] | None = None) -> int:
             row["seconds"] = [t if t is not None else b for t, b in zip((on["seconds"], off["seconds"]), before)]
             row["ledgers_on"] = on["report"].get("ledgers", {})
             if not args.no_images:
-                row["images"] = images(case, on, off, out / "patterns", preset)
+                row["images"] = images(case, on, off, out / "patterns", Path(args.preset).stem)
             entry["cases"][name] = row
             print(f"{name}: " + ", ".join(f"{k}={fmt(v, 3)}" for k, v in row.items()
                                           if isinstance(v, float)), flush=True)

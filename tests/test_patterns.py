@@ -258,3 +258,25 @@ def test_case_regions_cover_the_intended_places(bench):
     q = np.c_[np.full(50, 0.5 * (sx0 + sx1)), np.linspace(sy0 + 0.001, sy1 - 0.001, 50), np.full(50, sz0)]
     where, dist = bench.overhang_underside(q, np.tile([0.0, 0.0, -1.0], (50, 1)))
     assert where.all() and dist.min() == pytest.approx(0.001) and dist.max() == pytest.approx(0.299)
+
+
+def test_bench_runs_a_case_end_to_end_and_its_control_is_clean(tmp_path, bench):
+    """`stainbake bench patterns` at the tiny CI settings on the overhang (two bakes, ~6 s): every
+    metric of the case is written, and with the rain off nothing is washed (a control that holds
+    whatever the physics)."""
+    import json
+
+    from conftest import TINY
+
+    tiny = [TINY[i + 1] for i, a in enumerate(TINY) if a == "--set"]
+    argv = ["--preset", "draft", "--cases", "overhang", "--no-images", "--device", TINY[TINY.index("--device") + 1],
+            "--cache-dir", str(tmp_path / "cache"), "--work-dir", str(tmp_path / "work"), "--out", str(tmp_path)]
+    for item in tiny:
+        argv += ["--set", item]
+    assert bench.run(argv) == 0
+    results = json.loads((tmp_path / "patterns.json").read_text())
+    (row,) = results[next(iter(results))]["cases"].values()
+    assert row["washed_off"] == 0.0 and np.isfinite(row["washed_on"])
+    assert np.isfinite(row["edge_share_on"]) and 0 < row["edge_area_share"] < 0.3
+    assert 0.0 <= row["r2_rain_off"] <= 1.0 and np.isfinite(row["ratio_flow_on"])
+    assert "| overhang |" in (tmp_path / "patterns.md").read_text()
