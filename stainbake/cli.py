@@ -195,8 +195,8 @@ def cmd_bench(argv: list[str]) -> int:
     import importlib
 
     modules = {"sdf": "benchmarks.bench_sdf", "sim": "benchmarks.bench_sim",
-               "effects": "benchmarks.bench_effects", "accuracy": "stainbake.study.accuracy",
-               "patterns": "benchmarks.bench_patterns"}
+               "effects": "benchmarks.bench_effects", "accuracy": "stainbake.study.accuracy"}
+    modules["patterns"] = "benchmarks.bench_patterns"      # stain patterns, measured (docs/patterns.md)
     if which not in modules:
         raise ConfigError(f"unknown benchmark {which!r}; valid: {', '.join(modules)}")
     root = Path(__file__).resolve().parent.parent
