@@ -15,7 +15,7 @@ made by the rain).  Metrics (stainbake/patterns.py, definitions in docs/patterns
 
 * ratio: vertical / horizontal correlation length of the dirt (and flow) map on the front faces;
 * contrast: (below - beside) / (below + beside) of mean dirt below a protrusion vs beside it;
-* washed: 1 - final / initial insoluble deposit (kg, simulate stage) on up-facing faces open to the sky;
+* washed: 1 - final / initial insoluble deposit (kg, expose stage) on up-facing faces open to the sky;
 * edge: share of an overhang's underside deposit (kg) within 0.05 m of the drip edge;
 * R2: dirt (rain on) regressed on dirt (rain off) over the whole surface.
 
@@ -188,7 +188,7 @@ class Settings:
 
 def bake(case: Case, scene: str, out: Path, settings: Settings) -> dict:
     """Bake ``case`` with ``scene`` into ``out``; returns the report, the bake's wall time (None
-    when every stage came from the cache) and the simulate and load artifacts (from the cache)."""
+    when every stage came from the cache) and the expose and load artifacts (from the cache)."""
     from stainbake.bakery import bake as run_bake, make_job
     from stainbake.cache import Cache, default_cache_dir
     from stainbake.pipeline import Pipeline
@@ -204,7 +204,7 @@ def bake(case: Case, scene: str, out: Path, settings: Settings) -> dict:
         seconds = None                           # read from the cache: no bake time to report
     job = make_job(case.model, scene, settings.preset, overrides, settings.device, 0, "y", "keep", None)
     pipe = Pipeline(all_stages(), Cache(settings.cache_dir or default_cache_dir()), Reporter(quiet=True))
-    return {"report": report, "seconds": seconds, "sim": pipe.run(job, "simulate").artifacts["simulate"],
+    return {"report": report, "seconds": seconds, "sim": pipe.run(job, "expose").artifacts["expose"],
             "model": pipe.run(job, "load").artifacts["load"], "dir": out}
 
 
@@ -217,7 +217,7 @@ def bake_pair(case: Case, work: Path, settings: Settings) -> tuple[dict, dict]:
 
 
 def cell_values(field_: np.ndarray, spec, model, points: np.ndarray) -> np.ndarray:
-    """A simulate-stage field (nx, ny, nz) at model points (N, 3): the value of the stain cell
+    """An expose-stage field (nx, ny, nz) at model points (N, 3): the value of the stain cell
     containing each point (the nearest cell centre)."""
     sim = np.c_[points, np.ones(len(points))] @ model.to_sim.T
     idx = np.rint((sim[:, :3] - spec.lower) / spec.voxel_size).astype(int)
