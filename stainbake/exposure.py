@@ -74,6 +74,28 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, sample
     return cell_area.reshape(shape), up.reshape(shape)
 
 
+#: Water statistics averaged over the surface at the water's resolution (drip events are not).
+SMOOTHED = ("wetness", "flow", "flow_x", "flow_y", "flow_z", "wet_time", "arrival", "water_loss")
+
+
+def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cells: float) -> dict:
+    """``fields`` with :data:`SMOOTHED` blurred over ``mask`` (normalised convolution, sigma in
+    cells; sums over the mask are kept up to the blur's edge losses); others unchanged."""
+    from scipy.ndimage import gaussian_filter
+
+    if sigma_cells <= 0:
+        return dict(fields)
+    m = mask.astype(np.float64)
+    weight = gaussian_filter(m, sigma_cells, mode="constant")
+    out = dict(fields)
+    for name in SMOOTHED:
+        if name in fields:
+            values = np.asarray(fields[name], np.float64) * m
+            out[name] = np.where(mask, gaussian_filter(values, sigma_cells, mode="constant")
+                                 / np.maximum(weight, 1e-12), 0.0)
+    return out
+
+
 @dataclass
 class SurfaceWater:
     """The steady water of the averaging window on the K surface cells that hold surface or
@@ -100,14 +122,21 @@ class SurfaceWater:
 
     @staticmethod
     def from_statistics(fields: dict[str, np.ndarray], drips: dict[str, np.ndarray], spec: GridSpec,
-                        window: float, area: np.ndarray, up: np.ndarray) -> "SurfaceWater":
+                        window: float, area: np.ndarray, up: np.ndarray,
+                        resolution: float = 0.0) -> "SurfaceWater":
         """Rates from the window's statistics (``SimResult.fields``/``drips``, ``window`` s) and
-        the cells' surface ``area`` and ``up`` (grid-shaped, :func:`surface_area`)."""
+        the cells' surface ``area`` and ``up`` (grid-shaped, :func:`surface_area`).
+
+        resolution: the water's own resolution (m, a fraction of the particle spacing): the
+        statistics are averaged over the surface with a Gaussian of this sigma, since a cell
+        smaller than a particle sees a particle's passage as noise, not as a path."""
         window = max(float(window), 1e-12)
+        mask = (area > 0) | (np.asarray(fields.get("wetness", np.zeros(spec.shape))) > 0)
+        fields = smooth_statistics(fields, mask, resolution / spec.voxel_size)
         flat = {k: np.asarray(v, np.float64).reshape(-1) for k, v in fields.items()}
         zeros = np.zeros(int(np.prod(spec.shape)))
         wetness = flat.get("wetness", zeros)
-        keep = (area.reshape(-1) > 0) | (wetness > 0)
+        keep = mask.reshape(-1)
         cells = np.flatnonzero(keep)
         index = np.full(len(keep), -1, np.int64)
         index[cells] = np.arange(len(cells))

@@ -269,4 +269,5 @@ def check_bake(report: dict, out_dir: Path, stem: str, volume=None, sim=None) ->
             assert channel.min() >= 0.0 and channel.max() <= 1.0, f"stain channel {name} outside [0, 1]"
     if sim is not None:
         for name, field in sim.fields.items():
-            assert np.isfinite(field).all() and field.min() >= 0.0, f"sim field {name}: min {field.min()}"
+            signed = name in ("flow_x", "flow_y", "flow_z")          # displacement components
+            assert np.isfinite(field).all() and (signed or field.min() >= 0.0), f"sim field {name}: min {field.min()}"

@@ -1,4 +1,4 @@
-"""Only enabled effects reach the simulate stage's cache key; `enabled = false` switches one off."""
+"""Only enabled effects reach their stage's cache key; `enabled = false` switches one off."""
 
 from __future__ import annotations
 
@@ -38,8 +38,9 @@ def test_disabled_effect_parameters_do_not_change_the_key(tmp_path):
     off_a = keys_for(tmp_path, BASE + "[effects.soluble_dirt]\nenabled = false\nrain_concentration = 0.001\n", "a")
     off_b = keys_for(tmp_path, BASE + "[effects.soluble_dirt]\nenabled = false\nrain_concentration = 0.5\n", "b")
     on = keys_for(tmp_path, BASE + "[effects.soluble_dirt]\nrain_concentration = 0.001\n", "on")
-    assert plain["simulate"] == off_a["simulate"] == off_b["simulate"]
-    assert on["simulate"] != plain["simulate"]
+    assert plain["expose"] == off_a["expose"] == off_b["expose"]       # soluble_dirt acts in expose
+    assert on["expose"] != plain["expose"]
+    assert on["simulate"] == plain["simulate"], "a dirt effect must not rerun the rain"
     assert on["voxelize"] == plain["voxelize"] and on["unwrap"] == plain["unwrap"]
 
 

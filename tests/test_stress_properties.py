@@ -5,8 +5,8 @@
   coincident points);
 - pair forces are antisymmetric: an isolated cluster with no wall and no gravity keeps its total
   momentum over one step (sum m dv ~ 0);
-- the dirt exchange never drives a cell or a particle negative, whatever the rates, deposits and
-  crowding, and the ledgers stay closed;
+- the exposure never drives a deposit negative on random water graphs (cycles, dead ends, still
+  cells), whatever the rates, deposits and lengths, and its ledger stays closed;
 - the SDF of random convex meshes has the right sign everywhere and the exact distance in its band.
 """
 
@@ -107,46 +107,31 @@ def test_pair_forces_conserve_momentum(far_wall, x, speed, seed):
 
 
 @given(seed=st.integers(0, 2**31 - 1), k_up=st.floats(0.0, 1000.0), k_down=st.floats(0.0, 1000.0),
-       crowd=st.integers(1, 40), dt_max=st.sampled_from([1e-4, 1e-3, 5e-3]),
+       cells=st.integers(1, 60), seconds=st.sampled_from([0.0, 1e-3, 1.0, 1e3]),
        deposit_scale=st.sampled_from([0.0, 1e-12, 1e-6, 1.0]))
 @PROPERTY
-def test_exchange_never_negative(seed, k_up, k_down, crowd, dt_max, deposit_scale):
-    """Particles crowd onto a few floor cells holding random (some zero, some tiny) deposits.
-    (The default scene's effect set, so the compiled module is shared with the other stress tests.)"""
-    crowded_exchange(seed, k_up, k_down, crowd, dt_max, deposit_scale, "cpu")
+def test_exposure_never_negative(seed, k_up, k_down, cells, seconds, deposit_scale):
+    """Dirt on random water graphs (cycles, dead ends, still cells, some zero and tiny deposits):
+    deposits stay >= 0 and deposit + lost = initial + rain-borne."""
+    from scipy import sparse
 
+    from stainbake.exposure import DirtRates, SurfaceWater, expose
 
-def test_exchange_crowding_on_cuda(cuda_device):
-    """The worst crowding on the GPU, where the atomics of the race guard really race."""
-    for seed in range(4):
-        crowded_exchange(seed, 300.0, 300.0, 40, 5e-3, 1.0, cuda_device)
-
-
-def crowded_exchange(seed, k_up, k_down, crowd, dt_max, deposit_scale, device) -> None:
-    """Eight steps of ``crowd`` particles on a few floor cells; amounts >= 0 after each, ledgers closed."""
-    spec = GridSpec.around(np.array([-0.3] * 3), np.array([0.3] * 3), 25, 0.0)
-    wall = sdf_grid(plane((0, 0, -0.2), (0, 0, 1)), spec)
-    effects = parse_effects({"rain": {"rate": 0.0}, "adhesion": {}, "evaporation": {"rate": 0.0},
-                             "insoluble_dirt": {"pickup_rate": k_up, "deposit_rate": k_down},
-                             "soluble_dirt": {"dissolve_rate": k_down, "deposit_rate": k_up}}, "effects")
-    solver = Solver(wall, spec, SimSettings(particle_spacing=L0, max_particles=200, dt_max=dt_max),
-                    effects, 0, device)
     rng = np.random.default_rng(seed)
-    for name in ("insoluble", "soluble"):
-        amount = rng.uniform(0.0, deposit_scale, size=spec.shape) * (rng.random(spec.shape) < 0.7)
-        solver.set_surface_amount(name, amount)
-    centre = rng.uniform(-0.1, 0.1, size=2)
-    xy = centre + rng.normal(0.0, 0.3 * L0, size=(crowd, 2))
-    x = np.c_[xy, np.full(crowd, -0.2 + 0.5 * L0) + rng.uniform(0, 0.3 * L0, crowd)]
-    solver.place(x, rng.normal(0.0, 0.3, size=(crowd, 3)))
-    for _ in range(8):
-        solver.step()
-        live = solver.live_state()["index"]
-        for struct in solver.deposits.values():
-            assert struct.deposit.numpy().min() >= 0.0
-            assert struct.carried.numpy()[live].min() >= 0.0
-    for name, ledger in solver.ledgers().items():
-        assert ledger["relative_error"] < 1e-9, (name, ledger)
+    n = cells
+    transfer = sparse.random(n, n, density=min(1.0, 3.0 / n), random_state=seed, format="csr") * 1e-2
+    transfer.setdiag(0.0)
+    zeros = np.zeros(n)
+    pick = lambda scale: rng.uniform(0, scale, n) * (rng.random(n) < 0.7)
+    water = SurfaceWater(spec=GridSpec(np.zeros(3), 0.1, (n, 1, 1)), cells=np.arange(n), area=np.full(n, 0.01),
+                         up=zeros, wet=pick(1.0), water=pick(1e-3), speed=pick(1.0), loss=pick(1e-3),
+                         arrival=pick(1e-3), transfer=transfer.tocsr(), runoff=pick(1e-3))
+    initial = pick(deposit_scale)
+    out = expose(water, initial, DirtRates(pickup=k_up, settle=k_down, settle_speed=0.2,
+                                           rain_concentration=1e-3), seconds)
+    assert out["deposit"].min() >= 0.0 and np.isfinite(out["deposit"]).all()
+    total_in = initial.sum() + out["rain_borne"]
+    assert abs(out["deposit"].sum() + out["lost"] - total_in) <= 1e-9 * max(total_in, 1e-300) + 1e-300
 
 
 def random_convex_mesh(seed: int, count: int, flat: float) -> trimesh.Trimesh:

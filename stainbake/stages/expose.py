@@ -19,7 +19,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.simulate import scene_dir
 from stainbake.surface_maps import sources_for, texture_digests
 
-VERSION = 1
+VERSION = 2   # 2: water statistics averaged at the particle spacing
 
 
 @dataclass
@@ -57,9 +57,16 @@ def exposure_seconds(job) -> float:
     return job.scene.world.rain_mm / rate if rate > 0 else 0.0
 
 
+def statistics_sigma(job) -> float:
+    """The water statistics' filter (m): ``accumulate.blur`` particle spacings, the same
+    particle-scale filter the stain channels get."""
+    return job.preset.accumulate.blur * job.preset.simulate.particle_spacing
+
+
 def _params(job) -> dict:
     return {"effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "expose").items())},
             "rain_mm": job.scene.world.rain_mm,
+            "statistics_sigma": statistics_sigma(job),
             "textures": texture_digests(sources_for(job.scene.effects, "expose"), scene_dir(job))}
 
 
@@ -75,7 +82,8 @@ def _run(job, inputs, progress):
     area, up = surface_area(vertices, faces, spec, seed=job.seed)
     progress(0.2)
     window = float(sim.diagnostics.get("window_s", job.preset.simulate.duration))
-    water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up)
+    water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up,
+                                         resolution=statistics_sigma(job))
     sources = sources_for(job.scene.effects, "expose")
     painted = {}
     if sources:
