@@ -26,12 +26,12 @@ def _run(device, names):
 def test_rain_only_module_on_cuda_has_no_effect_code():
     solver = _run("cuda", [])
     src = solver.kernel_source()
-    for marker in ("adhesion_accel", "wind_drag", "exchange_amount", "Insoluble_", "Soluble_"):
+    for marker in ("adhesion_accel", "wind_drag", "AdhesionState_", "EvaporationState_", "WindState_"):
         assert marker not in src
 
 
 def test_all_effects_on_cuda_close_the_ledgers_and_agree_with_cpu():
-    names = [n for n in EFFECTS if n not in ("rain", "adhesion_map")]
+    names = [n for n in EFFECTS if n not in ("rain", "adhesion_map")]      # dirt and moss: no-ops here
     gpu = _run("cuda", names).result()
     cpu = _run("cpu", names).result()
     gpu.check_ledgers(1e-9)
@@ -39,11 +39,9 @@ def test_all_effects_on_cuda_close_the_ledgers_and_agree_with_cpu():
     # same rain (counter-based); trajectories differ by float round-off and atomics order,
     # so compare integrals, not cells
     assert gpu.diagnostics["particles_emitted"] == pytest.approx(cpu.diagnostics["particles_emitted"], rel=0.02)
-    for name in ("wetness", "flow"):
-        assert gpu.fields[name].sum() == pytest.approx(cpu.fields[name].sum(), rel=0.15)
-    for q in ("insoluble", "soluble"):
-        assert gpu.ledgers[q]["surface"] == pytest.approx(cpu.ledgers[q]["surface"], rel=0.1)
-    assert np.isfinite(gpu.fields["insoluble"]).all()
+    for name in ("wetness", "flow", "wet_time", "arrival", "water_loss"):
+        assert gpu.fields[name].sum() == pytest.approx(cpu.fields[name].sum(), rel=0.15), name
+    assert all(np.isfinite(v).all() for v in gpu.fields.values())
 
 
 def test_graph_replay_agrees_with_eager_launches_on_cuda():
