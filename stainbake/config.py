@@ -87,10 +87,36 @@ def _read_toml(name_or_path: str, kind: str) -> tuple[dict, Path]:
             raise ConfigError(f"unknown {kind[:-1]} {name_or_path!r}; valid {kind}: {valid}, or a path to a .toml file")
     if not path.exists():
         raise ConfigError(f"{kind[:-1]} file {path} does not exist; give an existing .toml file or a shipped name")
+    if not path.is_file():
+        raise ConfigError(f"{kind[:-1]} {path} is not a file; give a .toml file or a shipped name")
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8")), path
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read {kind[:-1]} file {path} ({exc.strerror}); check its permissions") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text; save the {kind[:-1]} as UTF-8 TOML") from None
+    try:
+        return tomllib.loads(text), path
+    except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc}); fix the file's syntax") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to read; flatten its tables and arrays") from None
+
+
+def _merge(data: dict, overrides: dict, where: str) -> None:
+    """Command-line ``overrides`` ({table: {key: value}}, nested for effects) into TOML ``data``."""
+    for key, value in overrides.items():
+        name = f"{where}.{key}" if where else key
+        if isinstance(value, dict):
+            current = data.setdefault(key, {})
+            if current is True:                      # ``[effects] wind = true``: a table now
+                current = data[key] = {}
+            if not isinstance(current, dict):
+                raise ConfigError(f"{name} is {current!r}, not a table; "
+                                  f"cannot set {name}.{next(iter(value), '')} on it")
+            _merge(current, value, name)
+        else:
+            data[key] = value
 
 
 def _check_tables(data: dict, valid: tuple[str, ...], where: str) -> None:
@@ -102,10 +128,13 @@ def _check_tables(data: dict, valid: tuple[str, ...], where: str) -> None:
             raise ConfigError(f"{where}: {key} must be a table ([{key}]), got {data[key]!r}")
 
 
-def load_scene(name_or_path: str) -> Scene:
-    """Read and validate a scene by shipped name or path."""
+def load_scene(name_or_path: str, overrides: dict | None = None) -> Scene:
+    """Read and validate a scene by shipped name or path; ``overrides`` is {table: {key: value}}
+    (``effects``: {effect: {key: value}}) from the command line."""
     data, path = _read_toml(name_or_path, "scenes")
     where = f"scene {path.stem}"
+    _check_tables(data, SCENE_TABLES, where)
+    _merge(data, overrides or {}, "")
     _check_tables(data, SCENE_TABLES, where)
     return Scene(
         name=str(data.get("name", path.stem)),
@@ -122,8 +151,8 @@ def load_preset(name_or_path: str, overrides: dict | None = None) -> Preset:
     data, path = _read_toml(name_or_path, "presets")
     where = f"preset {path.stem}"
     _check_tables(data, PRESET_TABLES, where)
-    for table, values in (overrides or {}).items():
-        data.setdefault(table, {}).update(values)
+    _merge(data, overrides or {}, "")
+    _check_tables(data, PRESET_TABLES, where)
     return Preset(
         name=str(data.get("name", path.stem)),
         description=str(data.get("description", "")),

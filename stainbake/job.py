@@ -1,4 +1,6 @@
-"""A bake job: everything one bake reads, resolved and validated before any stage runs."""
+"""A bake job: everything one bake reads, resolved and validated before any stage runs
+(:func:`stainbake.request.build_job` makes it; stages read it through a
+:class:`~stainbake.request.JobView` of the fields they declare)."""
 
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ class Job:
 
     model: the input file; up: 'y' or 'z' (the model's up axis; rain falls along -up);
     uv_mode: 'keep' (use the model's UVs where present) or 'auto' (xatlas for every part);
-    base_texture: albedo image for a model with UVs but no material texture.
+    base_texture: albedo image for a model with UVs but no material texture;
+    allow_outside_refs: honour files the model references outside its folder.
     """
 
     model: Path
@@ -25,3 +28,4 @@ class Job:
     up: str = "y"
     uv_mode: str = "keep"
     base_texture: Path | None = None
+    allow_outside_refs: bool = False

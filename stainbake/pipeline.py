@@ -25,7 +25,10 @@ from stainbake.progress import Reporter
 class Stage:
     """One pipeline step.
 
-    params(job) -> dict: only the settings this stage reads (they alone enter its key).
+    reads: the job fields it reads, as dotted paths ("preset.simulate", "scene.world.object_size");
+    ``params`` and ``run`` get a :class:`~stainbake.request.JobView` that raises on any other
+    (``device`` is always readable and never keyed).
+    params(job) -> dict: the stage's key material, made from (all of) its declared reads.
     run(job, inputs, progress) -> artifact, with ``inputs`` the artifacts of ``inputs`` by name.
     encode(artifact) -> (arrays, info) and decode(arrays, info) -> artifact for the cache.
     """
@@ -37,7 +40,7 @@ class Stage:
     run: Callable[[Any, dict, Callable[[float], None]], Any]
     encode: Callable[[Any], tuple[dict, dict]]
     decode: Callable[[dict, dict], Any]
-    label: str = ""
+    reads: tuple[str, ...] = ()
     #: run in a worker process, overlapping the stages that do not depend on it (for long
     #: single-threaded library work that holds the GIL, such as xatlas)
     background: bool = False
@@ -81,7 +84,7 @@ class Pipeline:
         keys: dict[str, str] = {}
         for name in self.order:
             stage = self.stages[name]
-            keys[name] = stage_key(name, stage.version, stage.params(job),
+            keys[name] = stage_key(name, stage.version, stage.params(view(job, stage)),
                                    [keys[i] for i in stage.inputs])
         return keys
 
@@ -127,8 +130,8 @@ class Pipeline:
             stage = self.stages[name]
             if stage.background:
                 inputs = {i: self._resolve(job, i, keys, result) for i in stage.inputs}
-                self.reporter.message(f"{stage.label or name:<11} started in the background")
-                self._pending[name] = (pool.submit(run_stage_in_worker, name, job, inputs),
+                self.reporter.message(f"{name:<11} started in the background")
+                self._pending[name] = (pool.submit(run_stage_in_worker, name, view(job, stage), inputs),
                                        time.perf_counter())
 
     def _resolve(self, job, name: str, keys: dict, result: RunResult) -> Any:
@@ -137,7 +140,7 @@ class Pipeline:
         stage, rec = self.stages[name], result.records[name]
         if name in self._pending:
             future, t0 = self._pending.pop(name)
-            with self.reporter.stage(f"{stage.label or name} (bg)"):
+            with self.reporter.stage(f"{name} (bg)"):
                 try:
                     artifact = future.result()
                 except BrokenProcessPool as exc:
@@ -161,9 +164,9 @@ class Pipeline:
         inputs = {i: self._resolve(job, i, keys, result) for i in order}
         interrupt.check()
         t0 = time.perf_counter()
-        with self.reporter.stage(stage.label or name) as progress:
+        with self.reporter.stage(name) as progress:
             try:
-                artifact = stage.run(job, inputs, progress)
+                artifact = stage.run(view(job, stage), inputs, progress)
             except (StainbakeError, KeyboardInterrupt):
                 raise
             except MemoryError as exc:
@@ -186,12 +189,17 @@ class Pipeline:
         return artifact
 
 
+def view(job, stage: Stage):
+    """The job as ``stage`` may read it: its declared fields only."""
+    from stainbake.request import JobView
+
+    return JobView(job, stage.reads)
+
+
 def run_stage_in_worker(name: str, job, inputs: dict):
-    """Entry point of a background stage's worker process."""
-    from stainbake.device import quiet_warp
+    """Entry point of a background stage's worker process (``job``: the stage's view)."""
     from stainbake.stages import all_stages
 
-    quiet_warp()
     stage = next(s for s in all_stages() if s.name == name)
     return stage.run(job, inputs, lambda fraction, note=None: None)
 

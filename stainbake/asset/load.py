@@ -35,7 +35,7 @@ _TRIMESH_PLACEHOLDER = (100, 100, 100, 255)
 
 
 def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=None,
-               uv_mode: str = "keep") -> Model:
+               uv_mode: str = "keep", allow_outside_refs: bool = False) -> Model:
     """Load ``path`` and normalise it into the simulation frame.
 
     up: the model's up axis, "y" (glTF/OBJ convention) or "z"; it becomes +z in the sim frame.
@@ -43,6 +43,7 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
     base_texture: optional PNG/JPG path, the base colour of an OBJ/PLY with UVs but no material.
     uv_mode: "keep" keeps the file's UVs; "auto" drops them so :func:`unwrap_model` re-unwraps
     every part (the base texture is then looked up through ``Part.base_uv``).
+    allow_outside_refs: honour references to files outside the model's folder (asset/refs.py).
     Returns a :class:`Model` whose ``warnings`` lists non-fatal findings.
     """
     path = Path(path)
@@ -64,8 +65,8 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
         raise InputError(f"model file {path.name} is empty (0 bytes); export the model again")
 
     notes: list[str] = []
-    _check_referenced_textures(path, notes)
-    scene = _read_scene(path)
+    _check_referenced_textures(path, notes, allow_outside_refs)
+    scene = _read_scene(path, allow_outside_refs)
     try:
         parts = _parts_from_scene(scene, path, notes)
     except InputError:
@@ -82,14 +83,17 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
                 part.base_uv = part.uv
                 part.uv = None
     to_sim, scale = _sim_transform(parts, up, object_size, path, notes)
+    _check_geometry(parts, path)
     return Model(parts=parts, to_sim=to_sim, scale=scale, up=up, source=str(path), warnings=notes)
 
 
 # --- reading -------------------------------------------------------------------------------------
 
-def _read_scene(path: Path):
+def _read_scene(path: Path, allow_outside_refs: bool = False):
     """trimesh Scene of the file, every reader failure turned into an InputError."""
     import trimesh
+
+    from stainbake.asset.refs import trimesh_resolver
 
     ext = path.suffix.lower()
     if ext == ".obj":
@@ -102,7 +106,8 @@ def _read_scene(path: Path):
     try:
         with pywarnings.catch_warnings():
             pywarnings.simplefilter("ignore")
-            scene = trimesh.load(str(path), force="scene", process=False)
+            scene = trimesh.load(str(path), force="scene", process=False,
+                                 resolver=trimesh_resolver(path, allow_outside_refs))
     except InputError:
         raise
     except Exception as exc:  # trimesh raises many types (ValueError, KeyError, struct.error...)
@@ -151,68 +156,52 @@ def _check_ply_counts(path: Path, scene) -> None:
                          "the file is truncated, export it again")
 
 
-def _check_referenced_textures(path: Path, notes: list[str]) -> None:
-    """Base colour textures must exist and decode: OBJ map_Kd files, glTF image URIs and images
-    embedded in glTF buffers (GLB BIN chunk, data: URIs, .bin files).
+def _check_referenced_textures(path: Path, notes: list[str], allow_outside: bool = False) -> None:
+    """Base colour textures must be usable and decode: OBJ map_Kd files, glTF image URIs and
+    images embedded in glTF buffers (GLB BIN chunk, data: URIs, .bin files).  The files are found
+    by :mod:`stainbake.asset.refs`, as trimesh will load them.
 
     trimesh drops a missing or undecodable texture silently, which would bake a grey model; a
     missing MTL file only loses flat colours, so it is a warning.
     """
-    import json
-    from urllib.parse import unquote
+    from stainbake.asset import refs
 
-    external: list[Path] = []
-    embedded: list[tuple[int, bytes]] = []
+    found = refs.find_refs(path, allow_outside)
+    for ref in found:
+        if ref.kind == "mtllib" and ref.problem == "missing":
+            notes.append(f"{path.name}: material library {ref.text} not found; using default colours")
+        elif ref.kind in ("texture", "image"):
+            blob = refs.read_ref(path, ref)          # a one-line error when refused or missing
+            try:
+                _decode_image(blob)
+            except Exception as exc:
+                raise InputError(f"{path.name}: texture {Path(ref.text).name} cannot be read "
+                                 f"({type(exc).__name__}); re-save it as PNG or JPG") from None
+        elif ref.problem and ref.kind != "map":      # an MTL or buffer outside, a buffer missing
+            refs.read_ref(path, ref)
+    if path.suffix.lower() not in (".gltf", ".glb"):
+        return
     try:
-        if path.suffix.lower() == ".obj":
-            with open(path, "rb") as f:
-                libraries = [line.split(None, 1)[1].strip().decode(errors="replace")
-                             for line in f if line.startswith(b"mtllib") and len(line.split()) > 1]
-            for library in libraries:
-                mtl = path.parent / library
-                if not mtl.is_file():
-                    notes.append(f"{path.name}: material library {library} not found; using default colours")
-                    continue
-                for line in mtl.read_text(errors="replace").splitlines():
-                    words = line.split()
-                    if words and words[0] == "map_Kd" and len(words) > 1:
-                        external.append(mtl.parent / words[-1])
-        elif path.suffix.lower() in (".gltf", ".glb"):
-            data = path.read_bytes()
-            binary = b""
-            if path.suffix.lower() == ".glb":
-                if data[:4] != b"glTF" or len(data) < 20:
-                    return                     # the reader reports a broken container
-                length = int.from_bytes(data[12:16], "little")
-                rest = data[20 + length:]
-                if len(rest) >= 8 and rest[4:8] == b"BIN\0":
-                    binary = rest[8:8 + int.from_bytes(rest[0:4], "little")]
-                data = data[20:20 + length]
-            doc = json.loads(data.decode("utf-8"))
-            if not isinstance(doc, dict):
-                return
-            for i, image in enumerate(doc.get("images", [])):
-                if not isinstance(image, dict):
-                    continue
-                uri = image.get("uri", "")
-                if isinstance(uri, str) and uri.startswith("data:"):
-                    embedded.append((i, _data_uri_bytes(uri)))
-                elif isinstance(uri, str) and uri:
-                    external.append(path.parent / unquote(uri))
-                elif "bufferView" in image:
-                    embedded.append((i, _buffer_view_bytes(doc, image["bufferView"], binary, path.parent)))
-    except (OSError, ValueError, UnicodeDecodeError, KeyError, TypeError, IndexError):
+        data = path.read_bytes()
+        doc = refs.gltf_json(data, path.suffix.lower())
+    except (OSError, ValueError):
         return                                 # a damaged file is reported by the reader
-    for texture in external:
-        if not texture.is_file():
-            raise InputError(f"{path.name} references texture {texture.name}, which is missing at {texture}; "
-                             "copy it next to the model (keep the folder layout)")
+    binary = b""
+    if path.suffix.lower() == ".glb":
+        rest = data[20 + int.from_bytes(data[12:16], "little"):]
+        if len(rest) >= 8 and rest[4:8] == b"BIN\0":
+            binary = rest[8:8 + int.from_bytes(rest[0:4], "little")]
+    images = doc.get("images", [])
+    for i, image in enumerate(images if isinstance(images, list) else []):
+        if not isinstance(image, dict) or image.get("uri") or "bufferView" not in image:
+            continue
         try:
-            _decode_image(texture.read_bytes())
-        except Exception as exc:
-            raise InputError(f"{path.name}: texture {texture.name} cannot be read ({type(exc).__name__}); "
-                             "re-save it as PNG or JPG") from None
-    for i, blob in embedded:
+            blob = _buffer_view_bytes(doc, image["bufferView"], binary, path, allow_outside)
+        except InputError:
+            raise
+        except (KeyError, TypeError, IndexError, ValueError):
+            raise InputError(f"{path.name}: embedded texture {i} points at a missing buffer view; "
+                             "re-export the model") from None
         try:
             _decode_image(blob)
         except Exception as exc:
@@ -229,26 +218,18 @@ def _decode_image(blob: bytes) -> None:
         im.load()
 
 
-def _data_uri_bytes(uri: str) -> bytes:
-    import base64
-
-    header, _, payload = uri.partition(",")
-    return base64.b64decode(payload) if header.endswith(";base64") else payload.encode()
-
-
-def _buffer_view_bytes(doc: dict, view_index: int, binary: bytes, folder: Path) -> bytes:
+def _buffer_view_bytes(doc: dict, view_index: int, binary: bytes, model: Path,
+                       allow_outside: bool = False) -> bytes:
     """The bytes of a glTF bufferView (GLB BIN chunk, data: URI or .bin file)."""
-    from urllib.parse import unquote
+    from stainbake.asset import refs
 
     view = doc["bufferViews"][view_index]
     buffer = doc["buffers"][view["buffer"]]
     uri = buffer.get("uri")
     if uri is None:
         data = binary
-    elif uri.startswith("data:"):
-        data = _data_uri_bytes(uri)
     else:
-        data = (folder / unquote(uri)).read_bytes()
+        data = refs.read_ref(model, refs.locate(model, uri, "buffer", allow_outside=allow_outside))
     start = int(view.get("byteOffset", 0))
     return data[start:start + int(view["byteLength"])]
 
@@ -499,6 +480,28 @@ def up_rotation(up: str) -> np.ndarray:
     if up == "y":   # rotate +90 degrees about x: y -> z, z -> -y
         r[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
     return r
+
+
+#: Largest coordinate a glTF (float32) file can store, with headroom for the transforms.
+FLOAT32_LIMIT = 1e37
+
+
+def _check_geometry(parts: list[Part], path: Path) -> None:
+    """Coordinates that would overflow float32 (the glb would hold infinities) and meshes whose
+    every face has zero area (nothing for the rain to land on) are InputErrors."""
+    for part in parts:
+        with np.errstate(all="ignore"):
+            biggest = max(float(np.abs(part.vertices).max()), float(np.abs(part.world_vertices()).max()))
+        if not biggest < FLOAT32_LIMIT:
+            raise InputError(f"{path.name}: part {part.name!r} has coordinates up to {biggest:.3g}, beyond "
+                             "what 32-bit floats (glTF) hold; scale the model down in your modelling tool")
+    area = 0.0
+    for part in parts:
+        v = part.vertices[part.faces]
+        area += float(np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
+    if not area > 0.0:
+        raise InputError(f"{path.name}: every face has zero area (degenerate triangles only); "
+                         "export the model again with real faces")
 
 
 def _sim_transform(parts: list[Part], up: str, object_size: float, path: Path,

@@ -11,7 +11,8 @@ VERSION = 3   # 3: surface cells = cells the surface passes through; 2: soluble 
 
 
 def _params(job) -> dict:
-    return {"blur": job.preset.accumulate.blur}
+    return {"blur": job.preset.accumulate.blur,
+            "particle_spacing": job.preset.simulate.particle_spacing}
 
 
 def _run(job, inputs, progress):
@@ -31,4 +32,4 @@ def _decode(arrays, info):
 
 
 STAGE = Stage("accumulate", VERSION, ("simulate", "voxelize"), _params, _run, _encode, _decode,
-              label="accumulate")
+              reads=("preset.accumulate.blur", "preset.simulate.particle_spacing"))

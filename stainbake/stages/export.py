@@ -54,4 +54,5 @@ def _decode(arrays, info):
     return {n: arrays[f"f{i}"].tobytes() for i, n in enumerate(info["names"])}
 
 
-STAGE = Stage("export", VERSION, ("unwrap", "resample"), _params, _run, _encode, _decode, label="export")
+STAGE = Stage("export", VERSION, ("unwrap", "resample"), _params, _run, _encode, _decode,
+              reads=())

@@ -40,7 +40,7 @@ def _decode(arrays, info):
 
 
 STAGE = Stage("resample", VERSION, ("unwrap", "accumulate"), _params, _run, _encode, _decode,
-              label="resample")
+              reads=("preset.bake", "scene.look"))
 
 
 def _image(pixels: np.ndarray, mode: str) -> Image.Image:

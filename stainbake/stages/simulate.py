@@ -78,4 +78,5 @@ def _decode(arrays, info):
     return SimResult.from_arrays(arrays, info)
 
 
-STAGE = Stage("simulate", VERSION, ("voxelize", "load"), _params, _run, _encode, _decode, label="simulate")
+STAGE = Stage("simulate", VERSION, ("voxelize", "load"), _params, _run, _encode, _decode,
+              reads=("preset.simulate", "preset.accumulate.resolution", "scene.effects", "scene.source", "seed"))

@@ -28,5 +28,6 @@ def _run(job, inputs, progress):
 
 # xatlas holds the GIL for seconds on large meshes (its own threads chart the pieces): overlap
 # it with the simulation.
-STAGE = Stage("unwrap", VERSION, ("load",), _params, _run, encode_model, decode_model, label="unwrap",
+STAGE = Stage("unwrap", VERSION, ("load",), _params, _run, encode_model, decode_model,
+              reads=("uv_mode", "preset.bake.atlas", "preset.bake.padding_px"),
               background=True)

@@ -25,4 +25,5 @@ def _decode(arrays, info):
     return SdfGrid.from_arrays(arrays)
 
 
-STAGE = Stage("voxelize", VERSION, ("load",), _params, _run, _encode, _decode, label="voxelize")
+STAGE = Stage("voxelize", VERSION, ("load",), _params, _run, _encode, _decode,
+              reads=("preset.voxelize",))
