@@ -11,14 +11,13 @@ before/after previews is drawn at the end.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import fnmatch
 import functools
 import hashlib
 import json
 import math
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ from pathlib import Path
 
 from stainbake.cache import atomic_write_bytes
 from stainbake.errors import ConfigError
+from stainbake.request import Options
 
 SUPPORTED = (".obj", ".ply", ".stl", ".gltf", ".glb")
 PREVIEW_SIZE = (320, 240)      # px per view of a contact-sheet tile (before | after)
@@ -45,17 +45,17 @@ class AssetTask:
     name: str                 # path relative to DIR, posix style: the asset's name in reports
     model: str
     out_dir: str
-    scene: str
-    preset: str
-    overrides: dict
-    device: str
-    cache_dir: str
-    force: bool = False
-    seed: int = 0
-    up: str = "y"
-    uv_mode: str = "keep"
+    options: Options          # device: the worker's, cache_dir: absolute
     export_key: str = ""
     reason: str = ""
+
+    @property
+    def device(self) -> str:
+        return self.options.device
+
+    def on_device(self, device: str) -> "AssetTask":
+        """The same task baked on ``device`` (a Ray task's assigned GPU)."""
+        return dataclasses.replace(self, options=dataclasses.replace(self.options, device=device))
 
 
 # ------------------------------------------------------------------------------ discovery
@@ -165,12 +165,10 @@ def bake_task(task: AssetTask) -> dict:
     from stainbake.device import quiet_warp
     from stainbake.errors import StainbakeError
 
-    quiet_warp(errors_only=True)
+    quiet_warp(errors_only=True)          # a worker process's own set-up
     t0 = time.perf_counter()
     try:
-        report = bake(Path(task.model), out_dir=Path(task.out_dir), scene=task.scene, preset=task.preset,
-                      overrides=task.overrides, device=task.device, cache_dir=task.cache_dir,
-                      force=task.force, seed=task.seed, up=task.up, uv_mode=task.uv_mode, quiet=True)
+        report = bake(Path(task.model), Path(task.out_dir), dataclasses.replace(task.options, quiet=True))
     except StainbakeError as exc:
         return {"status": "failed", "seconds": time.perf_counter() - t0, "error": one_line(exc)}
     except Exception as exc:   # a bug: keep the batch going, say how to get the traceback
@@ -322,25 +320,29 @@ def _gpu_env(gpus: list[str], slot: int) -> dict[str, str]:
     return {"CUDA_VISIBLE_DEVICES": gpus[slot % len(gpus)]}
 
 
-def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
-              overrides: dict | None = None, device: str | None = None, cache_dir=None,
-              jobs: int | None = None, executor: str = "local", address: str | None = None,
-              pattern: str | list[str] = "*", force: bool = False, seed: int = 0, up: str = "y",
-              uv_mode: str = "keep", quiet: bool = False, contact_sheet: bool = True) -> dict:
-    """Bake every model under ``root`` into ``out`` (default ``<root>_stained`` beside it).
+def run_batch(root, out=None, options: Options | None = None, jobs: int | None = None,
+              executor: str = "local", address: str | None = None, pattern: str | list[str] = "*",
+              contact_sheet: bool = True, **fields) -> dict:
+    """Bake every model under ``root`` into ``out`` (default ``<root>_stained`` beside it) with
+    ``options`` (or the :class:`Options` fields as keywords).
 
     Returns the batch report (also ``out/batch.json``); raises InputError/ConfigError (exit 2)
     for bad arguments only; per-asset failures are in the report.
     """
-    from stainbake.bakery import make_job
     from stainbake.cache import default_cache_dir
-    from stainbake.device import resolve_device
     from stainbake.config import load_preset, load_scene
+    from stainbake.device import resolve_device
     from stainbake.errors import InputError, StainbakeError
     from stainbake.pipeline import Pipeline
     from stainbake.progress import Reporter
+    from stainbake.request import build_job, check_rules, split_overrides
     from stainbake.stages import all_stages
 
+    if options is None:
+        options = Options(**fields)
+    elif fields:
+        raise TypeError("give options or their fields, not both")
+    quiet, device, force = options.quiet, options.device, options.force
     root = Path(root).resolve()
     if not root.is_dir():
         raise InputError(f"{root} is not a folder; give a folder of models (or bake one file with `stainbake MODEL`)")
@@ -348,29 +350,33 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
     if root == out or root.is_relative_to(out):
         raise ConfigError(f"-o {out} contains the input folder {root}; its outputs would be read as inputs: "
                           f"choose another output folder")
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"-o {out} is a file, not a folder; choose a folder for the outputs")
     if executor not in ("local", "ray"):
         raise ConfigError(f"--executor {executor!r}: use local or ray")
     if jobs is not None and jobs < 1:
         raise ConfigError(f"--jobs {jobs}: give at least 1")
-    load_scene(scene)                                   # bad settings: one error, before any work
-    load_preset(preset, overrides)
+    scene_over, preset_over = split_overrides(options.overrides)   # bad settings: one error, before any work
+    check_rules(load_scene(options.scene, scene_over), load_preset(options.preset, preset_over))
     if executor == "ray" and device and device.startswith("cuda"):
         plan_device = "cpu"        # the bakes run on the cluster's GPUs: this machine needs none
     else:
         device = plan_device = resolve_device(device)
     gpus = worker_gpus(device) if device.startswith("cuda") and executor == "local" else []
-    cache_dir = str(Path(cache_dir).resolve() if cache_dir else default_cache_dir())
+    cache_dir = str(Path(options.cache_dir).resolve() if options.cache_dir else default_cache_dir())
     models = find_models(root, out, pattern)
     if not models:
         raise InputError(f"no models ({', '.join(SUPPORTED)}) matching {pattern!r} under {root}; "
                          f"check DIR and --pattern")
 
-    settings = {"scene": scene, "preset": preset, "overrides": overrides or {}, "device": device,
-                "cache_dir": cache_dir, "executor": executor, "address": address, "pattern": pattern,
-                "force": force, "seed": seed, "up": up, "uv_mode": uv_mode}
+    settings = {"scene": options.scene, "preset": options.preset, "overrides": options.overrides,
+                "device": device, "cache_dir": cache_dir, "executor": executor, "address": address,
+                "pattern": pattern, "force": force, "seed": options.seed, "up": options.up,
+                "uv_mode": options.uv_mode, "allow_outside_refs": options.allow_outside_refs}
     batch = Batch(root, out, settings, quiet)
     pipeline = Pipeline(all_stages(), None, Reporter(quiet=True))
     worker_device = "cuda:0" if device.startswith("cuda") and executor == "local" else device
+    task_options = dataclasses.replace(options, device=worker_device, cache_dir=cache_dir, quiet=True)
     tasks: list[AssetTask] = []
     seen: dict[str, str] = {}
     planned = []
@@ -379,7 +385,7 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
         first = seen.setdefault(file_digest(model), name)
         row = batch.add(name, model, out_dir, duplicate_of=first if first != name else None)
         try:
-            job = make_job(model, scene, preset, overrides, plan_device, seed, up, uv_mode, None)
+            job = build_job(model, options, device=plan_device)
             export_key = pipeline.keys(job)["export"]
         except StainbakeError as exc:
             planned.append((name, {"status": "failed", "error": one_line(exc), "seconds": 0.0}))
@@ -390,9 +396,7 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
             planned.append((name, {"status": "skipped", "reason": "up to date", "seconds": 0.0}))
             continue
         row["reason"] = reason
-        tasks.append(AssetTask(name=name, model=str(model), out_dir=str(out_dir), scene=scene,
-                               preset=preset, overrides=dict(overrides or {}), device=worker_device,
-                               cache_dir=cache_dir, force=force, seed=seed, up=up, uv_mode=uv_mode,
+        tasks.append(AssetTask(name=name, model=str(model), out_dir=str(out_dir), options=task_options,
                                export_key=export_key, reason=reason))
 
     out.mkdir(parents=True, exist_ok=True)
@@ -435,7 +439,7 @@ def run_batch(root, out=None, scene: str = "default", preset: str = "standard",
 
     sheet, note = None, ""
     if contact_sheet:
-        sheet, note = write_contact_sheet(batch, up)
+        sheet, note = write_contact_sheet(batch, options.up)
     return batch.write_report(str(sheet) if sheet else None, note)
 
 
@@ -496,31 +500,18 @@ def write_contact_sheet(batch: Batch, up: str) -> tuple[Path | None, str]:
 # ------------------------------------------------------------------------------------ CLI
 
 
-def _device_arg(text: str) -> str:
-    if re.fullmatch(r"cpu|cuda|cuda:\d+", text):
-        return text
-    raise argparse.ArgumentTypeError(f"{text!r}: use cpu, cuda or cuda:N")
+def _parser():
+    from stainbake.command import Parser, add_bake_options
 
-
-def _parser() -> argparse.ArgumentParser:
-    from stainbake.cli import _Parser
-
-    p = _Parser(prog="stainbake batch",
-                description="Bake every model (.obj .ply .stl .gltf .glb) under DIR, recursively. "
-                            "Outputs mirror DIR under OUT; assets whose outputs match their inputs "
-                            "and settings are skipped, so an interrupted batch resumes where it "
-                            "stopped.  Writes OUT/batch.json, OUT/batch.md and OUT/contact_sheet.png.",
-                epilog="Exit codes: 0 all baked or up to date, 1 some asset failed, 2 bad arguments, "
-                       "130 interrupted.")
+    p = Parser(prog="stainbake batch",
+               description="Bake every model (.obj .ply .stl .gltf .glb) under DIR, recursively. "
+                           "Outputs mirror DIR under OUT; assets whose outputs match their inputs "
+                           "and settings are skipped, so an interrupted batch resumes where it "
+                           "stopped.  Writes OUT/batch.json, OUT/batch.md and OUT/contact_sheet.png.",
+               epilog="Exit codes: 0 all baked or up to date, 1 some asset failed, 2 bad arguments, "
+                      "130 interrupted, 143 terminated.")
     p.add_argument("dir", metavar="DIR", help="folder of models")
     p.add_argument("-o", "--out", metavar="OUT", help="output folder (default: DIR_stained beside DIR)")
-    p.add_argument("--scene", default="default", metavar="NAME|FILE.toml", help="weathering recipe (default: default)")
-    p.add_argument("--preset", default="standard", metavar="NAME|FILE.toml",
-                   help="quality preset: draft, standard, final (default: standard)")
-    p.add_argument("--device", type=_device_arg, metavar="cpu|cuda|cuda:N",
-                   help="where Warp kernels run (default: cuda if present); cuda uses every GPU, "
-                        "cuda:N only GPU N")
-    p.add_argument("--cache-dir", metavar="DIR", help="stage cache shared by all bakes (default: ~/.cache/stainbake)")
     p.add_argument("--jobs", "-j", type=int, metavar="N",
                    help="bakes at a time (local executor; default: CPU cores on cpu, GPUs on cuda)")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
@@ -529,34 +520,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pattern", action="append", metavar="GLOB",
                    help="only models whose relative path or name matches, e.g. '*.glb' or 'props/*' "
                         "(repeatable: any may match; default: all)")
-    p.add_argument("--force", action="store_true", help="rebake everything, recomputing every stage")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the rain (default: 0)")
-    p.add_argument("--up", choices=("y", "z"), default="y", help="the models' up axis (default: y)")
-    p.add_argument("--uv", choices=("keep", "auto"), default="keep", dest="uv_mode",
-                   help="keep the models' UVs (default) or unwrap every part with xatlas")
-    p.add_argument("--texture-size", type=int, metavar="PX", help="override the preset's texture size")
-    p.add_argument("--atlas", action="store_true", help="bake all parts of a model into one texture atlas")
-    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                   help="override one preset setting, e.g. --set simulate.duration=2.0 (repeatable)")
     p.add_argument("--no-contact-sheet", action="store_true", help="skip the preview contact sheet")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or status lines")
-    p.add_argument("--debug", action="store_true", help="show tracebacks for failures")
+    add_bake_options(p, batch=True)
     return p
 
 
 def main(argv: list[str]) -> int:
     """``stainbake batch ...``: 0 when every asset is baked or up to date, 1 when any failed.
     Bad arguments raise ConfigError/InputError (the CLI prints them and exits 2)."""
-    from stainbake.cli import preset_overrides
-    from stainbake.device import quiet_warp
+    from stainbake.command import options_from_args
 
     args = _parser().parse_args(argv)
-    quiet_warp(errors_only=not args.debug)
-    report = run_batch(args.dir, args.out, scene=args.scene, preset=args.preset,
-                       overrides=preset_overrides(args), device=args.device, cache_dir=args.cache_dir,
-                       jobs=args.jobs, executor=args.executor, address=args.address,
-                       pattern=args.pattern or "*", force=args.force, seed=args.seed, up=args.up,
-                       uv_mode=args.uv_mode, quiet=args.quiet, contact_sheet=not args.no_contact_sheet)
+    report = run_batch(args.dir, args.out, options_from_args(args), jobs=args.jobs,
+                       executor=args.executor, address=args.address, pattern=args.pattern or "*",
+                       contact_sheet=not args.no_contact_sheet)
     c = report["counts"]
     if not args.quiet:
         print(f"{c['ok']} baked, {c['skipped']} up to date, {c['failed']} failed; "

@@ -27,6 +27,13 @@ FORMAT_VERSION = 1
 
 META = "__meta__"
 
+#: The cache folder's marker (https://bford.info/cachedir/): backup tools skip the folder, and
+#: ``cache clear`` / ``verify --remove-bad`` delete only in a folder that carries it.
+TAG_NAME = "CACHEDIR.TAG"
+TAG = ("Signature: 8a477f597d28d172789f06886806bc55\n"
+       "# This file is a cache directory tag created by stainbake.\n"
+       "# For information about cache directory tags, see https://bford.info/cachedir/\n")
+
 
 def default_cache_dir() -> Path:
     """The user's cache folder: $STAINBAKE_CACHE, else $XDG_CACHE_HOME/stainbake, else ~/.cache/stainbake."""
@@ -102,7 +109,9 @@ class Lookup:
 
 
 class Cache:
-    """A stage cache rooted at ``root`` (created on first write)."""
+    """A stage cache rooted at ``root`` (created, with its CACHEDIR.TAG, on first write)."""
+
+    enabled = True
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
@@ -110,9 +119,35 @@ class Cache:
     def path(self, stage: str, key: str) -> Path:
         return self.root / stage / key[:2] / f"{key}.npz"
 
+    def has(self, stage: str, key: str) -> bool:
+        return self.path(stage, key).is_file()
+
+    def tagged(self) -> bool:
+        """Whether ``root`` carries our CACHEDIR.TAG (it is a folder stainbake made)."""
+        try:
+            return (self.root / TAG_NAME).read_text(encoding="utf-8", errors="replace").startswith(TAG[:43])
+        except OSError:
+            return False
+
+    def prepare(self) -> None:
+        """Create the folder and its tag; OSError when it cannot be written."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        if not self.tagged():
+            atomic_write_bytes(self.root / TAG_NAME, TAG.encode())
+
+    def require_tag(self, action: str) -> None:
+        """ConfigError unless the folder is ours: nothing is deleted in a folder we did not make."""
+        from stainbake.errors import ConfigError
+
+        if self.root.exists() and not self.tagged():
+            raise ConfigError(f"{self.root} has no {TAG_NAME}, so it is not a stainbake cache; refusing to "
+                              f"{action} (point --cache-dir at a stainbake cache, or delete it yourself)")
+
     def save(self, stage: str, version: int, key: str, arrays: dict[str, np.ndarray], info: dict) -> Path:
         """Publish an artifact atomically; returns its path."""
         final = self.path(stage, key)
+        if not self.root.is_dir() or not (self.root / TAG_NAME).exists():
+            self.prepare()
         final.parent.mkdir(parents=True, exist_ok=True)
         arrays = {k: _c_order(v) for k, v in arrays.items()}
         if META in arrays:
@@ -144,6 +179,8 @@ class Cache:
         path = self.path(stage, key)
         if not path.exists():
             return "not cached"
+        if not path.is_file():
+            return "not a file"
         try:
             meta = self.read_meta(path)
         except Exception as exc:
@@ -155,6 +192,8 @@ class Cache:
         path = self.path(stage, key)
         if not path.exists():
             return Lookup(False, reason="not cached")
+        if not path.is_file():
+            return Lookup(False, reason="not a file")
         try:
             with np.load(path, allow_pickle=False) as npz:
                 meta = json.loads(bytes(npz[META]).decode())
@@ -191,7 +230,10 @@ class Cache:
         return out
 
     def verify(self, remove_bad: bool = False) -> list[tuple[str, Path, str]]:
-        """Check every artifact; returns (stage, path, problem or '') rows."""
+        """Check every artifact; returns (stage, path, problem or '') rows.  ``remove_bad``
+        deletes damaged artifact files (only in a tagged cache; folders are left alone)."""
+        if remove_bad:
+            self.require_tag("remove files in it")
         rows = []
         for stage, path in self.entries():
             try:
@@ -200,19 +242,42 @@ class Cache:
                 problem = "" if lookup.hit else lookup.reason
             except Exception as exc:
                 problem = f"unreadable artifact ({type(exc).__name__})"
-            if problem and remove_bad:
+            if problem and remove_bad and path.is_file():
                 path.unlink(missing_ok=True)
             rows.append((stage, path, problem))
+        if remove_bad:
+            for path in self.root.glob("*/*/.*.tmp"):    # left by a writer that was killed
+                if path.is_file() and time.time() - path.stat().st_mtime > 3600:
+                    path.unlink(missing_ok=True)
         return rows
 
     def clear(self) -> int:
-        """Delete every artifact; returns the number of bytes freed."""
-        freed = sum(p.stat().st_size for _, p in self.entries())
+        """Delete every artifact (only in a tagged cache); returns the number of bytes freed."""
+        self.require_tag("clear it")
+        freed = sum(p.stat().st_size for _, p in self.entries() if p.is_file())
         if self.root.exists():
             for child in self.root.iterdir():
-                if child.is_dir():
+                if child.is_dir() and not child.is_symlink():
                     shutil.rmtree(child)
         return freed
+
+
+class NoCache(Cache):
+    """No caching (the cache folder cannot be used): every look-up misses, nothing is written."""
+
+    enabled = False
+
+    def has(self, stage: str, key: str) -> bool:
+        return False
+
+    def save(self, stage, version, key, arrays, info):
+        return None
+
+    def peek(self, stage, version, key):
+        return "not cached"
+
+    def load(self, stage, version, key):
+        return Lookup(False, reason="not cached")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -6,7 +6,8 @@
     stainbake bench sdf|sim|effects|accuracy
     stainbake cache info|clear|verify
 
-Exit codes: 0 ok, 1 the bake failed, 2 bad input or configuration, 130 interrupted.
+Exit codes: 0 ok, 1 the bake failed, 2 bad input or configuration, 130 interrupted (Ctrl-C),
+143 terminated (SIGTERM).  Process set-up (signal handlers, Warp's log level) happens here only.
 """
 
 from __future__ import annotations
@@ -15,21 +16,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from stainbake.errors import ConfigError, Interrupted, StainbakeError
+from stainbake.command import Parser, add_bake_options, options_from_args
+from stainbake.errors import ConfigError, StainbakeError
 
 SUBCOMMANDS = ("preview", "batch", "bench", "cache", "scenes")
 MODEL_SUFFIXES = (".obj", ".ply", ".stl", ".gltf", ".glb")
+_Parser = Parser          # the name other modules used
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as our one-line ConfigError (exit 2)."""
-
-    def error(self, message):
-        raise ConfigError(f"{self.prog}: {message} (see {self.prog} --help)")
-
-
-def _bake_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+def _bake_parser() -> Parser:
+    p = Parser(
         prog="stainbake",
         description="Age a 3D asset with physically simulated rain: SPH rain falls on the model,\n"
                     "clings, runs and drips, carries and leaves dirt; the stains are baked into\n"
@@ -37,85 +33,29 @@ def _bake_parser() -> argparse.ArgumentParser:
         epilog="examples:\n"
                "  stainbake chair.obj                        standard quality, default scene\n"
                "  stainbake facade.glb --scene soot --preset final --device cuda\n"
-               "  stainbake prop.obj --preset draft --set simulate.duration=4\n\n"
+               "  stainbake prop.obj --preset draft --set simulate.duration=4\n"
+               "  stainbake prop.obj --set effects.adhesion.k_w=800 --set look.strength=2\n\n"
                "other commands: stainbake preview|batch|bench|cache|scenes (each has --help)\n"
-               "exit codes: 0 ok, 1 bake failed, 2 bad input or config, 130 interrupted",
+               "exit codes: 0 ok, 1 bake failed, 2 bad input or config, 130 interrupted, 143 terminated",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("model", metavar="MODEL", help="OBJ, PLY, STL, glTF or GLB file")
     p.add_argument("-o", "--out", metavar="OUT_DIR",
                    help="output folder (default: <model folder>/<name>_stained)")
-    p.add_argument("--scene", default="default", metavar="NAME|FILE.toml",
-                   help="weathering recipe: which effects and how strong (default: default; "
-                        "`stainbake scenes` lists them)")
-    p.add_argument("--preset", default="standard", metavar="NAME|FILE.toml",
-                   help="quality preset: draft, standard, final (default: standard)")
-    p.add_argument("--device", type=device_name, metavar="cpu|cuda|cuda:N",
-                   help="where Warp kernels run (default: cuda when a GPU is present, else cpu)")
-    p.add_argument("--cache-dir", metavar="DIR", help="stage cache folder (default: ~/.cache/stainbake)")
-    p.add_argument("--force", action="store_true", help="recompute every stage, ignoring the cache")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed of the rain (default: 0)")
-    p.add_argument("--up", choices=("y", "z"), default="y",
-                   help="the model's up axis; rain falls along -up (default: y, the glTF/OBJ convention)")
-    p.add_argument("--uv", choices=("keep", "auto"), default="keep", dest="uv_mode",
-                   help="keep the model's UVs (default) or unwrap every part anew with xatlas")
     p.add_argument("--base-texture", metavar="FILE", help="albedo image for a model with UVs and no texture")
-    p.add_argument("--texture-size", type=int, metavar="PX", help="override the preset's texture size")
-    p.add_argument("--atlas", action="store_true", help="bake all parts into one texture atlas")
-    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                   help="override one preset setting, e.g. --set simulate.duration=2.0 (repeatable)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars or table")
-    p.add_argument("--debug", action="store_true", help="show tracebacks for failures")
+    add_bake_options(p)
     return p
-
-
-def device_name(text: str) -> str:
-    """argparse type: 'cpu', 'cuda' or 'cuda:N'."""
-    if text in ("cpu", "cuda") or (text.startswith("cuda:") and text[5:].isdigit()):
-        return text
-    raise argparse.ArgumentTypeError(f"{text!r} is not cpu, cuda or cuda:N")
-
-
-def _parse_value(text: str):
-    import tomllib
-
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def preset_overrides(args) -> dict:
-    overrides: dict[str, dict] = {}
-    for item in args.set:
-        if "=" not in item or "." not in item.split("=", 1)[0]:
-            raise ConfigError(f"--set {item!r} must look like TABLE.KEY=VALUE, e.g. simulate.duration=2.0")
-        name, value = item.split("=", 1)
-        table, key = name.split(".", 1)
-        overrides.setdefault(table, {})[key] = _parse_value(value)
-    if args.texture_size:
-        overrides.setdefault("bake", {})["texture_size"] = args.texture_size
-    if args.atlas:
-        overrides.setdefault("bake", {})["atlas"] = True
-    return overrides
 
 
 def cmd_bake(argv: list[str]) -> int:
     args = _bake_parser().parse_args(argv)
     from stainbake.bakery import bake
-    from stainbake.device import quiet_warp
 
-    quiet_warp(errors_only=not args.debug)
-
-    bake(model=Path(args.model), out_dir=Path(args.out) if args.out else None, scene=args.scene,
-         preset=args.preset, overrides=preset_overrides(args), device=args.device,
-         cache_dir=args.cache_dir, force=args.force, seed=args.seed, up=args.up,
-         uv_mode=args.uv_mode, base_texture=Path(args.base_texture) if args.base_texture else None,
-         quiet=args.quiet)
+    bake(Path(args.model), Path(args.out) if args.out else None, options_from_args(args))
     return 0
 
 
 def cmd_preview(argv: list[str]) -> int:
-    p = _Parser(prog="stainbake preview",
+    p = Parser(prog="stainbake preview",
                 description="Render a .glb off-screen (pyvista, headless EGL) to a PNG; with "
                             "--compare, the original model beside the baked one.")
     p.add_argument("glb", metavar="FILE.glb")
@@ -132,10 +72,14 @@ def cmd_preview(argv: list[str]) -> int:
     from stainbake.preview import render_preview
 
     out = Path(args.out) if args.out else Path(args.glb).with_name(Path(args.glb).stem + "_preview.png")
+    if out.is_dir():
+        raise ConfigError(f"-o {out} is a folder; give the path of the .png to write")
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise ConfigError(f"--size {args.size!r} must look like 1200x900") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise ConfigError(f"--size {args.size}: each side must be 16 to 8192 px")
     render_preview(Path(args.glb), out, compare=Path(args.compare) if args.compare else None,
                    size=(w, h), up=args.up, view=args.view, show_map=args.show_map)
     print(out)
@@ -143,7 +87,7 @@ def cmd_preview(argv: list[str]) -> int:
 
 
 def cmd_cache(argv: list[str]) -> int:
-    p = _Parser(prog="stainbake cache", description="Inspect or clear the stage cache.")
+    p = Parser(prog="stainbake cache", description="Inspect or clear the stage cache.")
     p.add_argument("action", choices=("info", "clear", "verify"))
     p.add_argument("--cache-dir", metavar="DIR")
     p.add_argument("--remove-bad", action="store_true", help="with verify: delete damaged artifacts")
@@ -152,6 +96,8 @@ def cmd_cache(argv: list[str]) -> int:
     from stainbake.cache import Cache, default_cache_dir
 
     cache = Cache(args.cache_dir or default_cache_dir())
+    if cache.root.exists() and not cache.root.is_dir():
+        raise ConfigError(f"--cache-dir {cache.root} is a file, not a cache folder; give the cache's folder")
     if args.action == "info":
         rows = cache.info()
         print(f"cache: {cache.root}")
@@ -219,15 +165,28 @@ COMMANDS = {"preview": cmd_preview, "cache": cmd_cache, "scenes": cmd_scenes, "b
             "batch": cmd_batch}
 
 
+def setup_process(command: str, debug: bool) -> None:
+    """Signal handlers for Ctrl-C and SIGTERM; for the commands that run Warp, its log level
+    (errors only, or warnings too with --debug)."""
+    from stainbake import interrupt
+
+    interrupt.install()
+    if command in ("bake", "batch"):
+        from stainbake.device import quiet_warp
+
+        quiet_warp(errors_only=not debug)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     from stainbake import interrupt
 
-    interrupt.install()
+    command = argv[0] if argv and argv[0] in COMMANDS else "bake"
     try:
-        if argv and argv[0] in COMMANDS:
-            return COMMANDS[argv[0]](argv[1:])
+        setup_process(command, debug)
+        if command != "bake":
+            return COMMANDS[command](argv[1:])
         return cmd_bake(argv)
     except StainbakeError as exc:
         if debug:
@@ -235,13 +194,29 @@ def main(argv: list[str] | None = None) -> int:
         print(f"stainbake: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except BaseException as exc:
-        # After Ctrl-C, whatever surfaces (KeyboardInterrupt, or a library's error from an import
-        # the interrupt cut short) is the interrupt.
-        if debug or not (isinstance(exc, KeyboardInterrupt) or interrupt.INTERRUPTED.is_set()):
+        # After Ctrl-C or SIGTERM, whatever surfaces (KeyboardInterrupt, or a library's error from
+        # an import the interrupt cut short) is the interrupt.
+        if isinstance(exc, KeyboardInterrupt) or interrupt.INTERRUPTED.is_set():
+            if debug:
+                raise
+            how = "interrupted" if interrupt.exit_status() == 130 else f"stopped by {interrupt.signal_name()}"
+            print(f"stainbake: {how}; finished stages stay in the cache, rerun to continue", file=sys.stderr)
+            return interrupt.exit_status()
+        if debug or isinstance(exc, SystemExit):
             raise
-        print("stainbake: interrupted; finished stages stay in the cache, rerun to continue",
-              file=sys.stderr)
-        return Interrupted.exit_code
+        print(f"stainbake: error: {_describe(exc)}", file=sys.stderr)
+        return 1
+
+
+def _describe(exc: BaseException) -> str:
+    """One line for an exception that is not one of ours."""
+    if isinstance(exc, MemoryError):
+        return "out of memory; lower the preset's resolutions (--preset draft)"
+    if isinstance(exc, OSError):
+        where = f": {exc.filename}" if exc.filename else ""
+        return f"{exc.strerror or type(exc).__name__}{where}; check the path, its permissions and free space"
+    text = " ".join(str(exc).split())[:200]
+    return f"internal error ({type(exc).__name__}: {text}); rerun with --debug for the traceback and report it"
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from multiprocessing.connection import wait
 from typing import Any, Callable
 
 from stainbake.errors import ConfigError
+from stainbake.interrupt import die_with_parent
 
 Work = Callable[[Any], dict]
 OnDone = Callable[[Any, dict], None]
@@ -73,7 +74,8 @@ def _worker_main(conn, work: Work, env: dict[str, str]) -> None:
     if hasattr(os, "setpgrp"):
         os.setpgrp()                                # its own group: stopped together with its children
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the parent's to handle
-    _exit_with_parent()
+    die_with_parent()                               # kernel-delivered, whatever kills the parent
+    _exit_with_parent()                             # and take this worker's children with it
     while True:
         try:
             task = conn.recv()
@@ -189,10 +191,8 @@ def _ray_device(device: str) -> str:
 
 
 def _ray_task(work: Work, task) -> dict:
-    import dataclasses
-
-    if dataclasses.is_dataclass(task) and hasattr(task, "device"):
-        task = dataclasses.replace(task, device=_ray_device(task.device))
+    if hasattr(task, "on_device"):
+        task = task.on_device(_ray_device(task.device))
     return work(task)
 
 

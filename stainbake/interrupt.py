@@ -1,29 +1,49 @@
-"""Ctrl-C that always stops a bake at the next stage boundary.
+"""Ctrl-C and SIGTERM that always stop a bake at the next stage boundary.
 
 Some libraries swallow KeyboardInterrupt (trimesh wraps optional imports in ``except
-BaseException``), so the SIGINT handler also sets a flag that the pipeline checks before and after
-every stage.  Worker processes ignore SIGINT: their parent decides and ends them.
+BaseException``), so the handler also sets a flag that the pipeline checks before and after every
+stage.  SIGTERM (what ``timeout``, CI and container stops send) is handled the same way; the exit
+status is 128 + the signal (130, 143).  Worker processes ignore SIGINT (their parent decides and
+ends them) and die with their parent, however it ends.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
+import time
 
 INTERRUPTED = threading.Event()
+#: The signal that stopped the bake (SIGINT for a KeyboardInterrupt raised by Python itself).
+RECEIVED = {"signal": signal.SIGINT}
+
+PR_SET_PDEATHSIG = 1      # linux/prctl.h
 
 
-def _on_sigint(signum, frame):
+def _on_signal(signum, frame):
+    RECEIVED["signal"] = signum
     INTERRUPTED.set()
     raise KeyboardInterrupt
 
 
 def install() -> None:
-    """Route SIGINT through the flag (main thread only; a no-op elsewhere)."""
+    """Route SIGINT and SIGTERM through the flag (main thread only; a no-op elsewhere)."""
     INTERRUPTED.clear()
+    RECEIVED["signal"] = signal.SIGINT
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, _on_sigint)
+        signal.signal(signal.SIGINT, _on_signal)
+        signal.signal(signal.SIGTERM, _on_signal)
+
+
+def exit_status() -> int:
+    """128 + the signal that stopped the bake: 130 for Ctrl-C, 143 for SIGTERM."""
+    return 128 + int(RECEIVED["signal"])
+
+
+def signal_name() -> str:
+    return signal.Signals(RECEIVED["signal"]).name
 
 
 def check() -> None:
@@ -33,8 +53,32 @@ def check() -> None:
 
 
 def ignore_in_worker() -> None:
-    """ProcessPoolExecutor initializer: workers leave Ctrl-C to their parent."""
+    """ProcessPoolExecutor initializer: workers leave Ctrl-C to their parent and die with it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent()
+
+
+def die_with_parent() -> None:
+    """End this (worker) process when its parent ends, even by SIGKILL: the kernel sends SIGKILL
+    (prctl PR_SET_PDEATHSIG, Linux), and a watchdog thread checks the parent's pid elsewhere or
+    should the parent thread that started us end first."""
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:      # orphaned already
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
 
 
 class signals_blocked:

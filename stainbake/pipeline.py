@@ -67,6 +67,7 @@ class StageRecord:
 class RunResult:
     artifacts: dict[str, Any] = field(default_factory=dict)
     records: dict[str, StageRecord] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)     # e.g. an artifact that could not be cached
 
 
 class Pipeline:
@@ -119,7 +120,7 @@ class Pipeline:
         out, todo = [], [target]
         while todo:
             name = todo.pop()
-            if name in out or (not self.force and self.cache.path(name, keys[name]).exists()):
+            if name in out or (not self.force and self.cache.has(name, keys[name])):
                 continue
             out.append(name)
             todo.extend(self.stages[name].inputs)
@@ -177,7 +178,11 @@ class Pipeline:
     def _publish(self, name, stage, rec, keys, result, artifact, t0) -> Any:
         interrupt.check()          # an interrupt swallowed inside the stage stops here
         arrays, info = stage.encode(artifact)
-        self.cache.save(name, stage.version, keys[name], arrays, info)
+        try:
+            self.cache.save(name, stage.version, keys[name], arrays, info)
+        except OSError as exc:     # full or read-only disk, a folder in the way: bake on uncached
+            result.warnings.append(f"stage {name} was not cached ({exc.strerror or type(exc).__name__}: "
+                                   f"{exc.filename or self.cache.root}); the bake went on without it")
         rec.seconds = time.perf_counter() - t0
         if self.force:
             rec.status = "forced"

@@ -7,7 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from stainbake.errors import InputError
+from stainbake.errors import BakeError, ConfigError, InputError
+
+#: Maps ``--map`` can show (the grey maps a bake writes beside the glb).
+MAPS = ("dirt", "dirt_insoluble", "dirt_soluble", "wetness", "flow", "roughness")
 
 VIEWS = {  # camera direction (from the object towards the camera) and up, in a y-up frame
     "front": ((0.0, 0.15, 1.0), (0, 1, 0)),
@@ -32,10 +35,14 @@ def _map_texture(glb: Path, name: str) -> np.ndarray:
     from PIL import Image
 
     path = glb.with_name(f"{glb.stem}_{name}.png")
-    if not path.exists():
+    if not path.is_file():
         raise InputError(f"--map {name}: {path.name} not found beside {glb.name}; "
                          "give a map the bake wrote (dirt, wetness, flow, ...)")
-    grey = 255 - np.asarray(Image.open(path).convert("L"))
+    try:
+        with Image.open(path) as im:
+            grey = 255 - np.asarray(im.convert("L"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--map {name}: {path.name} cannot be read ({type(exc).__name__}); bake again") from None
     return np.repeat(grey[:, :, None], 3, axis=2)
 
 
@@ -84,10 +91,16 @@ def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200
     """Render ``glb`` (and ``compare`` beside it, on the left) to the PNG ``out``; ``title``
     replaces the file name above a single view; ``show_map`` ("dirt", "wetness", ...) shows
     that baked map (amounts dark) instead of the albedo."""
-    if not Path(glb).exists():
-        raise InputError(f"{glb} does not exist; give the .glb a bake wrote")
-    if compare is not None and not Path(compare).exists():
-        raise InputError(f"--compare {compare} does not exist; give the original model")
+    if show_map is not None and show_map not in MAPS:
+        raise ConfigError(f"--map {show_map!r} is not a baked map; valid maps: {', '.join(MAPS)}")
+    if view not in VIEWS:
+        raise ConfigError(f"view {view!r} is unknown; valid views: {', '.join(VIEWS)}")
+    if not Path(glb).is_file():
+        raise InputError(f"{glb} is not a file; give the .glb a bake wrote")
+    if compare is not None and not Path(compare).is_file():
+        raise InputError(f"--compare {compare} is not a file; give the original model")
+    if Path(out).is_dir():
+        raise ConfigError(f"preview output {out} is a folder; give the path of the .png to write")
     pv = _pyvista()
     models = ([compare] if compare else []) + [glb]
     plotter = pv.Plotter(off_screen=True, shape=(1, len(models)), border=False,
@@ -110,9 +123,16 @@ def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200
     if compare:
         plotter.link_views()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp.png")
-    plotter.screenshot(str(tmp))
-    plotter.close()
-    os.replace(tmp, out)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.png")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        plotter.screenshot(str(tmp))
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise BakeError(f"cannot write the preview {out} ({exc.strerror or type(exc).__name__}); "
+                        "choose a writable place with -o") from None
+    finally:
+        plotter.close()
+        if tmp.exists():
+            tmp.unlink()
     return out
