@@ -30,7 +30,6 @@ from stainbake.stages import all_stages
 
 STALE_STAGING_S = 3600   # s: a staging folder this old belongs to no running bake
 LIBRARIES = ("warp-lang", "trimesh", "xatlas", "numpy", "pillow", "pyvista", "scipy")
-LOCK_NAME = ".stainbake.lock"   # in an output folder: one publish at a time
 
 
 def default_out_dir(model: Path) -> Path:
@@ -218,23 +217,25 @@ def publish(out_dir: Path, stem: str, files: dict[str, bytes], protect: list[Pat
 
 
 class _folder_lock:
-    """An exclusive lock on ``out_dir`` (flock on a hidden file; a no-op where flock is missing)."""
+    """An exclusive lock on the folder ``out_dir`` itself (flock on its descriptor: no file is
+    left behind; a no-op where flock is missing)."""
 
     def __init__(self, out_dir: Path):
-        self.path = out_dir / LOCK_NAME
+        self.path = out_dir
 
     def __enter__(self):
-        self.fh = open(self.path, "a+b")
+        self.fd = None
         try:
             import fcntl
-
-            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX)
         except ImportError:
-            pass
+            return self
+        self.fd = os.open(self.path, os.O_RDONLY)
+        fcntl.flock(self.fd, fcntl.LOCK_EX)
         return self
 
     def __exit__(self, *exc):
-        self.fh.close()           # releases the lock
+        if self.fd is not None:
+            os.close(self.fd)     # releases the lock
         return False
 
 
