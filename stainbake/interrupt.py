@@ -62,7 +62,10 @@ def die_with_parent() -> None:
     """End this (worker) process when its parent ends, even by SIGKILL: the kernel sends SIGKILL
     (prctl PR_SET_PDEATHSIG, Linux), and a watchdog thread checks the parent's pid elsewhere or
     should the parent thread that started us end first."""
-    parent = os.getppid()
+    import multiprocessing as mp
+
+    known = mp.parent_process()            # the pid our parent had when it started us
+    parent = known.pid if known is not None and known.pid else os.getppid()
     if sys.platform.startswith("linux"):
         try:
             import ctypes
@@ -70,7 +73,7 @@ def die_with_parent() -> None:
             ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
         except (OSError, AttributeError):
             pass
-    if os.getppid() != parent:      # orphaned already
+    if os.getppid() != parent:      # the parent died while we started
         os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
 

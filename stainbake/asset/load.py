@@ -184,7 +184,7 @@ def _check_referenced_textures(path: Path, notes: list[str], allow_outside: bool
     try:
         data = path.read_bytes()
         doc = refs.gltf_json(data, path.suffix.lower())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return                                 # a damaged file is reported by the reader
     binary = b""
     if path.suffix.lower() == ".glb":

@@ -109,7 +109,7 @@ def find_refs(model: Path, allow_outside: bool = False) -> list[Ref]:
             return _obj_refs(model, allow_outside)
         if model.suffix.lower() in (".gltf", ".glb"):
             return _gltf_refs(model, gltf_json(model.read_bytes(), model.suffix.lower()), allow_outside)
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         pass
     return []
 
