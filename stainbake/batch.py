@@ -85,18 +85,24 @@ def find_models(root: Path, out: Path | None = None, pattern: str | list[str] = 
 
 def output_dirs(root: Path, out: Path, models: list[Path]) -> dict[Path, Path]:
     """Each model's output folder: ``out/<folder under root>/<stem>``; models of one folder that
-    share a stem (chair.obj, chair.ply) get ``<stem>_<ext>`` instead so they never collide."""
+    share a stem (chair.obj, chair.ply) get ``<stem>_<ext>`` instead, and a folder that would
+    still be another's, ignoring case (x.obj and x.OBJ; A/x.obj and a/x.obj), gets ``_2``,
+    ``_3``...: output folders are unique per input on every filesystem."""
     root = Path(root).resolve()
-    stems: dict[tuple[Path, str], int] = {}
+    stems: dict[tuple[str, str], int] = {}
     for m in models:
-        key = (m.parent, m.stem.lower())
+        key = (str(m.parent).casefold(), m.stem.casefold())
         stems[key] = stems.get(key, 0) + 1
-    dirs = {}
+    dirs, taken = {}, set()
     for m in models:
         rel = m.relative_to(root)
-        shared = stems[(m.parent, m.stem.lower())] > 1
+        shared = stems[(str(m.parent).casefold(), m.stem.casefold())] > 1
         leaf = f"{m.stem}_{m.suffix[1:].lower()}" if shared else m.stem
-        dirs[m] = Path(out) / rel.parent / leaf
+        folder, n = Path(out) / rel.parent / leaf, 2
+        while str(folder).casefold() in taken:
+            folder, n = Path(out) / rel.parent / f"{leaf}_{n}", n + 1
+        taken.add(str(folder).casefold())
+        dirs[m] = folder
     return dirs
 
 

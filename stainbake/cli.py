@@ -18,6 +18,7 @@ from pathlib import Path
 
 from stainbake.command import Parser, add_bake_options, options_from_args
 from stainbake.errors import ConfigError, StainbakeError
+from stainbake.request import parse_value as _parse_value  # noqa: F401 (the study imports it)
 
 SUBCOMMANDS = ("preview", "batch", "bench", "cache", "scenes")
 MODEL_SUFFIXES = (".obj", ".ply", ".stl", ".gltf", ".glb")

@@ -140,6 +140,10 @@ def check(box: Sandbox, result: Result, code: int, *words: str, before: dict | N
     """The contract: exit code, one line on stderr (when failing), no traceback, nothing opened
     under the sandbox but the model, out and cache folders, inputs unchanged, nobody left."""
     err = result.err.strip()
+    if os.environ.get("REDTEAM_REPORT"):      # docs/faults.md's table: REDTEAM_REPORT=FILE pytest ...
+        with open(os.environ["REDTEAM_REPORT"], "a") as fh:
+            case = os.environ.get("PYTEST_CURRENT_TEST", "").split("::")[-1].split(" (")[0]
+            fh.write(json.dumps({"case": case, "code": result.code, "err": err.replace(str(box.root), "<box>")}) + "\n")
     assert result.code == code, (result.code, err)
     assert "Traceback" not in err, err
     if code != 0:

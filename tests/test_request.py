@@ -246,3 +246,45 @@ def test_reference_outside_the_folder_is_refused_without_saying_whether_it_exist
     assert messages[0] == messages[1], "the message must not tell whether the outside file exists"
     d = tmp_path / "m0"
     assert load_model(d / "q.obj", allow_outside_refs=True).parts[0] is not None
+
+
+# --- one command layer ------------------------------------------------------------------------------
+
+def test_bake_and_batch_share_their_options():
+    from stainbake.batch import _parser as batch_parser
+    from stainbake.cli import _bake_parser
+
+    def options(parser):
+        return {s for a in parser._actions for s in a.option_strings}
+
+    shared = options(_bake_parser()) & options(batch_parser())
+    for flag in ("--scene", "--preset", "--set", "--device", "--cache-dir", "--force", "--seed", "--up",
+                 "--uv", "--texture-size", "--atlas", "--allow-outside-refs", "--quiet", "--debug"):
+        assert flag in shared, flag
+
+
+def test_batch_does_not_import_the_cli():
+    import subprocess
+    import sys
+
+    code = "import sys, stainbake.batch, stainbake.bakery; sys.exit('stainbake.cli' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_debug_keeps_warp_warnings_through_a_bake(tmp_path):
+    import warp as wp
+
+    from stainbake.bakery import bake
+    from stainbake.cli import setup_process
+
+    if not hasattr(wp.config, "log_level"):
+        pytest.skip("this Warp has no log levels")
+    setup_process("bake", debug=True)
+    assert wp.config.log_level == wp.LOG_WARNING
+    model = ledge_tower(tmp_path / "tower.obj")
+    bake(model, tmp_path / "out", preset="draft", device="cpu", cache_dir=str(tmp_path / "cache"), quiet=True,
+         overrides=parse_sets(["simulate.duration=0.2", "bake.texture_size=64", "voxelize.resolution=32",
+                               "accumulate.resolution=24", "simulate.particle_spacing=0.04"]))
+    assert wp.config.log_level == wp.LOG_WARNING, "bake() reset Warp's log level"
+    setup_process("bake", debug=False)
+    assert wp.config.log_level == wp.LOG_ERROR
