@@ -358,6 +358,9 @@ def run_batch(root, out=None, options: Options | None = None, jobs: int | None =
                           f"choose another output folder")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"-o {out} is a file, not a folder; choose a folder for the outputs")
+    base = next(p for p in (out, *out.parents) if p.exists())
+    if not base.is_dir() or not os.access(base, os.W_OK | os.X_OK):
+        raise ConfigError(f"-o {out}: {base} is not a writable folder; choose a folder you can write to")
     if executor not in ("local", "ray"):
         raise ConfigError(f"--executor {executor!r}: use local or ray")
     if jobs is not None and jobs < 1:

@@ -222,7 +222,7 @@ def test_references_outside_the_model_are_refused_unread(box, name):
     model = ESCAPES[name](box)
     before = box.snapshot()
     result = run(box, *bake_args(box, model))
-    words = ("outside the model's folder",) if "file:" not in name else ()
+    words = ("outside the model's folder",) if "file:" not in name else ("URI scheme",)
     check(box, result, 2, *words, before=before)
     assert not box.out.exists()
 

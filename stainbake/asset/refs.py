@@ -14,6 +14,7 @@ import base64
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import unquote, unquote_to_bytes
@@ -32,7 +33,7 @@ class Ref:
     """One referenced file.  kind: mtllib | texture | map (other MTL maps) | image | buffer.
 
     text: the reference as written; path: where it points (None for data: URIs); data: a data:
-    URI's bytes; problem: '' or why it cannot be used ('outside', 'missing').
+    URI's bytes; problem: '' or why it cannot be used ('outside', 'missing', 'scheme').
     """
 
     kind: str
@@ -54,6 +55,8 @@ def locate(model: Path, text: str, kind: str, base: Path | None = None,
     """The :class:`Ref` for ``text`` relative to ``base`` (default: the model's folder)."""
     if kind in ("image", "buffer") and text.startswith("data:"):
         return Ref(kind, text[:40], data=data_uri_bytes(text))
+    if kind in ("image", "buffer") and re.match(r"[A-Za-z][A-Za-z0-9+.-]+:", text):
+        return Ref(kind, text, problem="scheme")          # file:, http:...: never fetched
     name = unquote(text) if kind in ("image", "buffer") else text
     base = Path(base) if base is not None else Path(model).parent
     raw = base / name
@@ -164,6 +167,9 @@ def read_ref(model: Path, ref: Ref) -> bytes:
     if ref.problem == "outside":
         raise InputError(f"{Path(model).name} references {ref.describe()} outside the model's folder; "
                          f"{OUTSIDE_HINT}")
+    if ref.problem == "scheme":
+        raise InputError(f"{Path(model).name} references {ref.describe()} by a URI scheme; only paths "
+                         "relative to the model's folder are read: copy the file there and name it so")
     if ref.problem == "missing":
         raise InputError(f"{Path(model).name} references {ref.kind} {Path(ref.text).name}, which is missing "
                          f"at {ref.path}; copy it next to the model (keep the folder layout)")
