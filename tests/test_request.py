@@ -288,3 +288,20 @@ def test_debug_keeps_warp_warnings_through_a_bake(tmp_path):
     assert wp.config.log_level == wp.LOG_WARNING, "bake() reset Warp's log level"
     setup_process("bake", debug=False)
     assert wp.config.log_level == wp.LOG_ERROR
+
+
+def test_foreign_absolute_path_uses_the_file_of_that_name_in_the_folder(tmp_path):
+    """Exporters write C:\\art\\paint.png or /home/artist/paint.png: the copy beside the model is
+    used, with a warning (nothing outside the folder is looked at)."""
+    from stainbake.asset.load import load_model
+
+    pixels = np.zeros((8, 8, 3), np.uint8)
+    pixels[:, 4:] = (200, 30, 10)
+    Image.fromarray(pixels).save(tmp_path / "paint.png")
+    for i, written in enumerate(("C:\\art\\paint.png", "/home/artist/paint.png")):
+        (tmp_path / f"q{i}.mtl").write_text(f"newmtl paint\nmap_Kd {written}\n")
+        (tmp_path / f"q{i}.obj").write_text(f"mtllib q{i}.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvt 1 0\n"
+                                            "vt 1 1\nusemtl paint\nf 1/1 2/2 3/3\n")
+        model = load_model(tmp_path / f"q{i}.obj")
+        assert np.asarray(model.parts[0].base_color)[0, 7, :3].tolist() == [200, 30, 10]
+        assert any("used paint.png found there" in w for w in model.warnings), model.warnings

@@ -168,6 +168,8 @@ def _check_referenced_textures(path: Path, notes: list[str], allow_outside: bool
 
     found = refs.find_refs(path, allow_outside)
     for ref in found:
+        if ref.note and ref.kind != "map":
+            notes.append(f"{path.name}: {ref.note}")
         if ref.kind == "mtllib" and ref.problem == "missing":
             notes.append(f"{path.name}: material library {ref.text} not found; using default colours")
         elif ref.kind in ("texture", "image"):

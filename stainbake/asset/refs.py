@@ -41,6 +41,7 @@ class Ref:
     path: Path | None = None
     data: bytes | None = None
     problem: str = ""
+    note: str = ""          # a usable reference found another way (a warning in bake.json)
 
     def describe(self) -> str:
         return f"{self.kind} {self.text!r}"
@@ -62,10 +63,18 @@ def locate(model: Path, text: str, kind: str, base: Path | None = None,
     raw = base / name
     real = Path(os.path.realpath(raw))
     if not allow_outside and not real.is_relative_to(model_folder(model)):
-        return Ref(kind, text, raw, problem="outside")
-    if not real.is_file():
-        return Ref(kind, text, raw, problem="missing")
-    return Ref(kind, text, real)
+        problem = "outside"
+    else:
+        problem = "" if real.is_file() else "missing"
+    if not problem:
+        return Ref(kind, text, real)
+    # Exporters write absolute or foreign paths (C:\art\tex.png): a file of that name in the
+    # model's own folder is used instead, with a note (only the folder is looked at).
+    alt = Path(os.path.realpath(Path(model).parent / Path(name.replace("\\", "/")).name))
+    if alt.name and alt.is_file() and alt.is_relative_to(model_folder(model)):
+        return Ref(kind, text, alt, note=f"{kind} {text!r} is not in the model's folder as written; "
+                                         f"used {alt.name} found there")
+    return Ref(kind, text, raw, problem=problem)
 
 
 def mtl_map_file(rest: str) -> str:
