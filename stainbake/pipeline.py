@@ -25,7 +25,10 @@ from stainbake.progress import Reporter
 class Stage:
     """One pipeline step.
 
-    params(job) -> dict: only the settings this stage reads (they alone enter its key).
+    reads: the job fields it reads, as dotted paths ("preset.simulate", "scene.world.object_size");
+    ``params`` and ``run`` get a :class:`~stainbake.request.JobView` that raises on any other
+    (``device`` is always readable and never keyed).
+    params(job) -> dict: the stage's key material, made from (all of) its declared reads.
     run(job, inputs, progress) -> artifact, with ``inputs`` the artifacts of ``inputs`` by name.
     encode(artifact) -> (arrays, info) and decode(arrays, info) -> artifact for the cache.
     """
@@ -37,7 +40,7 @@ class Stage:
     run: Callable[[Any, dict, Callable[[float], None]], Any]
     encode: Callable[[Any], tuple[dict, dict]]
     decode: Callable[[dict, dict], Any]
-    label: str = ""
+    reads: tuple[str, ...] = ()
     #: run in a worker process, overlapping the stages that do not depend on it (for long
     #: single-threaded library work that holds the GIL, such as xatlas)
     background: bool = False
@@ -64,6 +67,7 @@ class StageRecord:
 class RunResult:
     artifacts: dict[str, Any] = field(default_factory=dict)
     records: dict[str, StageRecord] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)     # e.g. an artifact that could not be cached
 
 
 class Pipeline:
@@ -81,7 +85,7 @@ class Pipeline:
         keys: dict[str, str] = {}
         for name in self.order:
             stage = self.stages[name]
-            keys[name] = stage_key(name, stage.version, stage.params(job),
+            keys[name] = stage_key(name, stage.version, stage.params(view(job, stage)),
                                    [keys[i] for i in stage.inputs])
         return keys
 
@@ -116,7 +120,7 @@ class Pipeline:
         out, todo = [], [target]
         while todo:
             name = todo.pop()
-            if name in out or (not self.force and self.cache.path(name, keys[name]).exists()):
+            if name in out or (not self.force and self.cache.has(name, keys[name])):
                 continue
             out.append(name)
             todo.extend(self.stages[name].inputs)
@@ -127,8 +131,8 @@ class Pipeline:
             stage = self.stages[name]
             if stage.background:
                 inputs = {i: self._resolve(job, i, keys, result) for i in stage.inputs}
-                self.reporter.message(f"{stage.label or name:<11} started in the background")
-                self._pending[name] = (pool.submit(run_stage_in_worker, name, job, inputs),
+                self.reporter.message(f"{name:<11} started in the background")
+                self._pending[name] = (pool.submit(run_stage_in_worker, name, view(job, stage), inputs),
                                        time.perf_counter())
 
     def _resolve(self, job, name: str, keys: dict, result: RunResult) -> Any:
@@ -137,7 +141,7 @@ class Pipeline:
         stage, rec = self.stages[name], result.records[name]
         if name in self._pending:
             future, t0 = self._pending.pop(name)
-            with self.reporter.stage(f"{stage.label or name} (bg)"):
+            with self.reporter.stage(f"{name} (bg)"):
                 try:
                     artifact = future.result()
                 except BrokenProcessPool as exc:
@@ -161,9 +165,9 @@ class Pipeline:
         inputs = {i: self._resolve(job, i, keys, result) for i in order}
         interrupt.check()
         t0 = time.perf_counter()
-        with self.reporter.stage(stage.label or name) as progress:
+        with self.reporter.stage(name) as progress:
             try:
-                artifact = stage.run(job, inputs, progress)
+                artifact = stage.run(view(job, stage), inputs, progress)
             except (StainbakeError, KeyboardInterrupt):
                 raise
             except MemoryError as exc:
@@ -174,7 +178,11 @@ class Pipeline:
     def _publish(self, name, stage, rec, keys, result, artifact, t0) -> Any:
         interrupt.check()          # an interrupt swallowed inside the stage stops here
         arrays, info = stage.encode(artifact)
-        self.cache.save(name, stage.version, keys[name], arrays, info)
+        try:
+            self.cache.save(name, stage.version, keys[name], arrays, info)
+        except OSError as exc:     # full or read-only disk, a folder in the way: bake on uncached
+            result.warnings.append(f"stage {name} was not cached ({exc.strerror or type(exc).__name__}: "
+                                   f"{exc.filename or self.cache.root}); the bake went on without it")
         rec.seconds = time.perf_counter() - t0
         if self.force:
             rec.status = "forced"
@@ -186,12 +194,17 @@ class Pipeline:
         return artifact
 
 
+def view(job, stage: Stage):
+    """The job as ``stage`` may read it: its declared fields only."""
+    from stainbake.request import JobView
+
+    return JobView(job, stage.reads)
+
+
 def run_stage_in_worker(name: str, job, inputs: dict):
-    """Entry point of a background stage's worker process."""
-    from stainbake.device import quiet_warp
+    """Entry point of a background stage's worker process (``job``: the stage's view)."""
     from stainbake.stages import all_stages
 
-    quiet_warp()
     stage = next(s for s in all_stages() if s.name == name)
     return stage.run(job, inputs, lambda fraction, note=None: None)
 

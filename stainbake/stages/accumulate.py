@@ -24,8 +24,7 @@ def _run(job, inputs, progress):
     distance = surface_distance(wall, sim.spec, job.device)
     progress(0.3)
     blur_cells = job.preset.accumulate.blur * job.preset.simulate.particle_spacing / sim.spec.voxel_size
-    water = WaterScale(window=float(sim.diagnostics.get("window_s", job.preset.simulate.duration)),
-                       rain_rate=job.scene.effects["rain"].rate)
+    water = WaterScale(window=float(sim.diagnostics.get("window_s", 0.0)), rain_rate=job.scene.effects["rain"].rate)
     fields = dict(sim.fields, **exposure.fields)
     return build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water)
 
@@ -39,4 +38,4 @@ def _decode(arrays, info):
 
 
 STAGE = Stage("accumulate", VERSION, ("simulate", "expose", "voxelize"), _params, _run, _encode, _decode,
-              label="accumulate")
+              reads=("preset.accumulate.blur", "preset.simulate.particle_spacing", "scene.effects"))
