@@ -4,50 +4,21 @@ tension coefficients, side by side, made by the tool.
     .venv/bin/python docs/make_kw_figure.py [--model ../shared/assets/stanford-bunny/stanford-bunny.obj]
         [--kw 500,2500,12500] [--preset draft]
 
-Each bake uses the default scene with only ``effects.adhesion.k_w`` changed; the panels show the
+Each bake uses the default scene with only ``effects.adhesion.k_w`` changed (``--set``); the panels show the
 baked dirt map (dirt dark) from the same camera, written to docs/images/kw_bunny.png.
 """
 
 from __future__ import annotations
 
 import argparse
-import tomllib
 from pathlib import Path
 
 from PIL import Image
 
 from stainbake.bakery import bake
-from stainbake.config import PIPELINES
 from stainbake.preview import render_preview
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def scene_with_kw(k_w: float, out: Path) -> Path:
-    """A copy of the default scene with adhesion.k_w set (TOML written by hand: flat tables)."""
-    data = tomllib.loads((PIPELINES / "scenes" / "default.toml").read_text())
-    data["effects"]["adhesion"]["k_w"] = float(k_w)
-    data["name"] = f"default_kw{k_w:g}"
-    lines = [f'name = "{data["name"]}"', f'description = "default scene, k_w = {k_w:g}"']
-    for table in ("world", "look"):
-        if table in data:
-            lines.append(f"[{table}]")
-            lines += [f"{k} = {_toml(v)}" for k, v in data[table].items()]
-    for effect, params in data["effects"].items():
-        lines.append(f"[effects.{effect}]")
-        lines += [f"{k} = {_toml(v)}" for k, v in params.items()]
-    out.write_text("\n".join(lines) + "\n")
-    return out
-
-
-def _toml(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return f'"{v}"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml(x) for x in v) + "]"
-    return repr(v)
 
 
 def main(argv=None) -> int:
@@ -64,8 +35,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     panels = []
     for k_w in (float(v) for v in args.kw.split(",")):
-        scene = scene_with_kw(k_w, out / f"kw{k_w:g}.toml")
-        bake(Path(args.model), out_dir=out / f"kw{k_w:g}", scene=str(scene), preset=args.preset, quiet=True)
+        bake(Path(args.model), out_dir=out / f"kw{k_w:g}", scene="default", preset=args.preset, quiet=True,
+             overrides={"effects": {"adhesion": {"k_w": k_w}}})          # as --set effects.adhesion.k_w=...
         glb = out / f"kw{k_w:g}" / (Path(args.model).stem + ".glb")
         png = render_preview(glb, out / f"kw{k_w:g}.png", size=(420, 420), view=args.view,
                              title=f"k_w = {k_w:g}", show_map=None if args.map == "albedo" else args.map)

@@ -76,7 +76,9 @@ def test_scene_tables_are_overridable_and_change_only_their_stages(tmp_path):
     kw = job_with(tmp_path, "effects.adhesion.k_w=800")
     assert kw.scene.effects["adhesion"].k_w == 800.0
     changed = keys(kw, tmp_path)
-    assert [s for s in base if base[s] != changed[s]] == ["simulate", "accumulate", "resample", "export"]
+    assert [s for s in base if base[s] != changed[s]] == ["simulate", "expose", "accumulate", "resample", "export"]
+    mm = keys(job_with(tmp_path, "world.rain_mm=2000"), tmp_path)        # the exposure: never the rain
+    assert [s for s in base if base[s] != mm[s]] == ["expose", "accumulate", "resample", "export"]
     look = keys(job_with(tmp_path, "look.strength=2"), tmp_path)
     assert [s for s in base if base[s] != look[s]] == ["resample", "export"]
     size = job_with(tmp_path, "world.object_size=2")
