@@ -280,3 +280,34 @@ def test_bench_runs_a_case_end_to_end_and_its_control_is_clean(tmp_path, bench):
     assert np.isfinite(row["edge_share_on"]) and 0 < row["edge_area_share"] < 0.3
     assert 0.0 <= row["r2_rain_off"] <= 1.0 and np.isfinite(row["ratio_flow_on"])
     assert "| overhang |" in (tmp_path / "patterns.md").read_text()
+
+
+# --- the issue's pattern targets on real bakes (slow: `make test-all`), each with its control ---
+
+@pytest.mark.slow
+def test_facade_dirt_streaks_vertically_only_with_rain(tmp_path, bench):
+    """Facade with sills, standard preset.  Expected: the dirt map's vertical/horizontal
+    correlation-length ratio > 2 with the rain, < 1 with the rain off (the control: a
+    pre-deposit by face normal has no vertical structure), and below/beside contrast above
+    its rain-off value (which is ~0)."""
+    case = bench.cases()["facade"]
+    row = bench.measure(case, *bench.bake_pair(case, tmp_path, bench.Settings("standard", device="cpu",
+                                                                              cache_dir=str(tmp_path / "cache"))))
+    assert row["ratio_dirt_on"] > 2.0, row
+    assert row["ratio_dirt_off"] < 1.0, row
+    assert abs(row["contrast_dirt_off"]) < 0.05 and row["contrast_dirt_on"] > row["contrast_dirt_off"] + 0.05, row
+
+
+@pytest.mark.slow
+def test_bunny_dirt_is_made_by_the_rain(tmp_path, bench):
+    """Stanford bunny, standard preset.  Expected: R² of the dirt map against the same bake with
+    the rain off < 0.3 (the control itself, rain off against rain off, is 1 by definition), and
+    the rain washes > 30 % of the grime on up-facing faces open to the sky (0 with it off)."""
+    from conftest import asset
+
+    asset("stanford-bunny/stanford-bunny.obj")
+    case = bench.cases()["bunny"]
+    row = bench.measure(case, *bench.bake_pair(case, tmp_path, bench.Settings("standard", device="cpu",
+                                                                              cache_dir=str(tmp_path / "cache"))))
+    assert row["r2_rain_off"] < 0.3, row
+    assert row["washed_on"] > 0.3 and row["washed_off"] == 0.0, row
