@@ -1,9 +1,11 @@
 """Regenerate the README's pictures with the tool itself.
 
-    .venv/bin/python docs/make_images.py [--preset draft] [--only building_default,...]
+    .venv/bin/python docs/make_images.py [--preset draft] [--scenes default,soot,...]
 
-Bakes sample_meshes/building.obj with every shipped scene and renders before/after previews into
-docs/images/ (the k_w figure of docs/physics.md is made by `docs/make_kw_figure.py`).
+Bakes sample_meshes/building.obj with every shipped scene (the rust scene on
+sample_meshes/bracket.obj, whose iron bracket is the rust source) and renders before/after
+previews into docs/images/ (the k_w figure is made by `docs/make_kw_figure.py`, the exposure
+figure by `docs/make_exposure_figure.py`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from stainbake.preview import render_preview
 
 ROOT = Path(__file__).resolve().parent.parent
 IMAGES = ROOT / "docs" / "images"
+#: scenes shown on another sample than the building
+SCENE_MODELS = {"rust": ROOT / "sample_meshes" / "bracket.obj"}
 
 
 def main(argv=None) -> int:
@@ -29,9 +33,9 @@ def main(argv=None) -> int:
     p.add_argument("--view", default="iso")
     args = p.parse_args(argv)
     w, h = (int(v) for v in args.size.split("x"))
-    model = Path(args.model)
     IMAGES.mkdir(parents=True, exist_ok=True)
     for scene in args.scenes.split(","):
+        model = SCENE_MODELS.get(scene, Path(args.model))
         out = Path(args.out) / scene
         bake(model, out_dir=out, scene=scene, preset=args.preset, quiet=True)
         image = IMAGES / f"{model.stem}_{scene}.png"
