@@ -150,7 +150,9 @@ def toml_text(data: dict, prefix: str = "") -> str:
         return "[" + ", ".join(value(x) for x in v) + "]"
 
     scalars = [f"{k} = {value(v)}" for k, v in data.items() if not isinstance(v, dict)]
-    blocks = ["\n".join(([f"[{prefix[:-1]}]"] if prefix else []) + scalars)] if scalars else []
+    header = [f"[{prefix[:-1]}]"] if prefix else []
+    # an empty table is written too: in a scene it switches an effect on with its defaults
+    blocks = ["\n".join(header + scalars)] if scalars or (header and not data) else []
     blocks += [toml_text(v, f"{prefix}{k}.").strip() for k, v in data.items() if isinstance(v, dict)]
     return "\n\n".join(b for b in blocks if b) + "\n"
 
