@@ -18,6 +18,8 @@ from pathlib import Path
 
 from PIL import Image, ImageDraw
 
+from figures import save_side_by_side
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -46,13 +48,7 @@ def main(argv=None) -> int:
         image = Image.open(picture).convert("RGB")
         ImageDraw.Draw(image).text((10, image.height - 24), f"{mm:g} mm of rain", fill=(0, 0, 0))
         panels.append(image)
-    sheet = Image.new("RGB", (sum(i.width for i in panels), max(i.height for i in panels)), "white")
-    x = 0
-    for image in panels:
-        sheet.paste(image, (x, 0))
-        x += image.width
-    Path(args.image).parent.mkdir(parents=True, exist_ok=True)
-    sheet.save(args.image)
+    save_side_by_side(panels, Path(args.image))
     print(args.image)
     return 0
 

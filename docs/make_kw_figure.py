@@ -15,6 +15,8 @@ from pathlib import Path
 
 from PIL import Image
 
+from figures import save_side_by_side
+
 from stainbake.bakery import bake
 from stainbake.preview import render_preview
 
@@ -42,13 +44,7 @@ def main(argv=None) -> int:
                              title=f"k_w = {k_w:g}", show_map=None if args.map == "albedo" else args.map)
         panels.append(Image.open(png).convert("RGB"))
         print(png)
-    sheet = Image.new("RGB", (sum(p.width for p in panels), max(p.height for p in panels)), "white")
-    x = 0
-    for panel in panels:
-        sheet.paste(panel, (x, 0))
-        x += panel.width
-    Path(args.image).parent.mkdir(parents=True, exist_ok=True)
-    sheet.save(args.image)
+    save_side_by_side(panels, Path(args.image))
     print(args.image)
     return 0
 

@@ -156,3 +156,16 @@ def texture_digests(sources: dict[str, MapSource], base_dir: Path) -> dict[str, 
             path = base_dir / source.texture
             out[name] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
     return out
+
+
+def paint_stage_inputs(job, stage: str, model: Model, wall, spec: GridSpec) -> dict[str, np.ndarray]:
+    """Every surface input the enabled effects of ``stage`` read, painted on ``spec``
+    ({name: (nx, ny, nz) float32}; empty when none asks)."""
+    from stainbake.stain import surface_distance
+
+    sources = sources_for(job.scene.effects, stage)
+    if not sources:
+        return {}
+    distance = surface_distance(wall, spec, job.device)
+    base = Path(job.scene.source).parent if job.scene.source else Path.cwd()
+    return {name: paint(model, source, spec, distance, job.device, base) for name, source in sources.items()}

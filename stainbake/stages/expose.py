@@ -74,8 +74,7 @@ def _params(job) -> dict:
 def _run(job, inputs, progress):
     from stainbake.exposure import SurfaceWater, surface_area
     from stainbake.sim.diagnostics import close
-    from stainbake.stain import surface_distance
-    from stainbake.surface_maps import paint
+    from stainbake.surface_maps import paint_stage_inputs
 
     sim, wall, model = inputs["simulate"], inputs["voxelize"], inputs["load"]
     spec = sim.spec
@@ -85,12 +84,7 @@ def _run(job, inputs, progress):
     window = float(sim.diagnostics.get("window_s", 0.0))
     water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up,
                                          resolution=statistics_sigma(job))
-    sources = sources_for(job.scene.effects, "expose")
-    painted = {}
-    if sources:
-        distance = surface_distance(wall, spec, job.device)
-        painted = {name: paint(model, source, spec, distance, job.device, scene_dir(job))
-                   for name, source in sources.items()}
+    painted = paint_stage_inputs(job, "expose", model, wall, spec)
     context = Context(water=water, seconds=exposure_seconds(job), inputs=painted)
     progress(0.4)
     out = Exposure(spec=spec, fields={"area": area.astype(np.float32)},

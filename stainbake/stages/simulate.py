@@ -36,17 +36,11 @@ def _params(job) -> dict:
 
 
 def _run(job, inputs, progress):
-    from stainbake.stain import surface_distance
-    from stainbake.surface_maps import paint
+    from stainbake.surface_maps import paint_stage_inputs
 
     wall, model = inputs["voxelize"], inputs["load"]
     surface = surface_grid(wall.spec, job.preset.accumulate.resolution)
-    sources = sources_for(job.scene.effects, "simulate")
-    surface_inputs = {}
-    if sources:
-        distance = surface_distance(wall, surface, job.device)
-        surface_inputs = {name: paint(model, source, surface, distance, job.device, scene_dir(job))
-                          for name, source in sources.items()}
+    surface_inputs = paint_stage_inputs(job, "simulate", model, wall, surface)
     return simulate(wall, surface, job.preset.simulate, job.scene.effects, job.seed,
                     job.device, progress, surface_inputs=surface_inputs)
 
