@@ -25,6 +25,15 @@ class Part:
     re-unwrap ``uv`` is the bake layout and ``base_uv`` keeps the file's UVs), else None;
     colors: (N, 4) float32 per-vertex RGBA in [0, 1] as stored in the file, or None (surface
     inputs such as a k_w map can read them).
+    roughness_factor, metallic_factor: the file's PBR factors (glTF), or None when the file has
+    no roughness (OBJ, PLY, STL: the look's roughness_clean applies);
+    roughness_texture: PIL image (glTF metallicRoughness layout: G roughness, B metallic) or None.
+    source: (node, mesh, primitive) indices of the glTF primitive instance this part is, or None;
+    source_index: (N,) int64, the source primitive's vertex each vertex copies (glTF), or None.
+    udim: the UDIM tile (1001, 1002, ...) this part's UVs came from, or 0 (``uv`` is then the
+    tile-local layout and ``base_uv`` the file's UVs).
+    albedo_px: texels per side the albedo needs on ``uv`` to keep the base texture's texel
+    density (0: no base texture).
     UVs follow the OpenGL/trimesh convention: v = 0 at the bottom row of the image.
     """
 
@@ -39,6 +48,13 @@ class Part:
     normals: np.ndarray | None = None
     base_uv: np.ndarray | None = None
     colors: np.ndarray | None = None
+    roughness_factor: float | None = None
+    metallic_factor: float | None = None
+    roughness_texture: object | None = None
+    source: tuple[int, int, int] | None = None
+    source_index: np.ndarray | None = None
+    udim: int = 0
+    albedo_px: int = 0
 
     def world_vertices(self) -> np.ndarray:
         """(N, 3) float64 vertices in model world coordinates."""
@@ -53,6 +69,8 @@ class Model:
     to_sim: (4, 4) float64, model world -> simulation frame (rotation for the up axis, centring,
     uniform scale ``scale`` sim metres per model unit).
     warnings: one-line notes from loading/unwrapping the user may want to see (open mesh, ...).
+    gltf: the source glTF (:class:`stainbake.asset.gltf.GltfSource`) when the file was glTF/GLB:
+    export rewrites its materials instead of building a new scene; None for other formats.
     """
 
     parts: list[Part]
@@ -61,6 +79,7 @@ class Model:
     up: str = "y"
     source: str = ""
     warnings: list[str] = field(default_factory=list)
+    gltf: object | None = None
 
     def sim_vertices(self, part: Part) -> np.ndarray:
         """(N, 3) float64 vertices of ``part`` in the simulation frame."""

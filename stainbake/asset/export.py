@@ -1,5 +1,6 @@
-"""Write the baked model as a binary glTF (GLB): parts, names and node transforms as loaded, one
-PBR material per texture set, in the model's own coordinates (not the simulation frame).
+"""Write the baked model as a binary glTF (GLB): a glTF source as it came with its stained
+materials rewritten (:mod:`stainbake.asset.gltf`), other formats as one node per object with the
+file's names and transforms, in the model's own coordinates (not the simulation frame).
 
 Maps are encoded to PNG once (:func:`encode_pngs`, in parallel threads: Pillow's encoder releases
 the GIL) and the same bytes go into the GLB and the ``.png`` files.
@@ -7,8 +8,8 @@ the GIL) and the same bytes go into the GLB and the ``.png`` files.
 
 from __future__ import annotations
 
+import dataclasses
 import io
-import json
 import os
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -36,14 +37,16 @@ def encode_png(image, name: str) -> bytes:
     return buf.getvalue()
 
 
-def encode_pngs(maps, names=GLB_MAPS) -> dict[tuple[int, str], bytes]:
-    """``{(texture set, map name): PNG bytes}`` of the ``names`` each texture set of ``maps``
-    has, each encoded once, in parallel threads."""
-    jobs = [(k, name) for k, images in enumerate(maps.images)
-            for name in dict.fromkeys(names) if name in images]
+def encode_pngs(sets, names=GLB_MAPS) -> dict[tuple[int, str], bytes]:
+    """``{(texture set, map name): PNG bytes}`` of the ``names`` each texture set has
+    (:class:`stainbake.asset.materials.OutputSet`, or anything with ``images``), each encoded
+    once, in parallel threads."""
+    sets = getattr(sets, "images", sets)
+    jobs = [(k, name) for k, s in enumerate(sets) for name in dict.fromkeys(names)
+            if name in getattr(s, "images", s)]
 
     def encode(job):
-        image = maps.images[job[0]][job[1]]
+        image = getattr(sets[job[0]], "images", sets[job[0]])[job[1]]
         return encode_png(_rgb(image) if job[1] in GLB_MAPS else image, job[1])
 
     if not jobs:
@@ -52,94 +55,73 @@ def encode_pngs(maps, names=GLB_MAPS) -> dict[tuple[int, str], bytes]:
         return dict(zip(jobs, pool.map(encode, jobs)))
 
 
-def build_glb(model: Model, maps, pngs: dict[tuple[int, str], bytes] | None = None) -> bytes:
-    """GLB bytes of ``model`` textured with ``maps`` (:class:`stainbake.bake.BakedMaps`).
+def build_glb(model: Model, sets: list, part_set: list[int],
+              pngs: dict[tuple[int, str], bytes] | None = None) -> bytes:
+    """GLB bytes of ``model`` textured with the output texture sets ``sets``
+    (:func:`stainbake.asset.materials.output_sets`); part i uses ``sets[part_set[i]]``.
 
-    Each part becomes a node (its world transform, its name) with one mesh primitive carrying
-    positions, vertex normals and the bake UVs; its material is PBR with baseColorTexture = the
-    baked albedo, metallicRoughnessTexture = the baked roughness (G channel), metallic 0.
-    Parts sharing a texture set (atlas) share one material.  pngs: the maps' PNG bytes from
-    :func:`encode_pngs`, when the caller has them already (encoded here otherwise).
+    A glTF source is written back as it was (:func:`stainbake.asset.gltf.write_glb`): nodes,
+    names, transforms, instancing, animations and every material setting kept, the stained
+    primitives' base colour and metallic-roughness pointing at the baked maps.  Other formats
+    become one node per object (its name and transform), one primitive per part with positions,
+    normals, the file's UVs as TEXCOORD_0 (the bake layout as TEXCOORD_1 where it is new) and a
+    material named as in the file.  pngs: the maps' PNG bytes from :func:`encode_pngs`.
     """
-    import trimesh
-    from PIL import Image
-    from trimesh.visual.material import PBRMaterial
-    from trimesh.visual.texture import TextureVisuals
+    from stainbake.asset.gltf import TextureSet, write_glb
 
-    if len(maps.part_image) != len(model.parts):
-        raise BakeError(f"baked maps cover {len(maps.part_image)} parts but the model has {len(model.parts)}; "
+    if len(part_set) != len(model.parts):
+        raise BakeError(f"baked maps cover {len(part_set)} parts but the model has {len(model.parts)}; "
                         "clear the cache and rerun the resample stage")
-    pngs = encode_pngs(maps) if pngs is None else pngs
-    # trimesh writes a unique 1x1 stand-in per texture; _splice_images swaps in the real PNGs
-    stand_ins: dict[tuple[int, int, int], bytes] = {}
-
-    def stand_in(k: int, name: str):
-        colour = (k % 256, k // 256 % 256, GLB_MAPS.index(name))
-        stand_ins[colour] = pngs[(k, name)]
-        return Image.new("RGB", (1, 1), colour)
-
-    materials = []
-    for k in range(len(maps.images)):
-        materials.append(PBRMaterial(
-            name=f"stainbake_{k}",
-            baseColorTexture=stand_in(k, "albedo"),          # PIL images: trimesh drops numpy arrays
-            metallicRoughnessTexture=stand_in(k, "metallic_roughness"),
-            baseColorFactor=[1.0, 1.0, 1.0, 1.0],
-            metallicFactor=0.0,
-            roughnessFactor=1.0,
-            doubleSided=False,
-        ))
-    scene = trimesh.Scene()
-    for i, part in enumerate(model.parts):
+    for part in model.parts:
         if part.uv is None:
             raise BakeError(f"part {part.name!r} has no UVs; run the unwrap stage before export")
-        material = materials[maps.part_image[i]]
-        mesh = trimesh.Trimesh(vertices=np.asarray(part.vertices, dtype=np.float64),
-                               faces=np.asarray(part.faces, dtype=np.int64),
-                               vertex_normals=_normals(part), process=False, validate=False)
-        mesh.visual = TextureVisuals(uv=np.asarray(part.uv, dtype=np.float64), material=material)
-        scene.add_geometry(mesh, node_name=part.name, geom_name=part.name,
-                           transform=np.asarray(part.transform, dtype=np.float64))
+    pngs = encode_pngs(sets) if pngs is None else pngs
+    textures = [TextureSet(images={name: pngs[(k, name)] for name in GLB_MAPS}, tile=s.tile, name=s.name)
+                for k, s in enumerate(sets)]
+    source, parts = (model.gltf, model.parts) if model.gltf is not None else _synthesise(model)
     try:
-        data = scene.export(file_type="glb", include_normals=True)
-    except Exception as exc:
-        raise BakeError(f"writing the glTF failed: {exc}; report this with the input model") from None
-    return _splice_images(data, stand_ins)
+        return write_glb(source, parts, part_set, textures)
+    except (KeyError, IndexError, ValueError, TypeError) as exc:
+        raise BakeError(f"writing the glTF failed ({type(exc).__name__}: {exc}); report this with the input model") from None
 
 
-def _splice_images(glb: bytes, replacements: dict[tuple[int, int, int], bytes]) -> bytes:
-    """The GLB with each 1x1 stand-in image replaced by ``replacements[its colour]``.
+def _synthesise(model: Model):
+    """A glTF source for a model read from OBJ, PLY or STL, and its parts pointing into it: one
+    node per object (UDIM tiles of one object are primitives of one mesh), one material per
+    material name."""
+    from stainbake.asset.gltf import GltfSource, _Bin
 
-    The binary chunk is laid out again: every buffer view's bytes in order, 4-byte aligned (so
-    accessor alignment holds), with the image views swapped.
-    """
-    from PIL import Image
-
-    json_length = int.from_bytes(glb[12:16], "little")
-    doc = json.loads(glb[20:20 + json_length])
-    binary_length = int.from_bytes(glb[20 + json_length:24 + json_length], "little")
-    binary = glb[28 + json_length:28 + json_length + binary_length]
-    swap = {}
-    for image in doc.get("images", []):
-        view = doc["bufferViews"][image["bufferView"]]
-        start = view.get("byteOffset", 0)
-        pixel = Image.open(io.BytesIO(binary[start:start + view["byteLength"]])).convert("RGB").getpixel((0, 0))
-        swap[image["bufferView"]] = replacements[pixel]
-    chunk = bytearray()
-    for index, view in enumerate(doc["bufferViews"]):
-        start = view.get("byteOffset", 0)
-        data = swap.get(index, binary[start:start + view["byteLength"]])
-        chunk += bytes(-len(chunk) % 4)
-        view["byteOffset"], view["byteLength"] = len(chunk), len(data)
-        chunk += data
-    chunk += bytes(-len(chunk) % 4)
-    doc["buffers"][0]["byteLength"] = len(chunk)
-    text = json.dumps(doc, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 4)
-    total = 12 + 8 + len(text) + 8 + len(chunk)
-    return b"".join([b"glTF", (2).to_bytes(4, "little"), total.to_bytes(4, "little"),
-                     len(text).to_bytes(4, "little"), b"JSON", text,
-                     len(chunk).to_bytes(4, "little"), b"BIN\0", bytes(chunk)])
+    doc = {"asset": {"version": "2.0", "generator": "stainbake"}, "scene": 0, "scenes": [{"nodes": []}],
+           "nodes": [], "meshes": [], "materials": [], "accessors": [], "bufferViews": []}
+    out = _Bin(doc)
+    objects: dict[str, int] = {}
+    materials: dict[str, int] = {}
+    parts = []
+    for part in model.parts:
+        name = part.name[:-len(f".{part.udim}")] if part.udim and part.name.endswith(f".{part.udim}") else part.name
+        if name not in objects:
+            objects[name] = len(doc["nodes"])
+            doc["nodes"].append({"name": name, "mesh": len(doc["meshes"]),
+                                 "matrix": [float(v) for v in np.asarray(part.transform, dtype=np.float64).T.reshape(-1)]})
+            doc["scenes"][0]["nodes"].append(objects[name])
+            doc["meshes"].append({"name": name, "primitives": []})
+        node = objects[name]
+        label = part.material_name or "stainbake"
+        if label not in materials:
+            materials[label] = len(doc["materials"])
+            doc["materials"].append({"name": label})
+        file_uv = part.base_uv if part.base_uv is not None else part.uv
+        attributes = {"POSITION": out.accessor(np.asarray(part.vertices, dtype=np.float32)),
+                      "NORMAL": out.accessor(_normals(part).astype(np.float32)),
+                      "TEXCOORD_0": out.accessor(np.c_[file_uv[:, 0], 1.0 - file_uv[:, 1]].astype(np.float32))}
+        faces = np.asarray(part.faces, dtype=np.int64).reshape(-1)
+        indices = out.accessor(faces.astype(np.uint16 if len(part.vertices) < 65535 else np.uint32), kind="indices")
+        mesh = doc["meshes"][doc["nodes"][node]["mesh"]]
+        mesh["primitives"].append({"attributes": attributes, "indices": indices, "material": materials[label]})
+        parts.append(dataclasses.replace(part, source=(node, doc["nodes"][node]["mesh"], len(mesh["primitives"]) - 1),
+                                         source_index=np.arange(len(part.vertices), dtype=np.int64)))
+    doc["buffers"] = [{"byteLength": len(out.data)}]
+    return GltfSource(doc=doc, buffers=[bytes(out.data)]), parts
 
 
 def _rgb(image):

@@ -66,8 +66,15 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
     notes: list[str] = []
     _check_referenced_textures(path, notes)
     scene = _read_scene(path)
+    gltf = None
     try:
-        parts = _parts_from_scene(scene, path, notes)
+        if ext in (".gltf", ".glb"):
+            from stainbake.asset.gltf import read_source
+
+            gltf = read_source(path)
+            parts = _parts_from_gltf(gltf, path, notes)
+        else:
+            parts = _parts_from_scene(scene, path, notes)
     except InputError:
         raise
     except Exception as exc:  # a scene trimesh read but whose contents make no sense
@@ -82,7 +89,7 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
                 part.base_uv = part.uv
                 part.uv = None
     to_sim, scale = _sim_transform(parts, up, object_size, path, notes)
-    return Model(parts=parts, to_sim=to_sim, scale=scale, up=up, source=str(path), warnings=notes)
+    return Model(parts=parts, to_sim=to_sim, scale=scale, up=up, source=str(path), warnings=notes, gltf=gltf)
 
 
 # --- reading -------------------------------------------------------------------------------------
@@ -314,6 +321,125 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
     return parts
 
 
+def _parts_from_gltf(src, path: Path, notes: list[str]) -> list[Part]:
+    """One Part per triangle primitive of every mesh instance of the glTF's default scene, read
+    from the file's own accessors so each part knows its (node, mesh, primitive) and every
+    vertex its source vertex (export rewrites the file in place: :mod:`stainbake.asset.gltf`)."""
+    from stainbake.asset.gltf import accessor, instances, triangles
+
+    doc = src.doc
+    parts: list[Part] = []
+    names_seen: dict[str, int] = {}
+    images: dict = {}
+    skipped = 0
+    for node_index, mesh_index, world in instances(doc):
+        node, mesh = doc["nodes"][node_index], doc["meshes"][mesh_index]
+        for p, prim in enumerate(mesh.get("primitives", [])):
+            attributes = prim.get("attributes", {})
+            if "POSITION" not in attributes:
+                skipped += 1
+                continue
+            vertices = accessor(src, attributes["POSITION"])
+            faces = triangles(src, prim, len(vertices))
+            if faces is None:
+                skipped += 1
+                continue
+            name = str(node.get("name") or mesh.get("name") or f"node{node_index}") + (f"_{p}" if p else "")
+            if name in names_seen:
+                names_seen[name] += 1
+                name = f"{name}.{names_seen[name]}"
+            else:
+                names_seen[name] = 0
+            _check_part(path, name, vertices, faces, world)
+            if faces.size == 0:
+                notes.append(f"{path.name}: part {name!r} has no faces and was ignored")
+                continue
+            material = doc["materials"][prim["material"]] if "material" in prim else {}
+            pbr = material.get("pbrMetallicRoughness", {})
+            uv = base_uv = None
+            if "TEXCOORD_0" in attributes:
+                raw = accessor(src, attributes["TEXCOORD_0"])
+                if np.all(np.isfinite(raw)):
+                    uv = np.c_[raw[:, 0], 1.0 - raw[:, 1]].astype(np.float32)
+                    base_info = pbr.get("baseColorTexture")
+                    if base_info and (base_info.get("extensions") or {}).get("KHR_texture_transform"):
+                        from stainbake.asset.gltf import texture_transform
+
+                        moved = texture_transform(base_info, raw[:, :2])
+                        base_uv = np.c_[moved[:, 0], 1.0 - moved[:, 1]].astype(np.float32)
+                else:
+                    notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
+            normals = None
+            if "NORMAL" in attributes:
+                normals = repair_normals(accessor(src, attributes["NORMAL"]), vertices, faces, name, path, notes)
+            colors = None
+            if "COLOR_0" in attributes:
+                raw = accessor(src, attributes["COLOR_0"])
+                colors = np.c_[raw, np.ones(len(raw))][:, :4].astype(np.float32) if raw.shape[1] == 3 else raw.astype(np.float32)
+            factor = tuple(float(v) for v in pbr.get("baseColorFactor", (1.0, 1.0, 1.0, 1.0)))
+            base = _gltf_image(src, pbr.get("baseColorTexture"), images, "RGBA", path, name)
+            if base is not None and np.ptp(np.asarray(base).reshape(-1, 4), axis=0).max() == 0:
+                c = np.asarray(base).reshape(-1, 4)[0] / 255.0          # a flat swatch is a factor
+                factor = tuple(float(v) for v in np.asarray(factor) * np.r_[srgb_to_linear(c[:3]), c[3]])
+                base = None
+            parts.append(Part(
+                name=name, vertices=vertices, faces=faces, transform=world, uv=uv, base_color=base,
+                base_color_factor=factor, material_name=str(material.get("name", "") or ""),
+                normals=normals, base_uv=base_uv if uv is not None else None, colors=colors,
+                roughness_factor=float(pbr.get("roughnessFactor", 1.0)),
+                metallic_factor=float(pbr.get("metallicFactor", 1.0)),
+                roughness_texture=_gltf_image(src, pbr.get("metallicRoughnessTexture"), images, "RGB", path, name),
+                source=(node_index, mesh_index, p), source_index=np.arange(len(vertices), dtype=np.int64)))
+    if not parts:
+        if skipped:
+            raise InputError(f"{path.name} holds only points or lines (a point cloud?), no triangles; "
+                             "give a triangle mesh (reconstruct a surface first)")
+        raise InputError(f"{path.name} contains no triangles (empty or unreadable mesh); "
+                         "export the model again with its faces")
+    if skipped:
+        notes.append(f"{path.name}: ignored {skipped} point/line geometries (no triangles)")
+    return parts
+
+
+def _gltf_image(src, info: dict | None, images: dict, mode: str, path: Path, name: str):
+    """The PIL image (converted to ``mode``) a glTF textureInfo points at, or None."""
+    import io
+
+    from PIL import Image
+
+    if not info or "index" not in info:
+        return None
+    texture = src.doc["textures"][info["index"]]
+    if "source" not in texture:
+        return None
+    key = (texture["source"], mode)
+    if key not in images:
+        try:
+            with Image.open(io.BytesIO(src.image_bytes(texture["source"]))) as im:
+                images[key] = im.convert(mode)
+                images[key].load()
+        except Exception as exc:
+            raise InputError(f"{path.name}: the texture of part {name!r} cannot be decoded ({type(exc).__name__}); "
+                             "re-save it as PNG or JPG") from None
+    return images[key]
+
+
+def _check_part(path: Path, name: str, vertices: np.ndarray, faces: np.ndarray, transform: np.ndarray) -> None:
+    """One-line InputErrors for malformed, out-of-range or non-finite part data."""
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise InputError(f"{path.name}: part {name!r} has malformed vertex or face data (vertices {vertices.shape}, "
+                         f"faces {faces.shape}); the file is corrupt, export it again")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError(f"{path.name}: part {name!r} has face indices out of range "
+                         f"(max {int(faces.max())}, {len(vertices)} vertices); the file is corrupt, export it again")
+    if not np.all(np.isfinite(vertices)):
+        bad = int((~np.isfinite(vertices)).any(axis=1).sum())
+        raise InputError(f"{path.name}: part {name!r} has {bad} vertices with NaN or infinite "
+                         "coordinates; fix or remove them in your modelling tool")
+    if not np.all(np.isfinite(transform)):
+        raise InputError(f"{path.name}: node {name!r} has a NaN or infinite transform; fix the node in your modelling tool")
+
+
 def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: list[str],
                     images: dict) -> Part | None:
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
@@ -345,7 +471,7 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
         else:
             notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
 
-    normals = _file_normals(mesh, len(vertices))
+    normals = _file_normals(mesh, faces, vertices, name, path, notes)
     base_color, factor, material_name = _material(mesh, path, name, notes, images)
     colors = None
     if getattr(visual, "kind", None) == "vertex":
@@ -375,19 +501,41 @@ def _mean_per_target(values: np.ndarray, faces_from: np.ndarray, faces_to: np.nd
     return (total / np.maximum(hits, 1.0)[:, None]).astype(np.float32)
 
 
-def _file_normals(mesh, count: int) -> np.ndarray | None:
-    """Vertex normals stored in the file (not computed by trimesh), or None."""
+def _file_normals(mesh, faces: np.ndarray, vertices: np.ndarray, name: str, path: Path,
+                  notes: list[str]) -> np.ndarray | None:
+    """Vertex normals stored in the file (not computed by trimesh), repaired, or None."""
     cached = getattr(getattr(mesh, "_cache", None), "cache", {})
     normals = cached.get("vertex_normals") if isinstance(cached, dict) else None
     if normals is None:
         return None
-    normals = np.asarray(normals, dtype=np.float64)
-    if normals.shape != (count, 3) or not np.all(np.isfinite(normals)):
+    return repair_normals(np.asarray(normals, dtype=np.float64), vertices, faces, name, path, notes)
+
+
+def repair_normals(normals: np.ndarray, vertices: np.ndarray, faces: np.ndarray, name: str, path: Path,
+                   notes: list[str]) -> np.ndarray | None:
+    """(N, 3) unit normals: the file's, with the few that are zero-length or not finite replaced
+    by the area-weighted normal of their faces (a note says how many).  None when the array
+    does not fit the vertices or more than half of it is bad (then normals are recomputed)."""
+    if normals.shape != (len(vertices), 3):
         return None
-    length = np.linalg.norm(normals, axis=1)
-    if np.any(length < 1e-6):
+    length = np.linalg.norm(np.nan_to_num(normals, nan=0.0, posinf=0.0, neginf=0.0), axis=1)
+    bad = ~np.all(np.isfinite(normals), axis=1) | ~(length >= 1e-6)
+    if bad.mean() > 0.5:
+        notes.append(f"{path.name}: part {name!r}: most of its normals are zero or invalid; they were recomputed")
         return None
-    return normals / length[:, None]
+    out = np.where(bad[:, None], 0.0, normals) / np.where(bad, 1.0, length)[:, None]
+    if bad.any():
+        corners = vertices[faces]
+        face_n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        smooth = np.zeros_like(out)
+        np.add.at(smooth, faces.reshape(-1), np.repeat(face_n, 3, axis=0))
+        norm = np.linalg.norm(smooth, axis=1)
+        fix = bad & (norm > 1e-30)
+        out[fix] = smooth[fix] / norm[fix, None]
+        out[bad & ~fix] = (0.0, 0.0, 1.0)        # a vertex no face uses
+        notes.append(f"{path.name}: part {name!r}: repaired {int(bad.sum())} zero-length or invalid "
+                     f"normal(s) of {len(out)} from their faces")
+    return out
 
 
 def weld_positions(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:

@@ -46,38 +46,57 @@ XATLAS_SECONDS_PER_FACE = 2e-4
 
 
 def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float, str], None] | None = None,
-                 texture_size: int = 1024, padding_px: int = 8, atlas: bool = False) -> Model:
+                 texture_size: int = 1024, padding_px: int = 8, atlas: bool = False,
+                 albedo_max_px: int = 8192) -> Model:
     """A copy of ``model`` whose every part has a bake-ready UV layout.
 
-    mode: "keep" keeps usable file UVs and unwraps the other parts; "auto" unwraps every part.
+    mode: "keep" keeps usable file UVs (UVs over several UDIM tiles are cut into one part per
+    tile) and unwraps the other parts; "auto" unwraps every part.
     texture_size: texels per side of the target texture (xatlas packs for it).
     padding_px: texels between charts (so bilinear and mip-mapped lookups stay inside a chart).
     atlas: pack all parts into one shared layout (every part is unwrapped, jointly).
+    albedo_max_px: most texels per side of an albedo; a part whose base texture needs more to
+    keep its texel density (``Part.albedo_px``) gets a warning.
     progress: called as ``progress(fraction_done, message)``.
-    Every part comes out with vertex normals: the file's, else crease-aware ones (:func:`with_normals`).
+    Instances of one glTF primitive share one layout (the file keeps one mesh for them).  Parts
+    that are not from a glTF come out with vertex normals: the file's, else crease-aware ones
+    (:func:`with_normals`).
     """
     if mode not in UNWRAP_MODES:
         raise ValueError(f"unwrap mode {mode!r}; use one of {UNWRAP_MODES}")
     report = progress or (lambda fraction, message: None)
     notes = list(model.warnings)
-    todo = []
-    for i, part in enumerate(model.parts):
-        if atlas and len(model.parts) > 1:
+    parts = list(model.parts)
+    first: dict[tuple, int] = {}                   # (mesh, primitive) -> its first instance
+    copies: dict[int, int] = {}                    # later instance -> first instance
+    for i, part in enumerate(parts):
+        if part.source is not None:
+            key = tuple(part.source[1:])
+            if key in first:
+                copies[i] = first[key]
+            else:
+                first[key] = i
+    own = [i for i in range(len(parts)) if i not in copies]
+    todo, tiles = [], {}
+    for i in own:
+        part = parts[i]
+        if (atlas and len(model.parts) > 1) or part.uv is None or mode == "auto":
             todo.append(i)
             continue
-        if part.uv is None or mode == "auto":
-            todo.append(i)
+        # one base texture over UVs in several tiles repeats (tiling); without one, tiles are UDIM
+        tile_of_face = udim_tiles(part.uv, part.faces) if part.base_color is None else None
+        if tile_of_face is not None:
+            tiles[i] = tile_of_face
             continue
         problem = uv_layout_problem(part.uv, part.faces)
         if problem:
             notes.append(f"part {part.name!r}: its UVs {problem}, so it was re-unwrapped for baking "
                          "(the base texture still uses the original UVs)")
             todo.append(i)
-    parts = list(model.parts)
     if atlas and len(model.parts) > 1:
-        faces = sum(len(p.faces) for p in parts)
-        report(0.0, f"unwrapping {len(parts)} parts into one atlas ({faces} faces, ~{_estimate(faces)})")
-        parts = _unwrap_parts(model, parts, list(range(len(parts))), texture_size, padding_px)
+        faces = sum(len(parts[i].faces) for i in todo)
+        report(0.0, f"unwrapping {len(todo)} parts into one atlas ({faces} faces, ~{_estimate(faces)})")
+        parts = _unwrap_parts(model, parts, todo, texture_size, padding_px)
     else:
         total_faces = max(sum(len(parts[i].faces) for i in todo), 1)
         done = 0
@@ -86,9 +105,88 @@ def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float,
             report(done / total_faces, f"unwrapping {parts[i].name!r} ({faces} faces, ~{_estimate(faces)})")
             parts[i] = _unwrap_parts(model, parts, [i], texture_size, padding_px)[i]
             done += len(parts[i].faces)
-    parts = [with_normals(p) for p in parts]       # kept parts without file normals
+    for i, j in copies.items():                    # instances take their primitive's layout
+        parts[i] = dataclasses.replace(parts[j], name=parts[i].name, transform=parts[i].transform)
+    parts = [p if p.source is not None else with_normals(p) for p in parts]   # kept, non-glTF parts
+    out: list[Part] = []
+    for i, part in enumerate(parts):
+        key = copies.get(i, i)
+        out.extend(split_udim(part, tiles[key]) if key in tiles else [part])
+    if tiles:
+        notes.append(f"{len(tiles)} part(s) have UVs over UDIM tiles; each tile is baked as its own texture "
+                     f"({', '.join(str(p.udim) for p in out if p.udim)})")
+    out = [dataclasses.replace(p, albedo_px=albedo_texels(p)) for p in out]
+    for part in out:
+        if part.albedo_px > albedo_max_px:
+            notes.append(f"part {part.name!r}: keeping its texture's texel density needs a {part.albedo_px} px albedo; "
+                         f"capped at {albedo_max_px} px (bake.albedo_max_size), "
+                         f"{albedo_max_px / part.albedo_px:.2f}x the source density")
     report(1.0, f"unwrapped {len(todo)} of {len(parts)} parts")
-    return dataclasses.replace(model, parts=parts, warnings=notes)
+    return dataclasses.replace(model, parts=out, warnings=notes)
+
+
+def albedo_texels(part: Part) -> int:
+    """Texels per side an albedo on ``part.uv`` needs to hold the base texture at its own texel
+    density (sqrt of: base texels covered by the base UVs / square-fraction of the layout), or
+    0 without a base texture."""
+    if part.base_color is None or part.uv is None or len(part.faces) == 0:
+        return 0
+    width, height = part.base_color.size
+    layout = _uv_area(part.uv, part.faces)
+    source = _uv_area(part.base_uv if part.base_uv is not None else part.uv, part.faces)
+    if layout <= 0:
+        return 0
+    return int(math.ceil(math.sqrt(width * height * source / layout) - 1e-6))
+
+
+def _uv_area(uv: np.ndarray, faces: np.ndarray) -> float:
+    c = np.asarray(uv, dtype=np.float64)[faces]
+    return float(0.5 * np.abs((c[:, 1, 0] - c[:, 0, 0]) * (c[:, 2, 1] - c[:, 0, 1])
+                              - (c[:, 2, 0] - c[:, 0, 0]) * (c[:, 1, 1] - c[:, 0, 1])).sum())
+
+
+def udim_tiles(uv: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """Each face's UDIM tile number (1001 + u + 10 v) when the UVs are a UDIM layout: every
+    face inside one unit tile, tiles u in 0..9 and v >= 0, more than tile 1001 used, and no
+    overlap inside a tile.  None otherwise (ordinary or tiling UVs)."""
+    corners = np.asarray(uv, dtype=np.float64)[faces]
+    eps = 1e-4
+    low = np.floor(corners.min(axis=1) + eps)
+    if not np.all(corners.max(axis=1) <= low + 1.0 + eps):
+        return None
+    tu, tv = low[:, 0].astype(np.int64), low[:, 1].astype(np.int64)
+    if tu.min() < 0 or tu.max() > 9 or tv.min() < 0 or tv.max() > 99:
+        return None
+    tile = 1001 + tu + 10 * tv
+    if np.all(tile == 1001):
+        return None
+    for t in np.unique(tile):
+        local = corners[tile == t] - np.array([(t - 1001) % 10, (t - 1001) // 10], dtype=np.float64)
+        flat = local.reshape(-1, 2)
+        problem = uv_layout_problem(flat, np.arange(len(flat)).reshape(-1, 3))
+        if problem and "collapsed" not in problem:
+            return None
+    return tile
+
+
+def split_udim(part: Part, tile_of_face: np.ndarray) -> list[Part]:
+    """One part per UDIM tile: that tile's faces and vertices, ``uv`` moved into [0, 1]
+    (``base_uv`` keeps the file's UVs for the base texture), named ``<name>.<tile>``."""
+    out = []
+    for tile in np.unique(tile_of_face):
+        used, local = np.unique(part.faces[tile_of_face == tile], return_inverse=True)
+        offset = np.array([(tile - 1001) % 10, (tile - 1001) // 10], dtype=np.float32)
+
+        def pick(a):
+            return None if a is None else a[used]
+
+        file_uv = part.base_uv if part.base_uv is not None else part.uv
+        out.append(dataclasses.replace(
+            part, name=f"{part.name}.{int(tile)}", vertices=part.vertices[used], faces=local.reshape(-1, 3),
+            uv=(part.uv[used] - offset).astype(np.float32), base_uv=np.asarray(file_uv[used], dtype=np.float32),
+            normals=pick(part.normals), colors=pick(part.colors), source_index=pick(part.source_index),
+            udim=int(tile)))
+    return out
 
 
 def _estimate(faces: int) -> str:
@@ -202,15 +300,19 @@ def _unwrap_parts(model: Model, parts: list[Part], which: list[int], texture_siz
 
     atlas = xatlas.Atlas()
     slots = []   # per xatlas mesh: (part index, its faces in the part, its vertices in the part)
+    welded_faces = {}
     for i in which:
         part = parts[i]
-        positions = model.sim_vertices(part).astype(np.float32)   # sim metres: same density for all
+        # xatlas sees the surface welded by position (a hard edge or an old seam is no new seam)
+        keep, faces_w = _weld_map(part.vertices, part.faces)
+        welded_faces[i] = faces_w
+        positions = model.sim_vertices(dataclasses.replace(part, vertices=part.vertices[keep])).astype(np.float32)
         if len(part.faces) <= SPLIT_FACES:
-            atlas.add_mesh(positions, part.faces.astype(np.uint32))
+            atlas.add_mesh(positions, faces_w.astype(np.uint32))
             slots.append((i, np.arange(len(part.faces)), np.arange(len(positions))))
             continue
-        for faces in cut_pieces(positions.astype(np.float64), part.faces, FACES_PER_PIECE):
-            used, local = np.unique(part.faces[faces], return_inverse=True)
+        for faces in cut_pieces(positions.astype(np.float64), faces_w, FACES_PER_PIECE):
+            used, local = np.unique(faces_w[faces], return_inverse=True)
             atlas.add_mesh(positions[used], local.reshape(-1, 3).astype(np.uint32))
             slots.append((i, faces, used))
     chart_options = xatlas.ChartOptions()
@@ -239,19 +341,41 @@ def _unwrap_parts(model: Model, parts: list[Part], which: list[int], texture_siz
     out = list(parts)
     for i, (mapping, faces, uvs) in layouts.items():
         uv = border + (1.0 - 2.0 * border) * np.concatenate(uvs)
-        out[i] = _remap(parts[i], np.concatenate(mapping), faces, uv.astype(np.float32))
+        out[i] = _remap(parts[i], faces, uv.astype(np.float32))
     return out
 
 
-def _remap(part: Part, vmapping: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> Part:
-    """The part on xatlas' split vertices: positions/normals/old UVs carried through ``vmapping``."""
+def _weld_map(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first vertex of each welded position (W,), faces on the welded vertices (M, 3))."""
+    extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+    quantum = extent * 1e-9 if extent > 0 else 1.0
+    keys = np.round(vertices / quantum).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1)[faces]
+
+
+def _remap(part: Part, faces: np.ndarray, uv: np.ndarray) -> Part:
+    """The part on xatlas' layout: ``faces`` (M, 3) index xatlas' vertices, ``uv`` theirs.
+
+    A new vertex is one (xatlas vertex, part vertex) pair of a face corner, so vertices split
+    where the new layout has seams and stay split where the part's own (normals, old UVs, the
+    source glTF vertex) differ; every per-vertex array is carried from the part's vertex.
+    """
+    corners_new, corners_old = faces.reshape(-1), part.faces.reshape(-1)
+    keys = corners_new.astype(np.int64) * (len(part.vertices) + 1) + corners_old
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    old = corners_old[first]
     old_uv = part.base_uv if part.base_uv is not None else part.uv
+
+    def pick(a):
+        return None if a is None else np.asarray(a)[old]
+
     remapped = dataclasses.replace(
-        part, vertices=part.vertices[vmapping], faces=faces, uv=uv,
-        normals=None if part.normals is None else part.normals[vmapping],
-        colors=None if part.colors is None else part.colors[vmapping],
-        base_uv=None if old_uv is None else np.asarray(old_uv, dtype=np.float32)[vmapping])
-    return with_normals(remapped)
+        part, vertices=part.vertices[old], faces=inverse.reshape(-1, 3).astype(np.int64),
+        uv=uv[corners_new[first]], normals=pick(part.normals), colors=pick(part.colors),
+        source_index=pick(part.source_index),
+        base_uv=None if old_uv is None else np.asarray(old_uv, dtype=np.float32)[old])
+    return remapped if part.source is not None else with_normals(remapped)
 
 
 def with_normals(part: Part) -> Part:
@@ -269,7 +393,8 @@ def with_normals(part: Part) -> Part:
         part, vertices=part.vertices[keep], faces=faces, normals=normals,
         uv=None if part.uv is None else part.uv[keep],
         base_uv=None if part.base_uv is None else part.base_uv[keep],
-        colors=None if part.colors is None else part.colors[keep])
+        colors=None if part.colors is None else part.colors[keep],
+        source_index=None if part.source_index is None else part.source_index[keep])
 
 
 def corner_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_ANGLE_DEG) -> np.ndarray:

@@ -28,6 +28,12 @@ class BakeSettings:
                             doc="gap between UV charts in texels of a 1024 texture, scaled with texture_size; "
                                 "2^k texels keep mip levels below k seam-free")
     atlas: bool = param(False, doc="pack all parts into one shared texture instead of one texture per part")
+    albedo_size: int = param(0, lo=0, hi=16384, unit="px",
+                             doc="albedo texels per side; 0: follow the base texture's texel density "
+                                 "(at least texture_size, at most albedo_max_size)")
+    albedo_max_size: int = param(4096, lo=256, hi=16384, unit="px",
+                                 doc="largest automatic albedo (about 60 bytes of memory per texel while baking); "
+                                     "a capped part is named in bake.json's warnings")
 
     def validate(self, where: str) -> None:
         if self.texture_size & (self.texture_size - 1):

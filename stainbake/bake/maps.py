@@ -161,11 +161,14 @@ def pad_charts(covered: np.ndarray, *maps: np.ndarray) -> list[np.ndarray]:
     return [np.take(m.reshape(nearest.size, -1), nearest, axis=0).reshape(m.shape) for m in maps]
 
 
-def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettings) -> tuple[np.ndarray, np.ndarray]:
+def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettings,
+              source_roughness: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Apply the stain look (module docstring) to linear base colours.
 
-    base: (..., 3) linear RGB; amounts: channel name -> (...) in [0, 1].  Returns the albedo
-    (..., 3) linear RGB and the roughness (...) in [0, 1].
+    base: (..., 3) linear RGB; amounts: channel name -> (...) in [0, 1]; source_roughness: (...)
+    the file's own roughness in [0, 1], or None (then ``look.roughness_clean``): clean texels
+    keep it and dirt adds ``roughness_dirty - roughness_clean`` to it (clamped to [0, 1]).
+    Returns the albedo (..., 3) linear RGB and the roughness (...) in [0, 1].
     """
     dtype = np.float32 if np.asarray(base).dtype == np.float32 else np.float64
     zero = np.zeros(base.shape[:-1], dtype=dtype)
@@ -188,7 +191,9 @@ def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettin
     c += (srgb_to_linear(np.asarray(look.insoluble_color, dtype=dtype)) - c) * a_i
     c += (srgb_to_linear(np.asarray(look.soluble_color, dtype=dtype)) - c) * a_s
     c *= 1.0 - dtype(look.wet_darkening) * wet
-    rough = look.roughness_clean + (look.roughness_dirty - look.roughness_clean) * dirty
+    clean = (look.roughness_clean if source_roughness is None
+             else np.clip(np.asarray(source_roughness, dtype=dtype), 0.0, 1.0)[..., None])
+    rough = np.clip(clean + (look.roughness_dirty - look.roughness_clean) * dirty, 0.0, 1.0)
     rough = rough + (look.roughness_wet - rough) * wet
     return c, rough[..., 0]
 

@@ -1,7 +1,9 @@
 """export: the textured glTF binary and the maps as PNG, ready to publish.
 
 The artifact is ``{file suffix: bytes}``: ``.glb`` and ``_<map>.png`` for a single texture set,
-``_<part>_<map>.png`` per part when parts have their own textures.
+``_<part>_<map>.png`` per part when parts have their own textures, ``..._<map>.<tile>.png`` for
+UDIM tiles.  The output sets are made by :func:`stainbake.asset.materials.output_sets` (albedo
+at the source's texel density, roughness relative to the source's, instances merged).
 """
 
 from __future__ import annotations
@@ -10,9 +12,10 @@ import re
 
 import numpy as np
 
+from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 
-VERSION = 2   # 2: PNGs encoded once, zlib run-length (data maps) / level 4 (albedo)
+VERSION = 3   # 3: the source glTF rewritten in place, albedo at source density, roughness relative to the source; 2: PNGs encoded once
 
 #: Maps written beside the .glb (the glb embeds albedo and metallic_roughness).
 PNG_MAPS = ("albedo", "dirt", "dirt_insoluble", "dirt_soluble", "wetness", "flow", "roughness")
@@ -23,25 +26,28 @@ def _safe(name: str) -> str:
 
 
 def _params(job) -> dict:
-    return {}
+    bake = job.preset.bake
+    return {"look": as_dict(job.scene.look), "supersample": bake.supersample,
+            "albedo_size": bake.albedo_size, "albedo_max_size": bake.albedo_max_size}
 
 
 def _run(job, inputs, progress):
     from stainbake.asset.export import GLB_MAPS, build_glb, encode_pngs
+    from stainbake.asset.materials import output_sets
 
     model, maps = inputs["unwrap"], inputs["resample"]
-    pngs = encode_pngs(maps, PNG_MAPS + GLB_MAPS)     # each map once: the glb reuses the bytes
-    progress(0.7)
-    files = {".glb": build_glb(model, maps, pngs)}
+    sets, part_set = output_sets(model, maps, job.scene.look, job.preset.bake, job.device)
+    progress(0.5)
+    pngs = encode_pngs(sets, PNG_MAPS + GLB_MAPS)     # each map once: the glb reuses the bytes
+    progress(0.8)
+    files = {".glb": build_glb(model, sets, part_set, pngs)}
+    names = {s.name for s in sets}
     for (k, name), data in pngs.items():
         if name not in PNG_MAPS:
             continue
-        if len(maps.images) == 1:
-            prefix = ""
-        else:
-            owners = [model.parts[i].name for i, img in enumerate(maps.part_image) if img == k]
-            prefix = f"_{_safe(owners[0] if owners else str(k))}"
-        files[f"{prefix}_{name}.png"] = data
+        prefix = "" if len(names) == 1 else f"_{_safe(sets[k].name)}"
+        tile = f".{sets[k].tile}" if sets[k].tile else ""
+        files[f"{prefix}_{name}{tile}.png"] = data
     return files
 
 

@@ -11,7 +11,7 @@ from stainbake.errors import InputError
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_model, encode_model
 
-VERSION = 2   # 2: parts carry vertex colours
+VERSION = 3   # 3: glTF read from its own JSON (source kept for export), PBR factors, repaired normals; 2: vertex colours
 
 
 def referenced_files(path: Path) -> list[Path]:

@@ -1,0 +1,169 @@
+"""The maps export writes, per output texture set, made from the resample stage's maps so the
+asset keeps what it had:
+
+* instances of one glTF primitive share one mesh in the file, so their texture sets become one
+  (stain amounts averaged);
+* the albedo is baked at no less than the base texture's texel density (``Part.albedo_px``,
+  rounded up to a power of 2, at least ``texture_size``, capped at ``bake.albedo_max_size``;
+  ``bake.albedo_size`` forces a size): the base texture is sampled through the file's UVs at
+  that size and the stains, smooth fields baked at ``texture_size``, are upsampled onto it;
+* roughness is relative to the file's (its factor times its metallic-roughness texture): clean
+  texels keep it (:func:`stainbake.bake.maps.composite`), and the file's metallic comes along.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from PIL import Image
+
+from stainbake.asset.color import linear_to_srgb
+from stainbake.bake import BakedMaps, BakeSettings, LookSettings
+from stainbake.mesh import Model
+
+#: The 8-bit stain amount maps, as the resample stage names them.
+AMOUNTS = {"dirt_insoluble": "insoluble", "dirt_soluble": "soluble", "dirt": "dirt", "wetness": "wetness",
+           "flow": "flow"}
+
+
+@dataclass
+class OutputSet:
+    """One texture set of the output: ``images`` map name -> PIL image (albedo RGB sRGB, the
+    grey maps, metallic_roughness); ``parts`` the model parts using it; ``name`` for its files
+    (``<stem>_<name>_<map>[.<tile>].png``); ``tile`` its UDIM tile (0: none)."""
+
+    images: dict[str, Image.Image]
+    parts: list[int]
+    name: str
+    tile: int = 0
+
+
+def output_sets(model: Model, maps: BakedMaps, look: LookSettings, bake: BakeSettings,
+                device: str = "cpu") -> tuple[list[OutputSet], list[int]]:
+    """The output texture sets and, per part, the index of its set."""
+    groups: dict[tuple, list[int]] = {}
+    for k in range(len(maps.images)):
+        owners = [i for i, img in enumerate(maps.part_image) if img == k]
+        keys = {(model.parts[i].source[1:], model.parts[i].udim) if model.parts[i].source is not None
+                else ("set", k) for i in owners} or {("set", k)}
+        groups.setdefault(tuple(sorted(keys, key=repr)), []).append(k)
+    out, part_set = [], [0] * len(model.parts)
+    for n, ks in enumerate(groups.values()):
+        parts = [i for i, img in enumerate(maps.part_image) if img in ks]
+        for i in parts:
+            part_set[i] = n
+        first = model.parts[parts[0]] if parts else None
+        name = _file_name(first) if first is not None else str(n)
+        out.append(OutputSet(_images(model, maps, ks, parts, look, bake, device), parts, name,
+                             first.udim if first is not None and len(parts) and
+                             all(model.parts[i].udim == first.udim for i in parts) else 0))
+    return out, part_set
+
+
+def _file_name(part) -> str:
+    """The part's name without its UDIM tile suffix."""
+    suffix = f".{part.udim}"
+    return part.name[:-len(suffix)] if part.udim and part.name.endswith(suffix) else part.name
+
+
+def albedo_size(need: int, texture_size: int, bake: BakeSettings) -> int:
+    """Texels per side of an albedo whose parts need ``need`` (``Part.albedo_px``)."""
+    if bake.albedo_size:
+        return int(bake.albedo_size)
+    size = texture_size
+    while size < need and size < bake.albedo_max_size:
+        size *= 2
+    return max(texture_size, min(size, max(bake.albedo_max_size, texture_size)))
+
+
+def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look: LookSettings,
+            bake: BakeSettings, device: str) -> dict[str, Image.Image]:
+    from stainbake.bake.maps import composite, pad_charts, to_8bit
+
+    sources = [maps.images[k] for k in ks]
+    size = sources[0]["roughness"].size[0]
+    layout = _layout_parts(model, parts)
+    amounts = {name: np.mean([np.asarray(s[name], dtype=np.float32) for s in sources], axis=0) / 255.0
+               for name in AMOUNTS if name in sources[0]}
+    images = dict(sources[0]) if len(ks) == 1 else {
+        name: Image.fromarray(to_8bit(values), "L") for name, values in amounts.items()}
+    channels = {AMOUNTS[name]: values for name, values in amounts.items() if name != "dirt" or
+                ("dirt_insoluble" not in amounts and "dirt_soluble" not in amounts)}
+
+    need = max(model.parts[i].albedo_px for i in parts) if parts else 0
+    side = albedo_size(need, size, bake)
+    if side != size or len(ks) > 1:
+        base, covered = _sample(model, layout, side, bake.supersample, device, "base")
+        up = {name: _resize(values, side) for name, values in channels.items()}
+        albedo, _ = composite(base[..., :3], up, look)
+        (albedo,) = pad_charts(covered, to_8bit(linear_to_srgb(albedo)))
+        images["albedo"] = Image.fromarray(albedo, "RGB")
+    if any(model.parts[i].roughness_factor is not None for i in parts):
+        rough0, covered = _sample(model, layout, size, bake.supersample, device, "roughness", look)
+        metal, _ = _sample(model, layout, size, bake.supersample, device, "metallic", look)
+        _, rough = composite(np.zeros(rough0.shape[:2] + (3,), np.float32), channels, look,
+                             source_roughness=rough0[..., 3])
+        rough, metal = pad_charts(covered, to_8bit(rough), to_8bit(metal[..., 3]))
+        images["roughness"] = Image.fromarray(rough, "L")
+        images["metallic_roughness"] = Image.fromarray(np.dstack([np.zeros_like(rough), rough, metal]), "RGB")
+    elif len(ks) > 1:
+        rough = np.mean([np.asarray(s["roughness"], dtype=np.float32) for s in sources], axis=0)
+        images["roughness"] = Image.fromarray(np.rint(rough).astype(np.uint8), "L")
+        zero = np.zeros(rough.shape, np.uint8)
+        images["metallic_roughness"] = Image.fromarray(np.dstack([zero, np.rint(rough).astype(np.uint8), zero]), "RGB")
+    return images
+
+
+def _layout_parts(model: Model, parts: list[int]) -> list[int]:
+    """The parts whose UV triangles make the set's layout: instances of one primitive share
+    theirs, so only the first of them is drawn."""
+    seen, out = set(), []
+    for i in parts:
+        p = model.parts[i]
+        key = (p.source[1:], p.udim) if p.source is not None else ("part", i)
+        if key not in seen:
+            seen.add(key)
+            out.append(i)
+    return out
+
+
+def _resize(values: np.ndarray, side: int) -> np.ndarray:
+    """(H, W) float map resampled bilinearly to (side, side) (texel centres aligned)."""
+    if values.shape == (side, side):
+        return values
+    return np.asarray(Image.fromarray(values.astype(np.float32), "F").resize((side, side), Image.BILINEAR))
+
+
+def _sample(model: Model, parts: list[int], size: int, supersample: int, device: str, what: str,
+            look: LookSettings | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Texels of the layout of ``parts`` at ``size``: (H, W, 4) linear RGBA of the base colour
+    ("base"), or alpha = the file's roughness / metallic ("roughness", "metallic", linear), and
+    the (H, W) coverage mask.  Sampled through the file's UVs by the resample kernel."""
+    from stainbake.bake.maps import rasterize
+    from stainbake.grid import GridSpec
+    from stainbake.stain import StainVolume
+
+    carriers = {}
+    for i in parts:
+        p = model.parts[i]
+        if what == "base":
+            carriers[i] = p
+            continue
+        channel = 1 if what == "roughness" else 2             # glTF: G roughness, B metallic
+        factor = p.roughness_factor if what == "roughness" else p.metallic_factor
+        if factor is None:
+            factor = look.roughness_clean if what == "roughness" else 0.0
+        image = None
+        if p.roughness_texture is not None:
+            key = (id(p.roughness_texture), channel)
+            if key not in carriers:
+                grey = np.asarray(p.roughness_texture.convert("RGB"))[..., channel]
+                carriers[key] = Image.fromarray(np.dstack([grey, grey, grey, grey]), "RGBA")
+            image = carriers[key]
+        carriers[i] = dataclasses.replace(p, base_color=image, base_color_factor=(1.0, 1.0, 1.0, float(factor)))
+    stand_in = dataclasses.replace(model, parts=[carriers.get(i, p) for i, p in enumerate(model.parts)])
+    empty = StainVolume(GridSpec.around(-np.ones(3), np.ones(3), 2, pad=0.0), {})
+    buffers = rasterize(stand_in, parts, empty, size, supersample, device)
+    return buffers.base, buffers.covered
