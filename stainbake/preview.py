@@ -45,17 +45,24 @@ def _meshes(path: Path, up: str, override: np.ndarray | None = None):
     import trimesh
 
     pv = _pyvista()
+    if path.suffix.lower() in (".gltf", ".glb"):
+        return _gltf_meshes(path, up, override)
     try:
         scene = trimesh.load(str(path), force="scene", process=False)
     except Exception as exc:
         raise InputError(f"cannot read {path} for preview ({type(exc).__name__}); give a valid model file") from None
     out = []
-    for geom in scene.dump():
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        geom = scene.geometry.get(name)
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             continue
-        v = np.asarray(geom.vertices, dtype=np.float64)
+        transform = np.asarray(transform, dtype=np.float64)
+        v = np.asarray(geom.vertices, dtype=np.float64) @ transform[:3, :3].T + transform[:3, 3]
+        normals = file_normals(geom, transform)
         if up == "z":
             v = v[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
+            normals = None if normals is None else normals[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
         faces = np.c_[np.full(len(geom.faces), 3), geom.faces].ravel()
         poly = pv.PolyData(v, faces)
         image, colour = None, (0.8, 0.8, 0.8)
@@ -71,11 +78,83 @@ def _meshes(path: Path, up: str, override: np.ndarray | None = None):
         if uv is not None and (tex is not None or override is not None) and len(uv) == len(v):
             poly.active_texture_coordinates = np.asarray(uv, dtype=np.float32)
             image = override if override is not None else np.asarray(tex.convert("RGB"))
-        poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
+        if normals is not None:
+            poly.point_data["Normals"] = normals
+            poly.point_data.active_normals_name = "Normals"
+        else:
+            poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
         out.append((poly, image, colour))
     if not out:
         raise InputError(f"{path} has no triangle geometry to preview")
     return out
+
+
+def _gltf_meshes(path: Path, up: str, override: np.ndarray | None):
+    """As :func:`_meshes`, read with :mod:`stainbake.asset.gltf` so each primitive's base colour
+    is looked up through the UV set its material names (``texCoord``, e.g. a bake's TEXCOORD_1)."""
+    import io
+
+    from PIL import Image
+
+    from stainbake.asset.gltf import accessor, instances, read_source, triangles
+
+    pv = _pyvista()
+    try:
+        src = read_source(path)
+        doc, out, images = src.doc, [], {}
+        for _, mesh, world in instances(doc):
+            for prim in doc["meshes"][mesh].get("primitives", []):
+                attributes = prim.get("attributes", {})
+                faces = triangles(src, prim, doc["accessors"][attributes["POSITION"]]["count"])
+                if faces is None or len(faces) == 0:
+                    continue
+                v = accessor(src, attributes["POSITION"]) @ world[:3, :3].T + world[:3, 3]
+                normals = None
+                if "NORMAL" in attributes:
+                    normals = accessor(src, attributes["NORMAL"]) @ np.linalg.inv(world[:3, :3])
+                    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+                if up == "z":
+                    v = v[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
+                    normals = None if normals is None else normals[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])
+                poly = pv.PolyData(v, np.c_[np.full(len(faces), 3), faces].ravel())
+                pbr = doc["materials"][prim["material"]].get("pbrMetallicRoughness", {}) if "material" in prim else {}
+                factor = np.asarray(pbr.get("baseColorFactor", (0.8, 0.8, 0.8, 1.0)), dtype=float)[:3]
+                colour = tuple(float(c) for c in np.clip(factor, 0, 1) ** (1 / 2.2))
+                info, image = pbr.get("baseColorTexture"), None
+                uv_name = f"TEXCOORD_{(info or {}).get('texCoord', 0)}"
+                if info is not None and uv_name in attributes:
+                    uv = accessor(src, attributes[uv_name])
+                    poly.active_texture_coordinates = np.c_[uv[:, 0], 1.0 - uv[:, 1]].astype(np.float32)
+                    source = doc["textures"][info["index"]].get("source")
+                    if override is not None:
+                        image = override
+                    elif source is not None:
+                        if source not in images:
+                            images[source] = np.asarray(Image.open(io.BytesIO(src.image_bytes(source))).convert("RGB"))
+                        image = images[source]
+                if normals is not None:
+                    poly.point_data["Normals"] = normals
+                    poly.point_data.active_normals_name = "Normals"
+                else:
+                    poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
+                out.append((poly, image, colour))
+    except Exception as exc:
+        raise InputError(f"cannot read {path} for preview ({type(exc).__name__}); give a valid model file") from None
+    if not out:
+        raise InputError(f"{path} has no triangle geometry to preview")
+    return out
+
+
+def file_normals(geom, transform: np.ndarray) -> np.ndarray | None:
+    """(N, 3) unit vertex normals the file stores for ``geom`` (trimesh keeps them in its cache),
+    taken to world by ``transform`` (inverse transpose), or None when the file has none."""
+    cached = getattr(getattr(geom, "_cache", None), "cache", {})
+    normals = cached.get("vertex_normals") if isinstance(cached, dict) else None
+    if normals is None or np.shape(normals) != (len(geom.vertices), 3):
+        return None
+    normals = np.asarray(normals, dtype=np.float64) @ np.linalg.inv(transform[:3, :3])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.where(length > 1e-12, normals / np.maximum(length, 1e-12), (0.0, 0.0, 1.0))
 
 
 def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200, 900),
@@ -99,10 +178,10 @@ def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200
         plotter.set_background("white")
         override = _map_texture(Path(glb), show_map) if show_map and Path(path) == Path(glb) else None
         for poly, image, colour in _meshes(Path(path), up, override):
-            if image is not None:
-                plotter.add_mesh(poly, texture=pv.Texture(image), smooth_shading=True, specular=0.2)
-            else:
-                plotter.add_mesh(poly, color=colour, smooth_shading=True, split_sharp_edges=True, specular=0.2)
+            # the mesh's normals (the file's, else computed smooth in _meshes), Phong-interpolated:
+            # pyvista's smooth_shading would recompute them and split them at UV seams
+            style = {"texture": pv.Texture(image)} if image is not None else {"color": colour}
+            plotter.add_mesh(poly, smooth_shading=False, interpolation="phong", specular=0.2, **style)
         plotter.add_text(titles[col], font_size=14, color="black")
         plotter.view_vector(direction, viewup=cam_up)
         plotter.reset_camera()
