@@ -1,38 +1,80 @@
-"""build_glb: valid glTF (Khronos validator, 0 errors), parts/names/transforms kept, textures,
-UVs and normals present, model coordinates (not the sim frame)."""
+"""Export (issue 21): the asset comes back as it went in, plus its stains.
+
+A glTF keeps its node tree, names, transforms, instancing, animations, cameras and material
+names and every map it had; the albedo keeps the base texture's texel density; clean texels
+keep the file's roughness; UDIM layouts bake per tile; every output passes the Khronos
+glTF-Validator with no errors.
+"""
 
 from __future__ import annotations
 
+import copy
 import io
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import trimesh
+from PIL import Image
 
 from conftest import SAMPLES, asset, gradient_volume
 from gltf_validator import errors, validate
 from stainbake.asset.export import build_glb
+from stainbake.asset.gltf import GltfSource, accessor, instances, read_source, triangles
 from stainbake.asset.load import load_model
+from stainbake.asset.materials import output_sets
 from stainbake.asset.unwrap import unwrap_model
 from stainbake.bake import BakeSettings, LookSettings, bake_maps
+from stainbake.grid import GridSpec
+from stainbake.stain import StainVolume
 
 
-def bake(path, device, size=128, atlas=False, **load):
+def bake(path, device, size=128, atlas=False, volume=None, look=None, **load):
+    """(unwrapped model, output sets, part -> set, GLB bytes) of ``path`` baked at ``size``."""
     settings = BakeSettings(texture_size=size, supersample=1, atlas=atlas)
+    look = look or LookSettings()
     model = unwrap_model(load_model(path, **load), texture_size=size, padding_px=settings.padding_texels, atlas=atlas)
-    maps = bake_maps(model, gradient_volume(model), settings, LookSettings(), device)
-    return model, maps, build_glb(model, maps)
+    maps = bake_maps(model, volume(model) if volume else gradient_volume(model), settings, look, device)
+    sets, part_set = output_sets(model, maps, look, settings, device)
+    return model, sets, part_set, build_glb(model, sets, part_set)
 
 
-def gltf_json(data: bytes) -> dict:
+def clean_volume(model):
+    """A stain volume with nothing in it (every texel clean and dry)."""
+    points = np.concatenate([model.sim_vertices(p) for p in model.parts])
+    spec = GridSpec.around(points.min(axis=0), points.max(axis=0), 8, pad=0.05)
+    zero = np.zeros(tuple(spec.shape), dtype=np.float32)
+    return StainVolume(spec, {"dirt": zero, "wetness": zero, "flow": zero})
+
+
+def parse(data: bytes) -> GltfSource:
+    """The GLB as a GltfSource (JSON + its BIN chunk)."""
     length = int.from_bytes(data[12:16], "little")
-    return json.loads(data[20:20 + length])
+    doc = json.loads(data[20:20 + length])
+    binary = data[28 + length:]
+    return GltfSource(doc=doc, buffers=[binary])
 
 
-@pytest.fixture(scope="module")
-def building(device):
-    return bake(SAMPLES / "building.obj", device)
+def write_glb(path, src: GltfSource) -> None:
+    """``src`` (one buffer) as a GLB file."""
+    text = json.dumps(src.doc).encode()
+    text += b" " * (-len(text) % 4)
+    binary = src.buffers[0] + bytes(-len(src.buffers[0]) % 4)
+    src.doc["buffers"] = [{"byteLength": len(binary)}]
+    text = json.dumps(src.doc).encode()
+    text += b" " * (-len(text) % 4)
+    body = len(text).to_bytes(4, "little") + b"JSON" + text + len(binary).to_bytes(4, "little") + b"BIN\0" + binary
+    path.write_bytes(b"glTF" + (2).to_bytes(4, "little") + (12 + len(body)).to_bytes(4, "little") + body)
+
+
+def texture_image(src: GltfSource, info: dict) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(src.image_bytes(src.doc["textures"][info["index"]]["source"]))))
+
+
+def assert_valid(data: bytes) -> dict:
+    report = validate(data)
+    assert report["issues"]["numErrors"] == 0, errors(report)
+    return report
 
 
 @pytest.fixture(scope="module")
@@ -40,78 +82,301 @@ def truck(device):
     return bake(asset("cesium-milk-truck/CesiumMilkTruck.glb"), device)
 
 
-def test_building_glb_passes_the_khronos_validator(building):
-    report = validate(building[2])
-    assert report["issues"]["numErrors"] == 0, errors(report)
+# --- the scene --------------------------------------------------------------------------------
+
+def test_truck_round_trips_its_hierarchy_animation_instancing_and_material_names(truck):
+    model, _, _, data = truck
+    assert_valid(data)
+    source, out = read_source(asset("cesium-milk-truck/CesiumMilkTruck.glb")).doc, parse(data).doc
+    for key in ("nodes", "scenes", "scene", "asset"):
+        assert out[key] == source[key], key              # node tree, names, transforms, instancing
+    assert [m["name"] for m in out["meshes"]] == [m["name"] for m in source["meshes"]]
+    assert [m["name"] for m in out["materials"]] == ["truck", "glass", "window_trim", "wheels"]
+    assert len(out["animations"]) == 1
+    assert out["animations"][0]["channels"] == source["animations"][0]["channels"]
+    src, dst = read_source(asset("cesium-milk-truck/CesiumMilkTruck.glb")), parse(data)
+    for a, b in zip(source["animations"][0]["samplers"], out["animations"][0]["samplers"]):
+        assert a["interpolation"] == b["interpolation"]
+        assert np.array_equal(accessor(src, a["input"]), accessor(dst, b["input"]))
+        assert np.array_equal(accessor(src, a["output"]), accessor(dst, b["output"]))
+    assert [n for n, node in enumerate(out["nodes"]) if node.get("mesh") == 1] == [2, 4], "wheels instanced"
+
+
+def test_truck_geometry_is_the_files_own(truck):
+    """Kept primitives are the file's accessors byte for byte; a re-laid-out one (the wheels)
+    has the file's positions, normals and TEXCOORD_0 at every vertex plus the bake's TEXCOORD_1."""
+    src, dst = read_source(asset("cesium-milk-truck/CesiumMilkTruck.glb")), parse(truck[3])
+    body_src, body_dst = src.doc["meshes"][0]["primitives"][0], dst.doc["meshes"][0]["primitives"][0]
+    for name in ("POSITION", "NORMAL", "TEXCOORD_0"):
+        assert np.array_equal(accessor(src, body_src["attributes"][name]), accessor(dst, body_dst["attributes"][name]))
+    assert np.array_equal(triangles(src, body_src, 1856), triangles(dst, body_dst, 1856))
+    wheel = dst.doc["meshes"][1]["primitives"][0]
+    assert dst.doc["materials"][wheel["material"]]["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"] == 1
+    old = src.doc["meshes"][1]["primitives"][0]
+    old_corners = {name: accessor(src, old["attributes"][name])[triangles(src, old, 586)].reshape(-1, 2 if name == "TEXCOORD_0" else 3)
+                   for name in ("POSITION", "NORMAL", "TEXCOORD_0")}
+    count = dst.doc["accessors"][wheel["attributes"]["POSITION"]]["count"]
+    faces = triangles(dst, wheel, count)
+    assert len(faces) == len(triangles(src, old, 586)), "every triangle kept, in order"
+    for name, corners in old_corners.items():
+        assert np.allclose(accessor(dst, wheel["attributes"][name])[faces].reshape(corners.shape), corners, atol=1e-6), name
+    uv1 = accessor(dst, wheel["attributes"]["TEXCOORD_1"])
+    assert uv1.min() >= 0 and uv1.max() <= 1
+
+
+def test_instances_share_one_texture_set(truck):
+    model, sets, part_set, _ = truck
+    wheels = [i for i, p in enumerate(model.parts) if p.name.startswith("Wheels")]
+    assert len(wheels) == 2 and part_set[wheels[0]] == part_set[wheels[1]]
+    assert len(sets) == 4
+
+
+def test_duck_keeps_its_camera(device):
+    data = bake(asset("duck/Duck.glb"), device, size=64)[3]
+    assert_valid(data)
+    doc = parse(data).doc
+    source = read_source(asset("duck/Duck.glb")).doc
+    assert doc["cameras"] == source["cameras"] and doc["nodes"] == source["nodes"]
+    assert doc["materials"][0]["name"] == "blinn3-fx"
+
+
+def test_obj_keeps_object_and_material_names(tmp_path, device):
+    (tmp_path / "two.mtl").write_text("newmtl brick\nKd 0.6 0.3 0.2\nnewmtl slate\nKd 0.2 0.2 0.25\n")
+    lines = ["mtllib two.mtl"]
+    for k, (name, material) in enumerate((("wall", "brick"), ("roof", "slate"))):
+        base = 8 * k
+        lines += [f"o {name}", f"usemtl {material}"]
+        lines += [f"v {x} {y + 2 * k} {z}" for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+        lines += [f"f {base + a} {base + b} {base + c}" for a, b, c in
+                  ((1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2),
+                   (3, 4, 8), (3, 8, 7), (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4))]
+    (tmp_path / "two.obj").write_text("\n".join(lines) + "\n")
+    data = bake(tmp_path / "two.obj", device, size=64)[3]
+    assert_valid(data)
+    doc = parse(data).doc
+    assert sorted(n["name"] for n in doc["nodes"]) == ["roof", "wall"]
+    assert sorted(m["name"] for m in doc["materials"]) == ["brick", "slate"]
+
+
+# --- texel density ----------------------------------------------------------------------------
+
+def texel_density(src: GltfSource, prim: dict, uv_name: str, size: tuple[int, int]) -> float:
+    """Texels of a (W, H) texture per unit of surface area, over the whole primitive."""
+    count = src.doc["accessors"][prim["attributes"]["POSITION"]]["count"]
+    faces = triangles(src, prim, count)
+    p = accessor(src, prim["attributes"]["POSITION"])[faces]
+    uv = accessor(src, prim["attributes"][uv_name])[faces]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    d = uv[:, 1:] - uv[:, :1]
+    uv_area = 0.5 * np.abs(d[:, 0, 0] * d[:, 1, 1] - d[:, 0, 1] * d[:, 1, 0]).sum()
+    return uv_area * size[0] * size[1] / area
+
+
+@pytest.mark.parametrize("relative", ["box-textured/BoxTextured.glb", "cesium-milk-truck/CesiumMilkTruck.glb"])
+def test_the_albedo_keeps_the_source_texel_density(relative, device):
+    """BoxTextured tiles its texture (re-unwrapped, new layout); the truck's 2048 px atlas is kept
+    at 2048 although the stain maps are 128 px."""
+    src = read_source(asset(relative))
+    data = bake(asset(relative), device, size=128)[3]
+    assert_valid(data)
+    dst = parse(data)
+    checked = 0
+    for m, (mesh_src, mesh_dst) in enumerate(zip(src.doc["meshes"], dst.doc["meshes"])):
+        for prim_src, prim_dst in zip(mesh_src["primitives"], mesh_dst["primitives"]):
+            info_src = src.doc["materials"][prim_src["material"]]["pbrMetallicRoughness"].get("baseColorTexture")
+            if info_src is None:
+                continue
+            info_dst = dst.doc["materials"][prim_dst["material"]]["pbrMetallicRoughness"]["baseColorTexture"]
+            before = texel_density(src, prim_src, "TEXCOORD_0", texture_image(src, info_src).shape[1::-1])
+            after = texel_density(dst, prim_dst, f"TEXCOORD_{info_dst.get('texCoord', 0)}",
+                                  texture_image(dst, info_dst).shape[1::-1])
+            assert after >= 0.95 * before, (m, after / before)
+            checked += 1
+    assert checked
+
+
+def test_a_capped_albedo_is_reported(device):
+    model = unwrap_model(load_model(asset("cesium-milk-truck/CesiumMilkTruck.glb")), albedo_max_px=1024)
+    assert any("capped at 1024 px" in w and "Cesium_Milk_Truck" in w for w in model.warnings)
+    settings = BakeSettings(texture_size=64, supersample=1, albedo_max_size=1024)
+    maps = bake_maps(model, gradient_volume(model), settings, LookSettings(), device)
+    sets, _ = output_sets(model, maps, LookSettings(), settings, device)
+    assert max(s.images["albedo"].size[0] for s in sets) == 1024
+
+
+# --- materials --------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def duck_with_maps(tmp_path_factory):
+    """The Duck with a normal, occlusion and emissive map, roughness 0.4 and metallic 0.25."""
+    src = read_source(asset("duck/Duck.glb"))
+    doc = copy.deepcopy(src.doc)
+    normal = np.zeros((32, 32, 3), np.uint8) + np.array([128, 128, 255], np.uint8)
+    normal[::4] = (160, 128, 230)
+    buf = io.BytesIO()
+    Image.fromarray(normal, "RGB").save(buf, format="PNG")
+    png = buf.getvalue()
+    binary = src.buffers[0] + bytes(-len(src.buffers[0]) % 4)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary), "byteLength": len(png)})
+    binary += png
+    doc["images"].append({"bufferView": len(doc["bufferViews"]) - 1, "mimeType": "image/png", "name": "duck_normal"})
+    doc["textures"].append({"sampler": 0, "source": 1})
+    material = doc["materials"][0]
+    material["normalTexture"] = {"index": 1, "scale": 0.8}
+    material["occlusionTexture"] = {"index": 0, "strength": 0.5}
+    material["emissiveTexture"] = {"index": 0}
+    material["emissiveFactor"] = [0.1, 0.1, 0.1]
+    material["extras"] = {"artist": "kept"}
+    material["pbrMetallicRoughness"].update(roughnessFactor=0.4, metallicFactor=0.25)
+    path = tmp_path_factory.mktemp("duck") / "duck_maps.glb"
+    write_glb(path, GltfSource(doc=doc, buffers=[binary]))
+    return path, png, np.asarray(Image.open(io.BytesIO(src.image_bytes(0))))
+
+
+def test_source_normal_occlusion_and_emissive_maps_survive(duck_with_maps, device):
+    path, normal_png, base = duck_with_maps
+    data = bake(path, device, size=64)[3]
+    assert_valid(data)
+    dst = parse(data)
+    material = dst.doc["materials"][0]
+    assert material["name"] == "blinn3-fx" and material["extras"] == {"artist": "kept"}
+    assert material["normalTexture"]["scale"] == 0.8 and material["occlusionTexture"]["strength"] == 0.5
+    assert material["emissiveFactor"] == [0.1, 0.1, 0.1]
+    assert dst.image_bytes(dst.doc["textures"][material["normalTexture"]["index"]]["source"]) == normal_png
+    for slot in ("occlusionTexture", "emissiveTexture"):
+        assert np.array_equal(texture_image(dst, material[slot]), base), slot
+    # those maps read TEXCOORD_0, which is still the file's UVs at every corner
+    prim_dst = dst.doc["meshes"][0]["primitives"][0]
+    src = read_source(path)
+    prim_src = src.doc["meshes"][0]["primitives"][0]
+    for slot in ("normalTexture", "occlusionTexture", "emissiveTexture"):
+        assert material[slot].get("texCoord", 0) == 0
+    uv_src = accessor(src, prim_src["attributes"]["TEXCOORD_0"])[triangles(src, prim_src, 2399)]
+    count = dst.doc["accessors"][prim_dst["attributes"]["POSITION"]]["count"]
+    uv_dst = accessor(dst, prim_dst["attributes"]["TEXCOORD_0"])[triangles(dst, prim_dst, count)]
+    assert np.allclose(uv_src, uv_dst, atol=1e-6)
+    assert "TANGENT" not in prim_dst["attributes"] or "TANGENT" in prim_src["attributes"]
+
+
+def test_clean_areas_keep_the_source_roughness_and_metallic(duck_with_maps, device):
+    path = duck_with_maps[0]
+    look = LookSettings(roughness_clean=0.7)
+    model, sets, _, data = bake(path, device, size=64, volume=clean_volume, look=look)
+    mr = np.asarray(sets[0].images["metallic_roughness"])
+    assert np.all(mr[..., 1] == round(0.4 * 255)), np.unique(mr[..., 1])
+    assert np.all(mr[..., 2] == round(0.25 * 255)), np.unique(mr[..., 2])
+    pbr = parse(data).doc["materials"][0]["pbrMetallicRoughness"]
+    assert pbr["roughnessFactor"] == 1.0 and pbr["metallicFactor"] == 1.0     # the map carries it
+
+
+def test_truck_clean_roughness_is_the_gltf_default_one(device):
+    """The truck says nothing about roughness: glTF's default is 1.0, not roughness_clean."""
+    _, sets, _, _ = bake(asset("cesium-milk-truck/CesiumMilkTruck.glb"), device, size=64, volume=clean_volume)
+    for s in sets:
+        assert np.all(np.asarray(s.images["roughness"]) == 255), s.name
+
+
+def test_dirt_moves_roughness_relative_to_the_source(duck_with_maps, device):
+    look = LookSettings(roughness_clean=0.7, roughness_dirty=0.9, roughness_wet=0.35)
+    _, sets, _, _ = bake(duck_with_maps[0], device, size=64, look=look)
+    rough = np.asarray(sets[0].images["roughness"], dtype=float) / 255
+    dirt = np.asarray(sets[0].images["dirt"], dtype=float) / 255
+    wet = np.asarray(sets[0].images["wetness"], dtype=float) / 255
+    expected = np.clip(0.4 + 0.2 * dirt, 0, 1)
+    expected = expected + (0.35 - expected) * wet
+    assert np.abs(rough - expected).max() < 3 / 255
+
+
+# --- UDIM -------------------------------------------------------------------------------------
+
+def udim_obj(path):
+    """Two boxes, one mesh, UVs on tiles 1001 and 1002 (each box's six faces in its own tile)."""
+    lines, uv_index = [], 0
+    for k in range(2):
+        base = 8 * k
+        lines += [f"v {x + 2 * k} {y} {z}" for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+    faces = ((1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2),
+             (3, 4, 8), (3, 8, 7), (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4))
+    for k in range(2):
+        for f, (a, b, c) in enumerate(faces):
+            cell = f // 2
+            u0, v0 = k + 0.05 + 0.3 * (cell % 3), 0.1 + 0.45 * (cell // 3)
+            tri = ((u0, v0), (u0 + 0.25, v0), (u0 + 0.25, v0 + 0.35)) if f % 2 == 0 else \
+                ((u0, v0), (u0 + 0.25, v0 + 0.35), (u0, v0 + 0.35))
+            for u, v in tri:
+                lines.append(f"vt {u:.4f} {v:.4f}")
+            lines.append(f"f {8 * k + a}/{uv_index + 1} {8 * k + b}/{uv_index + 2} {8 * k + c}/{uv_index + 3}")
+            uv_index += 3
+    path.write_text("o boxes\n" + "\n".join(lines) + "\n")
+    return path
+
+
+def test_udim_layouts_bake_one_texture_per_tile(tmp_path, device):
+    from stainbake.stages import export
+
+    path = udim_obj(tmp_path / "tiles.obj")
+    model, sets, part_set, data = bake(path, device, size=64)
+    assert sorted(p.udim for p in model.parts) == [1001, 1002]
+    assert sorted(s.tile for s in sets) == [1001, 1002]
+    assert_valid(data)
+    doc = parse(data).doc
+    assert len(doc["nodes"]) == 1 and doc["nodes"][0]["name"] == "boxes"
+    prims = doc["meshes"][0]["primitives"]
+    assert len(prims) == 2
+    offsets = sorted(tuple(doc["materials"][p["material"]]["pbrMetallicRoughness"]["baseColorTexture"]
+                           ["extensions"]["KHR_texture_transform"]["offset"]) for p in prims)
+    assert offsets == [(-1.0, 0.0), (-0.0, 0.0)] or offsets == [(-1.0, 0.0), (0.0, 0.0)]
+    assert "KHR_texture_transform" in doc["extensionsUsed"]
+    assert "KHR_texture_transform" not in doc.get("extensionsRequired", [])
+    job = SimpleNamespace(scene=SimpleNamespace(look=LookSettings()),
+                          preset=SimpleNamespace(bake=BakeSettings(texture_size=64, supersample=1)), device=device)
+    maps = bake_maps(model, gradient_volume(model), job.preset.bake, LookSettings(), device)
+    files = export.STAGE.run(job, {"unwrap": model, "resample": maps}, lambda *a: None)
+    assert {"_albedo.1001.png", "_albedo.1002.png", "_dirt.1001.png", "_dirt.1002.png"} <= set(files)
+
+
+def test_a_glb_written_by_us_bakes_again(truck, tmp_path, device):
+    """The output is a valid input: baking it again keeps its scene."""
+    path = tmp_path / "again.glb"
+    path.write_bytes(truck[3])
+    data = bake(path, device, size=64)[3]
+    assert_valid(data)
+    assert parse(data).doc["nodes"] == parse(truck[3]).doc["nodes"]
+
+
+@pytest.mark.parametrize("relative", ["kenney-building-small-c/building-small-c.glb",
+                                      "trimesh-3story-building-noindices/no_indices_3storybuilding.glb",
+                                      "kenney-pavement-fountain/pavement-fountain.glb"])
+def test_shared_gltf_assets_stay_valid(relative, device):
+    data = bake(asset(relative), device, size=64)[3]
+    assert_valid(data)
+    src, doc = read_source(asset(relative)).doc, parse(data).doc
+    assert doc["nodes"] == src["nodes"]
+    assert [m.get("name") for m in doc["materials"]] == [m.get("name") for m in src.get("materials", [])] or not src.get("materials")
+
+
+def test_building_sample_is_valid_with_no_warnings(device):
+    report = assert_valid(bake(SAMPLES / "building.obj", device)[3])
     assert report["issues"]["numWarnings"] == 0, report["issues"]["messages"]
 
 
-@pytest.mark.parametrize("atlas", [False, True])
-def test_multi_part_glb_passes_the_validator(truck, atlas, device):
-    data = truck[2] if not atlas else bake(asset("cesium-milk-truck/CesiumMilkTruck.glb"), device, size=256, atlas=True)[2]
-    report = validate(data)
-    assert report["issues"]["numErrors"] == 0, errors(report)
-    doc = gltf_json(data)
-    assert len(doc["materials"]) == (1 if atlas else 5)
-    assert len(doc["nodes"]) >= 5 and len(doc["meshes"]) == 5
+def test_atlas_layout_is_valid(device):
+    model, sets, part_set, data = bake(asset("cesium-milk-truck/CesiumMilkTruck.glb"), device, size=128, atlas=True)
+    assert_valid(data)
+    assert len(sets) == 1 and set(part_set) == {0}
+    doc = parse(data).doc
+    assert [m["name"] for m in doc["materials"]] == ["truck", "glass", "window_trim", "wheels"]
 
 
-def test_glb_loads_back_with_texture_uvs_normals_in_model_coordinates(building):
-    model, maps, data = building
-    scene = trimesh.load(io.BytesIO(data), file_type="glb", force="scene", process=False)
-    (mesh,) = scene.geometry.values()
-    part = model.parts[0]
-    assert np.allclose(mesh.vertices, part.vertices, atol=1e-6)           # model units, not sim metres
-    assert np.array_equal(mesh.faces, part.faces)
-    assert np.allclose(mesh.visual.uv, part.uv, atol=1e-6)
-    assert np.allclose(mesh.vertex_normals, part.normals, atol=1e-3)
-    material = mesh.visual.material
-    albedo = maps.for_part(0)["albedo"]
-    assert np.array_equal(np.asarray(material.baseColorTexture.convert("RGB")), np.asarray(albedo))
-    mr = np.asarray(material.metallicRoughnessTexture.convert("RGB"))
-    assert np.array_equal(mr[..., 1], np.asarray(maps.for_part(0)["roughness"]))
-    doc = gltf_json(data)
-    pbr = doc["materials"][0]["pbrMetallicRoughness"]
-    assert pbr["metallicFactor"] == 0 and "metallicRoughnessTexture" in pbr and "baseColorTexture" in pbr
-    attributes = doc["meshes"][0]["primitives"][0]["attributes"]
-    assert {"POSITION", "NORMAL", "TEXCOORD_0"} <= set(attributes)
-    assert all("bufferView" in image for image in doc["images"]), "textures are embedded"
-
-
-def test_parts_names_and_node_transforms_are_kept(truck):
-    model, _, data = truck
-    scene = trimesh.load(io.BytesIO(data), file_type="glb", force="scene", process=False)
-    exported = {}
-    for node in scene.graph.nodes_geometry:
-        transform, geometry = scene.graph[node]
-        exported[node] = (transform, scene.geometry[geometry])
-    assert set(exported) == {p.name for p in model.parts}
-    for part in model.parts:
-        transform, mesh = exported[part.name]
-        assert np.allclose(transform, part.transform, atol=1e-6), part.name
-        assert len(mesh.faces) == len(part.faces)
-        assert mesh.visual.material.baseColorTexture is not None
-    source = trimesh.load(asset("cesium-milk-truck/CesiumMilkTruck.glb"), force="scene")
-    assert np.allclose(scene.bounds, source.bounds, atol=1e-5)
-
-
-def test_textured_duck_round_trip_is_valid(device):
-    model, maps, data = bake(asset("duck/Duck.glb"), device, size=128)
-    report = validate(data)
-    assert report["issues"]["numErrors"] == 0, errors(report)
-    images = [r["image"] for r in report["info"]["resources"] if r["pointer"].startswith("/images/")]
-    assert len(images) == 2 and all(i["width"] == 128 and i["format"] == "rgb" for i in images)
-
-
-def test_the_validator_reports_a_broken_file(building):
-    """The helper sees real errors: an accessor claiming more vertices than its buffer holds."""
-    data = bytearray(building[2])
-    doc = gltf_json(bytes(data))
-    doc["accessors"][0]["count"] += 1000
+def test_the_validator_reports_a_broken_file(truck):
+    """The helper sees real errors: an accessor claiming more elements than its buffer holds."""
+    data = bytearray(truck[3])
+    length = int.from_bytes(data[12:16], "little")
+    doc = json.loads(data[20:20 + length])
+    doc["accessors"][0]["count"] = 10 ** 7
     text = json.dumps(doc).encode()
     text += b" " * ((4 - len(text) % 4) % 4)
-    old_length = int.from_bytes(data[12:16], "little")
-    rest = data[20 + old_length:]
+    rest = data[20 + length:]
     out = bytearray(data[:12]) + len(text).to_bytes(4, "little") + data[16:20] + text + rest
     out[8:12] = len(out).to_bytes(4, "little")
     report = validate(bytes(out))
@@ -121,8 +386,6 @@ def test_the_validator_reports_a_broken_file(building):
 @pytest.mark.slow
 def test_full_resolution_bunny_end_to_end(device):
     """69k faces with holes: split xatlas unwrap (~5 s on two cores), bake, valid glb."""
-    model, maps, data = bake(asset("stanford-bunny/stanford-bunny.obj"), device, size=512)
+    model, sets, _, data = bake(asset("stanford-bunny/stanford-bunny.obj"), device, size=512)
     assert len(model.parts[0].faces) == 69451
-    assert maps.coverage[0].mean() > 0.3
-    report = validate(data)
-    assert report["issues"]["numErrors"] == 0, errors(report)
+    assert_valid(data)

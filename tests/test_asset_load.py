@@ -138,8 +138,13 @@ def test_messy_scan_ply_and_unindexed_gltf():
     assert len(scan.parts[0].faces) == 16301
     building = load_model(asset("trimesh-3story-building-noindices/no_indices_3storybuilding.glb"))
     assert len(building.parts) == 3
-    for part in building.parts:          # unindexed corners welded: 8 box corners + ...
-        assert len(part.vertices) < 3 * len(part.faces)
+    from stainbake.asset.unwrap import unwrap_model
+
+    for part in building.parts:          # the file's own (unindexed) vertices, one per corner
+        assert len(part.vertices) == 3 * len(part.faces)
+        assert np.array_equal(part.source_index, np.arange(len(part.vertices)))
+    for part in unwrap_model(building).parts:   # xatlas charts the welded surface: corners share UVs
+        assert len(np.unique(np.round(part.uv, 6), axis=0)) < 0.6 * len(part.vertices)
 
 
 def test_cesium_milk_truck_keeps_parts_names_and_transforms():
@@ -158,7 +163,7 @@ def test_cesium_milk_truck_keeps_parts_names_and_transforms():
     body = next(p for p in model.parts if p.name == "Cesium_Milk_Truck")
     assert body.base_color.size == (2048, 2048) and body.uv is not None and body.normals is not None
     glass = next(p for p in model.parts if p.material_name == "glass")
-    assert glass.base_color is None and glass.base_color_factor[1] == pytest.approx(10 / 255)
+    assert glass.base_color is None and glass.base_color_factor[1] == pytest.approx(0.0405063)   # the file's factor, exact
 
 
 @pytest.mark.parametrize("relative, size", [("duck/Duck.glb", (512, 512)),

@@ -294,14 +294,17 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
     skipped_points = 0
     names_seen: dict[str, int] = {}
     images: dict = {}
+    objects = _obj_objects(path) if path.suffix.lower() == ".obj" else {}
     for node in scene.graph.nodes_geometry:
         transform, geom_name = scene.graph[node]
         geom = scene.geometry.get(geom_name)
         if not isinstance(geom, trimesh.Trimesh):
             skipped_points += 1
             continue
-        # Mesh names are what the artist named (trimesh invents node names for unnamed nodes).
-        name = str(geom_name)
+        # Mesh names are what the artist named (trimesh invents node names for unnamed nodes);
+        # trimesh splits an OBJ by material, so a material used by one object takes its name.
+        material = getattr(getattr(geom.visual, "material", None), "name", None)
+        name = objects.get(material) or str(geom_name)
         if name in names_seen:
             names_seen[name] += 1
             name = f"{name}.{names_seen[name]}"
@@ -440,6 +443,29 @@ def _check_part(path: Path, name: str, vertices: np.ndarray, faces: np.ndarray, 
         raise InputError(f"{path.name}: node {name!r} has a NaN or infinite transform; fix the node in your modelling tool")
 
 
+def _obj_objects(path: Path) -> dict[str, str]:
+    """{material: the one OBJ object (``o``, else ``g``) using it} for materials used by exactly
+    one object."""
+    users: dict[str, set] = {}
+    current, material = "", None
+    try:
+        with open(path, "rb") as f:
+            for raw in f:
+                words = raw.split(None, 1)
+                if not words:
+                    continue
+                head = words[0]
+                if head in (b"o", b"g") and len(words) > 1:
+                    current = words[1].strip().decode(errors="replace")
+                elif head == b"usemtl" and len(words) > 1:
+                    material = words[1].strip().decode(errors="replace")
+                elif head == b"f" and current and material is not None:
+                    users.setdefault(material, set()).add(current)
+    except OSError:
+        return {}
+    return {m: next(iter(names)) for m, names in users.items() if len(names) == 1}
+
+
 def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: list[str],
                     images: dict) -> Part | None:
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
@@ -479,10 +505,11 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
         if raw.shape == (len(vertices), 4):
             colors = raw / 255.0
 
-    if uv is None:
+    if uv is None and normals is None:
+        # unshared (e.g. STL) vertices are welded; a file with normals keeps its vertices (and
+        # their normals: hard edges stay hard), unwrap welds them for xatlas itself
         welded, faces_welded, merged = weld_positions(vertices, faces)
         if merged:
-            normals = None   # unshared (e.g. STL) vertices: normals recomputed after unwrap
             if colors is not None:   # each welded vertex takes the mean colour of its copies
                 colors = _mean_per_target(colors, faces, faces_welded, len(welded))
         vertices, faces = welded, faces_welded
