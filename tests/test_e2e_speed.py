@@ -77,39 +77,45 @@ def test_a_large_part_unwraps_in_pieces_into_one_valid_layout(monkeypatch):
 
 @pytest.fixture(scope="module")
 def truck_maps(device):
-    """The truck baked per part: five texture sets."""
+    """The truck baked per part: five texture sets, four output sets (the wheels are instances)."""
+    from stainbake.asset.materials import output_sets
+
     model = unwrap_model(load_model(asset("cesium-milk-truck/CesiumMilkTruck.glb")), texture_size=128)
-    maps = bake_maps(model, gradient_volume(model, 16), BakeSettings(texture_size=128, supersample=1),
-                     LookSettings(), device)
-    return model, maps
+    settings = BakeSettings(texture_size=128, supersample=1)
+    maps = bake_maps(model, gradient_volume(model, 16), settings, LookSettings(), device)
+    sets, part_set = output_sets(model, maps, LookSettings(), settings, device)
+    return model, maps, sets, part_set
 
 
 def test_the_glb_embeds_each_texture_sets_own_png_bytes(truck_maps):
-    model, maps = truck_maps
-    pngs = encode_pngs(maps)
-    doc, images = glb_images(build_glb(model, maps, pngs))
-    assert len(doc["materials"]) == len(maps.images) == 5
+    model, _, sets, part_set = truck_maps
+    pngs = encode_pngs(sets)
+    doc, images = glb_images(build_glb(model, sets, part_set, pngs))
+    assert len(doc["materials"]) == len(sets) == 4
     for k, material in enumerate(doc["materials"]):
         pbr = material["pbrMetallicRoughness"]
         for key, name in (("baseColorTexture", "albedo"), ("metallicRoughnessTexture", "metallic_roughness")):
             data = images[doc["textures"][pbr[key]["index"]]["source"]]
             assert data == pngs[(k, name)], (k, name)
-            assert np.array_equal(np.asarray(Image.open(io.BytesIO(data))), np.asarray(maps.images[k][name]))
+            assert np.array_equal(np.asarray(Image.open(io.BytesIO(data))), np.asarray(sets[k].images[name]))
 
 
-def test_export_encodes_each_map_once_and_losslessly(truck_maps, monkeypatch):
+def test_export_encodes_each_map_once_and_losslessly(truck_maps, monkeypatch, device):
+    from types import SimpleNamespace
+
     from stainbake.stages import export
 
-    model, maps = truck_maps
+    model, maps, sets, _ = truck_maps
     calls = []
     encode = export_module.encode_png
     monkeypatch.setattr(export_module, "encode_png", lambda image, name: calls.append(name) or encode(image, name))
-    files = export.STAGE.run(None, {"unwrap": model, "resample": maps}, lambda *args: None)
-    expected = sum(len(set(export.PNG_MAPS + export_module.GLB_MAPS) & set(images)) for images in maps.images)
+    job = SimpleNamespace(scene=SimpleNamespace(look=LookSettings()), device=device,
+                          preset=SimpleNamespace(bake=BakeSettings(texture_size=128, supersample=1)))
+    files = export.STAGE.run(job, {"unwrap": model, "resample": maps}, lambda *args: None)
+    expected = sum(len(set(export.PNG_MAPS + export_module.GLB_MAPS) & set(s.images)) for s in sets)
     assert len(calls) == expected
-    for k, images in enumerate(maps.images):
-        owner = next(model.parts[i].name for i, img in enumerate(maps.part_image) if img == k)
+    for s in sets:
         for name in export.PNG_MAPS:
-            if name in images:
-                png = Image.open(io.BytesIO(files[f"_{export._safe(owner)}_{name}.png"]))
-                assert np.array_equal(np.asarray(png), np.asarray(images[name])), (k, name)
+            if name in s.images:
+                png = Image.open(io.BytesIO(files[f"_{export._safe(s.name)}_{name}.png"]))
+                assert np.array_equal(np.asarray(png), np.asarray(s.images[name])), (s.name, name)
