@@ -34,3 +34,37 @@ def test_blender_links_base_color_to_the_baked_texture(tmp_path):
     roughness = bsdf.inputs["Roughness"].links
     assert roughness, "roughness is driven by the metallic-roughness texture"
     assert len(meshes[0].data.uv_layers) >= 1
+
+
+def _imported(path: Path) -> dict:
+    """What Blender makes of a glTF: its objects (name, parent, type, mesh data), materials,
+    actions, and per mesh object the images its materials' Base Color reads."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_scene.gltf(filepath=str(path))
+    objects = sorted((o.name, o.parent.name if o.parent else "", o.type,
+                      o.data.name if o.type == "MESH" else "") for o in bpy.context.scene.objects)
+    textured = {}
+    for o in bpy.context.scene.objects:
+        if o.type != "MESH":
+            continue
+        for slot in o.material_slots:
+            bsdf = next((n for n in slot.material.node_tree.nodes if n.type == "BSDF_PRINCIPLED"), None)
+            links = bsdf.inputs["Base Color"].links if bsdf else []
+            textured[(o.name, slot.material.name)] = bool(links)
+    return {"objects": objects, "materials": sorted(m.name for m in bpy.data.materials),
+            "actions": len(bpy.data.actions), "textured": textured}
+
+
+def test_blender_imports_the_same_node_tree_as_the_source(tmp_path):
+    """The baked CesiumMilkTruck in Blender: the source's objects, parents, shared wheel mesh,
+    material names and wheel animation; every material's Base Color now reads a texture."""
+    from conftest import asset
+
+    source = asset("cesium-milk-truck/CesiumMilkTruck.glb")
+    assert main([str(source), "-o", str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache"), *TINY]) == 0
+    before = _imported(source)
+    after = _imported(tmp_path / "out" / "CesiumMilkTruck.glb")
+    assert after["objects"] == before["objects"]
+    assert after["materials"] == before["materials"]
+    assert after["actions"] == before["actions"] >= 1
+    assert set(after["textured"]) == set(before["textured"]) and all(after["textured"].values())
