@@ -154,9 +154,10 @@ BAD_INPUTS = {
 }
 
 
-def run_cli(argv: list[str], timeout: float = 120, env: dict | None = None) -> subprocess.CompletedProcess:
-    """``stainbake ARGV`` in a fresh interpreter."""
-    return subprocess.run([sys.executable, "-m", "stainbake.cli", *argv], capture_output=True, text=True,
+def run_cli(argv: list[str], timeout: float = 120, env: dict | None = None,
+            wrapper: list[str] = ()) -> subprocess.CompletedProcess:
+    """``stainbake ARGV`` in a fresh interpreter (started by ``python WRAPPER...`` when given)."""
+    return subprocess.run([sys.executable, *wrapper, "-m", "stainbake.cli", *argv], capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT, env={**os.environ, **(env or {})})
 
 
@@ -299,16 +300,20 @@ def test_budget_gpu_free_memory_from_warp(cuda_device):
 
 def test_budget_estimate_is_an_upper_bound_of_the_measured_peak(tmp_path):
     """Measured peak RSS of a real bake with a large stain grid stays below the estimate."""
-    import resource
 
     from stainbake.budget import BASE_BYTES, estimate_memory
     from stainbake.config import load_preset
 
     model = tower(tmp_path)
     sets = ["--set", "accumulate.resolution=144"]
-    proc = run_cli([str(model), "-o", str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache"), *TINY, *sets])
+    # measured in a fresh parent: this process's RUSAGE_CHILDREN also holds earlier tests'
+    # children (the glTF validator on 2048 px textures peaks above this bake)
+    probe = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
+             "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(r.returncode)")
+    proc = run_cli([str(model), "-o", str(tmp_path / "out"), "--cache-dir", str(tmp_path / "cache"), *TINY, *sets],
+                   wrapper=["-c", probe, sys.executable])
     assert proc.returncode == 0, proc.stderr
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    peak = int(proc.stdout.split()[-1]) * 1024
     overrides = {"simulate": {"duration": 0.4}, "bake": {"texture_size": 128}, "voxelize": {"resolution": 48},
                  "accumulate": {"resolution": 144}}
     estimate = BASE_BYTES + sum(p.total() for p in estimate_memory(load_preset("draft", overrides)))

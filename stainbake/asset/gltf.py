@@ -319,9 +319,7 @@ def write_glb(src: GltfSource, parts: list, part_set: list[int], sets: list[Text
         doc["meshes"][m]["primitives"] = [q for p, prim in enumerate(old) for q in prims.get(p, [prim])]
     if any(s.tile for s in sets):
         _use_extension(doc, "KHR_texture_transform")
-    _prune(doc)
-    doc["buffers"] = [{"byteLength": len(out.data) + (-len(out.data) % 4)}]
-    return _glb(doc, bytes(out.data))
+    return _glb(doc, bytes(out.data), _prune(doc))
 
 
 def _mime(blob: bytes, uri: str) -> str:
@@ -466,9 +464,10 @@ def _remap_key(value, key: str, mapping: dict) -> None:
             _remap_key(item, key, mapping)
 
 
-def _prune(doc: dict) -> None:
-    """Drop textures, images, accessors and buffer views nothing references any more (the
-    replaced base colour image, the rebuilt primitives' old vertex data)."""
+def _prune(doc: dict) -> list[int]:
+    """Drop textures, images, samplers and accessors nothing references any more (the replaced
+    base colour image, the rebuilt primitives' old vertex data); returns the buffer views still
+    referenced, in order (indices in ``doc`` are already renumbered for them)."""
     used_tex: set = set()
     for where in ("materials", "extensions", "meshes", "nodes"):
         _texture_refs(doc.get(where, []), used_tex)
@@ -501,11 +500,10 @@ def _prune(doc: dict) -> None:
     _collect_key({k: v for k, v in doc.items() if k != "bufferViews"}, "bufferView", used_views)
     keep = [i for i in range(len(doc["bufferViews"])) if i in used_views]
     view_map = {old: new for new, old in enumerate(keep)}
-    # the kept views' bytes stay where they are; unreferenced ones are simply not pointed at
-    doc["_keep_views"] = keep
     for key, value in doc.items():
-        if key not in ("bufferViews", "_keep_views"):
+        if key != "bufferViews":
             _remap_key(value, "bufferView", view_map)
+    return keep
 
 
 def _remap_textures(value, mapping: dict) -> None:
@@ -566,9 +564,9 @@ def _prune_accessors(doc: dict) -> None:
             skin["inverseBindMatrices"] = mapping[skin["inverseBindMatrices"]]
 
 
-def _glb(doc: dict, data: bytes) -> bytes:
-    """A GLB container of ``doc`` whose buffer 0 is the kept buffer views of ``data``, repacked."""
-    keep = doc.pop("_keep_views", list(range(len(doc["bufferViews"]))))
+def _glb(doc: dict, data: bytes, keep: list[int]) -> bytes:
+    """A GLB container of ``doc`` whose buffer 0 holds the buffer views ``keep`` (indices into
+    ``doc["bufferViews"]``, byte offsets into ``data``), repacked in that order."""
     chunk = bytearray()
     views = []
     for i in keep:
@@ -587,9 +585,7 @@ def _glb(doc: dict, data: bytes) -> bytes:
         del doc["buffers"]
     text = json.dumps(doc, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 4)
-    parts = [b"JSON", text]
     body = len(text).to_bytes(4, "little") + b"JSON" + text
     if chunk:
         body += len(chunk).to_bytes(4, "little") + b"BIN\0" + bytes(chunk)
-    del parts
     return b"glTF" + (2).to_bytes(4, "little") + (12 + len(body)).to_bytes(4, "little") + body

@@ -56,9 +56,9 @@ def output_sets(model: Model, maps: BakedMaps, look: LookSettings, bake: BakeSet
             part_set[i] = n
         first = model.parts[parts[0]] if parts else None
         name = _file_name(first) if first is not None else str(n)
-        out.append(OutputSet(_images(model, maps, ks, parts, look, bake, device), parts, name,
-                             first.udim if first is not None and len(parts) and
-                             all(model.parts[i].udim == first.udim for i in parts) else 0))
+        tiles = {model.parts[i].udim for i in parts}
+        tile = tiles.pop() if len(tiles) == 1 else 0          # an atlas of several tiles has none
+        out.append(OutputSet(_images(model, maps, ks, parts, look, bake, device), parts, name, tile))
     return out, part_set
 
 
