@@ -28,6 +28,8 @@ class Part:
     roughness_factor, metallic_factor: the file's PBR factors (glTF), or None when the file has
     no roughness (OBJ, PLY, STL: the look's roughness_clean applies);
     roughness_texture: PIL image (glTF metallicRoughness layout: G roughness, B metallic) or None.
+    maps: {"normal" | "emissive": PIL image} other maps an OBJ's material names (on the file's
+    UVs, ``base_uv`` when set, else ``uv``); a glTF keeps its maps in ``Model.gltf`` instead.
     source: (node, mesh, primitive) indices of the glTF primitive instance this part is, or None;
     source_index: (N,) int64, the source primitive's vertex each vertex copies (glTF), or None.
     udim: the UDIM tile (1001, 1002, ...) this part's UVs came from, or 0 (``uv`` is then the
@@ -51,6 +53,7 @@ class Part:
     roughness_factor: float | None = None
     metallic_factor: float | None = None
     roughness_texture: object | None = None
+    maps: dict = field(default_factory=dict)
     source: tuple[int, int, int] | None = None
     source_index: np.ndarray | None = None
     udim: int = 0

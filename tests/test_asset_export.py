@@ -389,3 +389,33 @@ def test_full_resolution_bunny_end_to_end(device):
     model, sets, _, data = bake(asset("stanford-bunny/stanford-bunny.obj"), device, size=512)
     assert len(model.parts[0].faces) == 69451
     assert_valid(data)
+
+
+def test_obj_normal_and_emissive_maps_survive(tmp_path, device):
+    """An OBJ material's map_Bump (a normal map, as Blender reads it) and map_Ke come back as
+    the glTF material's normalTexture and emissiveTexture, on the file's UVs (TEXCOORD_0)."""
+    rng = np.random.default_rng(3)
+    normal = (rng.integers(100, 156, (16, 16, 3)) | np.array([0, 0, 255])).astype(np.uint8)
+    glow = rng.integers(0, 255, (8, 8, 3)).astype(np.uint8)
+    Image.fromarray(normal, "RGB").save(tmp_path / "n.png")
+    Image.fromarray(glow, "RGB").save(tmp_path / "glow.png")
+    Image.new("RGB", (16, 16), (180, 90, 60)).save(tmp_path / "d.png")
+    (tmp_path / "m.mtl").write_text("newmtl plate\nKd 1 1 1\nmap_Kd d.png\nmap_Bump -bm 1.0 n.png\nmap_Ke glow.png\n")
+    lines = ["mtllib m.mtl", "o plate", "usemtl plate"]
+    lines += [f"v {x} {y} {z}" for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+    lines += [f"vt {u} {v}" for u in (0.1, 0.9) for v in (0.1, 0.9)]
+    faces = ((1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2),
+             (3, 4, 8), (3, 8, 7), (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4))
+    lines += [f"f {a}/1 {b}/2 {c}/4" for a, b, c in faces]          # mirrored UVs: re-unwrapped
+    (tmp_path / "plate.obj").write_text("\n".join(lines) + "\n")
+    data = bake(tmp_path / "plate.obj", device, size=64)[3]
+    assert_valid(data)
+    dst = parse(data)
+    material = dst.doc["materials"][0]
+    assert material["name"] == "plate"
+    assert np.array_equal(texture_image(dst, material["normalTexture"]), normal)
+    assert np.array_equal(texture_image(dst, material["emissiveTexture"]), glow)
+    assert material["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"] == 1
+    prim = dst.doc["meshes"][0]["primitives"][0]
+    uv0 = accessor(dst, prim["attributes"]["TEXCOORD_0"])
+    assert set(np.round(uv0.reshape(-1), 4)) <= {0.1, 0.9}, "TEXCOORD_0 is the file's UVs"

@@ -85,6 +85,22 @@ def build_glb(model: Model, sets: list, part_set: list[int],
         raise BakeError(f"writing the glTF failed ({type(exc).__name__}: {exc}); report this with the input model") from None
 
 
+def _obj_map_slots(doc: dict, out, maps: dict) -> dict:
+    """glTF material entries (normalTexture, emissiveTexture) for an OBJ part's extra maps,
+    their images embedded as PNG; they read TEXCOORD_0, the file's UVs."""
+    slots = {}
+    for slot, image in sorted(maps.items()):
+        buf = io.BytesIO()
+        image.save(buf, format="PNG", **PNG_COLOUR)
+        doc.setdefault("images", []).append({"bufferView": out.view(buf.getvalue()), "mimeType": "image/png"})
+        doc.setdefault("samplers", [{}])
+        doc.setdefault("textures", []).append({"sampler": 0, "source": len(doc["images"]) - 1})
+        slots[f"{slot}Texture"] = {"index": len(doc["textures"]) - 1}
+        if slot == "emissive":
+            slots["emissiveFactor"] = [1.0, 1.0, 1.0]
+    return slots
+
+
 def _synthesise(model: Model):
     """A glTF source for a model read from OBJ, PLY or STL, and its parts pointing into it: one
     node per object (UDIM tiles of one object are primitives of one mesh), one material per
@@ -109,7 +125,7 @@ def _synthesise(model: Model):
         label = part.material_name or "stainbake"
         if label not in materials:
             materials[label] = len(doc["materials"])
-            doc["materials"].append({"name": label})
+            doc["materials"].append({"name": label, **_obj_map_slots(doc, out, part.maps)})
         file_uv = part.base_uv if part.base_uv is not None else part.uv
         attributes = {"POSITION": out.accessor(np.asarray(part.vertices, dtype=np.float32)),
                       "NORMAL": out.accessor(_normals(part).astype(np.float32)),

@@ -513,9 +513,41 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
             if colors is not None:   # each welded vertex takes the mean colour of its copies
                 colors = _mean_per_target(colors, faces, faces_welded, len(welded))
         vertices, faces = welded, faces_welded
+    maps = _obj_maps(mesh, path, name, notes, images) if uv is not None else {}
     return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
                 base_color=base_color, base_color_factor=factor, material_name=material_name,
-                normals=normals, colors=colors)
+                normals=normals, colors=colors, maps=maps)
+
+
+#: MTL statements of the maps an OBJ material may carry besides map_Kd, and the glTF slot each
+#: becomes (map_Bump/bump/norm as a tangent-space normal map, as Blender reads it).
+OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
+
+
+def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict) -> dict:
+    """{"normal" | "emissive": PIL RGB image} named by the part's MTL material (trimesh keeps
+    the raw statements in ``material.kwargs``); a missing or unreadable one is a note."""
+    from PIL import Image
+
+    statements = getattr(getattr(mesh.visual, "material", None), "kwargs", None) or {}
+    out = {}
+    for key, slot in OBJ_MAPS.items():
+        words = statements.get(key)
+        if not words or slot in out:
+            continue
+        file = path.parent / (words[-1] if isinstance(words, (list, tuple)) else str(words))
+        if (file, "RGB") not in images:
+            try:
+                with Image.open(file) as im:
+                    images[(file, "RGB")] = im.convert("RGB")
+                    images[(file, "RGB")].load()
+            except (OSError, ValueError) as exc:
+                notes.append(f"{path.name}: part {name!r}: its {slot} map {file.name} cannot be read "
+                             f"({type(exc).__name__}); baked without it")
+                images[(file, "RGB")] = None
+        if images[(file, "RGB")] is not None:
+            out[slot] = images[(file, "RGB")]
+    return out
 
 
 def _mean_per_target(values: np.ndarray, faces_from: np.ndarray, faces_to: np.ndarray, count: int) -> np.ndarray:

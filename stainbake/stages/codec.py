@@ -49,8 +49,9 @@ def encode_model(model: Model) -> tuple[dict, dict]:
                  "roughness": part.roughness_factor, "metallic": part.metallic_factor,
                  "source": None if part.source is None else [int(v) for v in part.source],
                  "udim": int(part.udim), "albedo_px": int(part.albedo_px)}
-        for name in PART_IMAGES:
-            image = getattr(part, name)
+        named = {name: getattr(part, name) for name in PART_IMAGES}
+        named.update({f"map.{slot}": image for slot, image in part.maps.items()})
+        for name, image in named.items():
             if image is not None:
                 if id(image) not in images:
                     images[id(image)] = len(images)
@@ -74,18 +75,21 @@ def decode_model(arrays: dict, info: dict) -> Model:
     parts = []
     images: dict[int, Image.Image] = {}
     for i, p in enumerate(info["parts"]):
-        decoded = {}
-        for name in PART_IMAGES:
+        decoded, maps = {}, {}
+        for name in [*PART_IMAGES, *(k for k in p if k.startswith("map."))]:
             if p.get(name) is not None:
                 if p[name] not in images:
                     images[p[name]] = array_to_image(arrays[f"img{p[name]}"])
-                decoded[name] = images[p[name]]
+                if name.startswith("map."):
+                    maps[name[4:]] = images[p[name]]
+                else:
+                    decoded[name] = images[p[name]]
         parts.append(Part(
             name=p["name"], vertices=arrays[f"p{i}.vertices"], faces=arrays[f"p{i}.faces"],
             transform=arrays[f"p{i}.transform"], base_color_factor=tuple(p["factor"]), material_name=p["material"],
             roughness_factor=p.get("roughness"), metallic_factor=p.get("metallic"),
             source=None if p.get("source") is None else tuple(p["source"]), udim=int(p.get("udim", 0)),
-            albedo_px=int(p.get("albedo_px", 0)), **decoded,
+            albedo_px=int(p.get("albedo_px", 0)), maps=maps, **decoded,
             **{name: arrays.get(f"p{i}.{name}") for name in OPTIONAL_PART_ARRAYS}))
     gltf = None
     if "gltf" in info:
