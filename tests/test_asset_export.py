@@ -195,6 +195,20 @@ def test_the_albedo_keeps_the_source_texel_density(relative, device):
     assert checked
 
 
+def test_a_clean_albedo_on_the_files_uvs_is_the_source_texture_texel_for_texel(device):
+    """Not blurrier: the truck body keeps its UVs; with no stains its 2048 px albedo equals the
+    source texture on every texel the body covers (padding aside)."""
+    from stainbake.asset.materials import _sample
+
+    model, sets, _, _ = bake(asset("cesium-milk-truck/CesiumMilkTruck.glb"), device, size=64, volume=clean_volume)
+    albedo = np.asarray(sets[0].images["albedo"], dtype=int)
+    source = np.asarray(model.parts[0].base_color.convert("RGB"), dtype=int)
+    assert albedo.shape == source.shape == (2048, 2048, 3)
+    _, covered = _sample(model, [0], 2048, 1, device, "base")
+    assert covered.mean() > 0.3
+    assert np.abs(albedo - source).max(axis=2)[covered].max() <= 1
+
+
 def test_a_capped_albedo_is_reported(device):
     model = unwrap_model(load_model(asset("cesium-milk-truck/CesiumMilkTruck.glb")), albedo_max_px=1024)
     assert any("capped at 1024 px" in w and "Cesium_Milk_Truck" in w for w in model.warnings)

@@ -95,17 +95,28 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
     need = max(model.parts[i].albedo_px for i in parts) if parts else 0
     side = albedo_size(need, size, bake)
     if side != size or len(ks) > 1:
-        base, covered = _sample(model, layout, side, bake.supersample, device, "base")
+        # at or above the source's density one centred sample per texel is sharpest (on the
+        # file's own UVs at its own size it copies the texels exactly); below it, supersample
+        samples = 1 if side >= need else bake.supersample
+        base, covered = _sample(model, layout, side, samples, device, "base")
         up = {name: _resize(values, side) for name, values in channels.items()}
         albedo, _ = composite(base[..., :3], up, look)
         (albedo,) = pad_charts(covered, to_8bit(linear_to_srgb(albedo)))
         images["albedo"] = Image.fromarray(albedo, "RGB")
     if any(model.parts[i].roughness_factor is not None for i in parts):
-        rough0, covered = _sample(model, layout, size, bake.supersample, device, "roughness", look)
-        metal, _ = _sample(model, layout, size, bake.supersample, device, "metallic", look)
-        _, rough = composite(np.zeros(rough0.shape[:2] + (3,), np.float32), channels, look,
-                             source_roughness=rough0[..., 3])
-        rough, metal = pad_charts(covered, to_8bit(rough), to_8bit(metal[..., 3]))
+        constant = {(model.parts[i].roughness_factor, model.parts[i].metallic_factor) for i in parts}
+        if len(constant) == 1 and all(model.parts[i].roughness_texture is None for i in parts) and \
+                len(maps.coverage) > ks[0]:
+            r0, m0 = constant.pop()                # one factor pair, no texture: no lookup needed
+            covered = np.asarray(maps.coverage[ks[0]], dtype=bool)
+            rough0 = np.full(covered.shape, look.roughness_clean if r0 is None else r0, np.float32)
+            metal = np.full(covered.shape, 0.0 if m0 is None else m0, np.float32)
+        else:
+            rough0, covered = _sample(model, layout, size, bake.supersample, device, "roughness", look)
+            metal, _ = _sample(model, layout, size, bake.supersample, device, "metallic", look)
+            rough0, metal = rough0[..., 3], metal[..., 3]
+        _, rough = composite(np.zeros(rough0.shape + (3,), np.float32), channels, look, source_roughness=rough0)
+        rough, metal = pad_charts(covered, to_8bit(rough), to_8bit(metal))
         images["roughness"] = Image.fromarray(rough, "L")
         images["metallic_roughness"] = Image.fromarray(np.dstack([np.zeros_like(rough), rough, metal]), "RGB")
     elif len(ks) > 1:
