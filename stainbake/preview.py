@@ -18,6 +18,11 @@ VIEWS = {  # camera direction (from the object towards the camera) and up, in a 
 }
 
 
+#: Files without normals are shaded smooth below this angle (degrees), sharp above (as unwrap's
+#: crease normals).
+CREASE_DEG = 40.0
+
+
 def _pyvista():
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
@@ -82,7 +87,8 @@ def _meshes(path: Path, up: str, override: np.ndarray | None = None):
             poly.point_data["Normals"] = normals
             poly.point_data.active_normals_name = "Normals"
         else:
-            poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
+            poly = poly.compute_normals(cell_normals=False, split_vertices=True, feature_angle=CREASE_DEG,
+                                            auto_orient_normals=False)   # none in the file: crease-aware
         out.append((poly, image, colour))
     if not out:
         raise InputError(f"{path} has no triangle geometry to preview")
@@ -136,7 +142,8 @@ def _gltf_meshes(path: Path, up: str, override: np.ndarray | None):
                     poly.point_data["Normals"] = normals
                     poly.point_data.active_normals_name = "Normals"
                 else:
-                    poly = poly.compute_normals(cell_normals=False, split_vertices=False, auto_orient_normals=False)
+                    poly = poly.compute_normals(cell_normals=False, split_vertices=True, feature_angle=CREASE_DEG,
+                                            auto_orient_normals=False)   # none in the file: crease-aware
                 out.append((poly, image, colour))
     except Exception as exc:
         raise InputError(f"cannot read {path} for preview ({type(exc).__name__}); give a valid model file") from None

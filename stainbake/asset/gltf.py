@@ -254,7 +254,7 @@ class _Bin:
                "count": len(rows), "type": atype}
         if like is not None and like.get("normalized"):
             acc["normalized"] = True
-        if len(rows) and (like is None or "min" in like or kind == "attribute"):
+        if len(rows) and (like is None or "min" in like):        # POSITION always has them
             lo, hi = rows.min(axis=0), rows.max(axis=0)
             acc["min"] = [v.item() for v in lo]
             acc["max"] = [v.item() for v in hi]
