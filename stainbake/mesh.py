@@ -29,7 +29,8 @@ class Part:
     no roughness (OBJ, PLY, STL: the look's roughness_clean applies);
     roughness_texture: PIL image (glTF metallicRoughness layout: G roughness, B metallic) or None.
     maps: {"normal" | "emissive": PIL image} other maps an OBJ's material names (on the file's
-    UVs, ``base_uv`` when set, else ``uv``); a glTF keeps its maps in ``Model.gltf`` instead.
+    UVs, ``base_uv`` when set, else ``uv``), and {"base.<tile>": PIL image} per UDIM tile when
+    its map_Kd is a tile set; a glTF keeps its maps in ``Model.gltf`` instead.
     source: (node, mesh, primitive) indices of the glTF primitive instance this part is, or None;
     source_index: (N,) int64, the source primitive's vertex each vertex copies (glTF), or None.
     udim: the UDIM tile (1001, 1002, ...) this part's UVs came from, or 0 (``uv`` is then the

@@ -303,9 +303,15 @@ def test_dirt_moves_roughness_relative_to_the_source(duck_with_maps, device):
 
 # --- UDIM -------------------------------------------------------------------------------------
 
-def udim_obj(path):
-    """Two boxes, one mesh, UVs on tiles 1001 and 1002 (each box's six faces in its own tile)."""
+def udim_obj(path, textured=False):
+    """Two boxes, one mesh, UVs on tiles 1001 and 1002 (each box's six faces in its own tile);
+    ``textured``: map_Kd ``tiles.1001.png`` with a red tile 1001 and a blue tile 1002."""
     lines, uv_index = [], 0
+    if textured:
+        Image.new("RGB", (32, 32), (200, 30, 30)).save(path.with_name("tiles.1001.png"))
+        Image.new("RGB", (32, 32), (30, 30, 200)).save(path.with_name("tiles.1002.png"))
+        path.with_name("tiles.mtl").write_text("newmtl tiles\nKd 1 1 1\nmap_Kd tiles.1001.png\n")
+        lines += ["mtllib tiles.mtl", "usemtl tiles"]
     for k in range(2):
         base = 8 * k
         lines += [f"v {x + 2 * k} {y} {z}" for x in (0, 1) for y in (0, 1) for z in (0, 1)]
@@ -340,6 +346,7 @@ def test_udim_layouts_bake_one_texture_per_tile(tmp_path, device):
     offsets = sorted(tuple(doc["materials"][p["material"]]["pbrMetallicRoughness"]["baseColorTexture"]
                            ["extensions"]["KHR_texture_transform"]["offset"]) for p in prims)
     assert offsets == [(-1.0, 0.0), (-0.0, 0.0)] or offsets == [(-1.0, 0.0), (0.0, 0.0)]
+    assert sorted(doc["materials"][p["material"]]["name"] for p in prims) == ["stainbake.1001", "stainbake.1002"]
     assert "KHR_texture_transform" in doc["extensionsUsed"]
     assert "KHR_texture_transform" not in doc.get("extensionsRequired", [])
     job = SimpleNamespace(scene=SimpleNamespace(look=LookSettings()),
@@ -347,6 +354,20 @@ def test_udim_layouts_bake_one_texture_per_tile(tmp_path, device):
     maps = bake_maps(model, gradient_volume(model), job.preset.bake, LookSettings(), device)
     files = export.STAGE.run(job, {"unwrap": model, "resample": maps}, lambda *a: None)
     assert {"_albedo.1001.png", "_albedo.1002.png", "_dirt.1001.png", "_dirt.1002.png"} <= set(files)
+
+
+def test_udim_tile_textures_each_colour_their_tile(tmp_path, device):
+    """map_Kd tiles.1001.png with tiles.1002.png beside it: each tile is baked from its own
+    texture (a single repeated texture would make both tiles red)."""
+    path = udim_obj(tmp_path / "tiles.obj", textured=True)
+    model, sets, _, data = bake(path, device, size=64, volume=clean_volume)
+    assert_valid(data)
+    colours = {}
+    for s in sets:
+        rgb = np.asarray(s.images["albedo"], dtype=float).reshape(-1, 3)
+        colours[s.tile] = np.median(rgb, axis=0)
+    assert colours[1001][0] > 150 > colours[1001][2] and colours[1002][2] > 150 > colours[1002][0], colours
+    assert all(p.base_color.size == (32, 32) for p in model.parts)
 
 
 def test_a_glb_written_by_us_bakes_again(truck, tmp_path, device):
@@ -433,3 +454,34 @@ def test_obj_normal_and_emissive_maps_survive(tmp_path, device):
     prim = dst.doc["meshes"][0]["primitives"][0]
     uv0 = accessor(dst, prim["attributes"]["TEXCOORD_0"])
     assert set(np.round(uv0.reshape(-1), 4)) <= {0.1, 0.9}, "TEXCOORD_0 is the file's UVs"
+
+
+def test_a_gltf_primitive_on_a_udim_tile_keeps_its_tile(tmp_path, device):
+    """Blender writes UDIM as one primitive per tile whose texture has a KHR_texture_transform
+    offset: the truck body moved to tile 1002 (u + 1, offset -1) bakes on its own UVs as tile
+    1002, at the source's size, and its baked maps carry the same offset."""
+    src = read_source(asset("cesium-milk-truck/CesiumMilkTruck.glb"))
+    doc = copy.deepcopy(src.doc)
+    body = doc["meshes"][0]["primitives"][0]
+    uv = accessor(src, body["attributes"]["TEXCOORD_0"]).astype(np.float32)
+    uv[:, 0] += 1.0
+    binary = src.buffers[0] + bytes(-len(src.buffers[0]) % 4)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary), "byteLength": uv.nbytes})
+    binary += uv.tobytes()
+    doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126,
+                             "count": len(uv), "type": "VEC2"})
+    body["attributes"]["TEXCOORD_0"] = len(doc["accessors"]) - 1
+    doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["extensions"] = {
+        "KHR_texture_transform": {"offset": [-1.0, 0.0]}}
+    doc["extensionsUsed"] = ["KHR_texture_transform"]
+    path = tmp_path / "truck_udim.glb"
+    write_glb(path, GltfSource(doc=doc, buffers=[binary]))
+    model, sets, part_set, data = bake(path, device, size=64, volume=clean_volume)
+    assert_valid(data)
+    body_part = next(i for i, p in enumerate(model.parts) if p.source[1:] == (0, 0))
+    assert model.parts[body_part].udim == 1002
+    assert sets[part_set[body_part]].images["albedo"].size == (2048, 2048)
+    out = parse(data).doc
+    info = out["materials"][out["meshes"][0]["primitives"][0]["material"]]["pbrMetallicRoughness"]["baseColorTexture"]
+    assert info["extensions"]["KHR_texture_transform"]["offset"] == [-1.0, 0.0] and info.get("texCoord", 0) == 0
+    assert out["materials"][0]["name"] == "truck", "a primitive on one tile keeps its material's name"

@@ -89,7 +89,7 @@ def _obj_map_slots(doc: dict, out, maps: dict) -> dict:
     """glTF material entries (normalTexture, emissiveTexture) for an OBJ part's extra maps,
     their images embedded as PNG; they read TEXCOORD_0, the file's UVs."""
     slots = {}
-    for slot, image in sorted(maps.items()):
+    for slot, image in sorted((k, v) for k, v in maps.items() if not k.startswith("base.")):
         buf = io.BytesIO()
         image.save(buf, format="PNG", **PNG_COLOUR)
         doc.setdefault("images", []).append({"bufferView": out.view(buf.getvalue()), "mimeType": "image/png"})

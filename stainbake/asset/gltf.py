@@ -294,6 +294,10 @@ def write_glb(src: GltfSource, parts: list, part_set: list[int], sets: list[Text
         groups.setdefault(tuple(part.source[1:]), []).append(i)
     materials: dict[tuple, int] = {}
     used_materials: set[int] = set()
+    tiles_of: dict = {}          # source material -> the UDIM tiles its parts bake to
+    for part in parts:
+        prim = doc["meshes"][part.source[1]]["primitives"][part.source[2]]
+        tiles_of.setdefault(prim.get("material"), set()).add(part.udim)
     rebuilt: dict[int, dict[int, list[dict]]] = {}
     for (m, p), members in groups.items():
         prim = doc["meshes"][m]["primitives"][p]
@@ -306,7 +310,8 @@ def write_glb(src: GltfSource, parts: list, part_set: list[int], sets: list[Text
             new_layout = part.base_uv is not None or "TEXCOORD_0" not in prim.get("attributes", {})
             uv_set = _uv_set(prim) if new_layout and not tile else None
             material = _material(doc, prim.get("material"), part_set[i], textures, sets,
-                                 0 if uv_set is None else uv_set, materials, used_materials)
+                                 0 if uv_set is None else uv_set, materials, used_materials,
+                                 split=len(tiles_of[prim.get("material")]) > 1)
             if _unchanged(src, prim, part) and uv_set is None and not tile:
                 new = dict(prim)
             else:
@@ -397,11 +402,12 @@ def _rebuilt(src: GltfSource, out: _Bin, prim: dict, part, uv_set: int | None) -
 
 
 def _material(doc: dict, source: int | None, k: int, textures: list[dict[str, int]], sets: list[TextureSet],
-              tex_coord: int, made: dict, used: set) -> int:
+              tex_coord: int, made: dict, used: set, split: bool = False) -> int:
     """The material of texture set ``k`` made from material ``source`` (its name and every map
     it has, base colour and metallic-roughness replaced by the baked ones); the first use of a
-    source material keeps its index, later sets get a copy."""
-    key = (source, k, tex_coord)
+    source material keeps its index, later sets get a copy.  ``split``: the material's parts
+    bake to several UDIM tiles, so each tile's material is named ``<name>.<tile>``."""
+    key = (source, k, tex_coord, split)
     if key in made:
         return made[key]
     base = copy.deepcopy(doc["materials"][source]) if source is not None else {"name": "stainbake"}
@@ -419,7 +425,7 @@ def _material(doc: dict, source: int | None, k: int, textures: list[dict[str, in
     pbr["baseColorFactor"] = [1.0, 1.0, 1.0, alpha]
     pbr["metallicFactor"] = 1.0
     pbr["roughnessFactor"] = 1.0
-    if tile and base.get("name"):
+    if tile and split and base.get("name"):
         base["name"] = f"{base['name']}.{tile}"
     doc.setdefault("materials", [])
     if source is not None and source not in used:

@@ -513,7 +513,13 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
             if colors is not None:   # each welded vertex takes the mean colour of its copies
                 colors = _mean_per_target(colors, faces, faces_welded, len(welded))
         vertices, faces = welded, faces_welded
-    maps = _obj_maps(mesh, path, name, notes, images) if uv is not None else {}
+    maps = {}
+    if uv is not None and path.suffix.lower() == ".obj":
+        maps = _obj_maps(mesh, path, name, notes, images)
+        tiles = _udim_textures(path, material_name, images)
+        if tiles:         # the tile set replaces the one tile trimesh read (or its folded colour)
+            maps.update(tiles)
+            base_color, factor = tiles[min(tiles)], (1.0, 1.0, 1.0, 1.0)
     return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
                 base_color=base_color, base_color_factor=factor, material_name=material_name,
                 normals=normals, colors=colors, maps=maps)
@@ -522,6 +528,45 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
 #: MTL statements of the maps an OBJ material may carry besides map_Kd, and the glTF slot each
 #: becomes (map_Bump/bump/norm as a tangent-space normal map, as Blender reads it).
 OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
+
+
+def _udim_textures(path: Path, material: str, images: dict) -> dict:
+    """{"base.<tile>": RGBA PIL image} when the material's map_Kd names a UDIM tile set
+    (``wall.1001.png`` or ``wall.<UDIM>.png``, with at least two tiles on disk), else {}."""
+    import re
+
+    from PIL import Image
+
+    texture = None
+    for library in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", path.read_bytes(), re.M):
+        mtl = path.parent / library.decode(errors="replace")
+        if not mtl.is_file():
+            continue
+        current = None
+        for line in mtl.read_text(errors="replace").splitlines():
+            words = line.split()
+            if words[:1] == ["newmtl"] and len(words) > 1:
+                current = " ".join(words[1:])
+            elif words[:1] == ["map_Kd"] and len(words) > 1 and current == material:
+                texture = mtl.parent / words[-1]
+    if texture is None or not re.search(r"(\.|_)(1001|<UDIM>)\.", texture.name):
+        return {}
+    out = {}
+    for tile in range(1001, 1100):
+        candidate = texture.with_name(re.sub(r"(\.|_)(1001|<UDIM>)\.", rf"\g<1>{tile}.", texture.name, count=1))
+        if not candidate.is_file():
+            continue
+        key = (candidate, "RGBA")
+        if key not in images:
+            try:
+                with Image.open(candidate) as im:
+                    images[key] = im.convert("RGBA")
+                    images[key].load()
+            except (OSError, ValueError):
+                raise InputError(f"{path.name}: UDIM tile {candidate.name} cannot be read; "
+                                 "re-save it as PNG or JPG") from None
+        out[f"base.{tile}"] = images[key]
+    return out if len(out) >= 2 else {}
 
 
 def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict) -> dict:

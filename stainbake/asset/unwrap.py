@@ -83,8 +83,12 @@ def unwrap_model(model: Model, *, mode: str = "keep", progress: Callable[[float,
         if (atlas and len(model.parts) > 1) or part.uv is None or mode == "auto":
             todo.append(i)
             continue
-        # one base texture over UVs in several tiles repeats (tiling); without one, tiles are UDIM
-        tile_of_face = udim_tiles(part.uv, part.faces) if part.base_color is None else None
+        # one base texture over UVs in several tiles repeats (tiling); tiles are UDIM without
+        # one, with a texture per tile, or when the material's texture transform moves the
+        # tile onto the texture (a glTF primitive per tile, as Blender writes UDIM)
+        per_tile = part.base_color is None or any(k.startswith("base.") for k in part.maps) or (
+            part.base_uv is not None and part.base_uv.min() >= -1e-3 and part.base_uv.max() <= 1 + 1e-3)
+        tile_of_face = udim_tiles(part.uv, part.faces) if per_tile else None
         if tile_of_face is not None:
             tiles[i] = tile_of_face
             continue
@@ -171,7 +175,8 @@ def udim_tiles(uv: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
 
 def split_udim(part: Part, tile_of_face: np.ndarray) -> list[Part]:
     """One part per UDIM tile: that tile's faces and vertices, ``uv`` moved into [0, 1]
-    (``base_uv`` keeps the file's UVs for the base texture), named ``<name>.<tile>``."""
+    (``base_uv`` keeps the file's UVs for the base texture, the tile's own texture from
+    ``maps["base.<tile>"]`` when the file has one per tile), named ``<name>.<tile>``."""
     out = []
     for tile in np.unique(tile_of_face):
         used, local = np.unique(part.faces[tile_of_face == tile], return_inverse=True)
@@ -181,11 +186,13 @@ def split_udim(part: Part, tile_of_face: np.ndarray) -> list[Part]:
             return None if a is None else a[used]
 
         file_uv = part.base_uv if part.base_uv is not None else part.uv
+        maps = {k: v for k, v in part.maps.items() if not k.startswith("base.")}
         out.append(dataclasses.replace(
             part, name=f"{part.name}.{int(tile)}", vertices=part.vertices[used], faces=local.reshape(-1, 3),
             uv=(part.uv[used] - offset).astype(np.float32), base_uv=np.asarray(file_uv[used], dtype=np.float32),
             normals=pick(part.normals), colors=pick(part.colors), source_index=pick(part.source_index),
-            udim=int(tile)))
+            udim=int(tile), maps=maps,
+            base_color=part.maps.get(f"base.{int(tile)}", part.base_color)))   # a tile's own texture repeats onto it
     return out
 
 

@@ -43,10 +43,20 @@ def referenced_files(path: Path) -> list[Path]:
     return found
 
 
+def udim_siblings(files: list[Path]) -> list[Path]:
+    """The other tiles on disk of every UDIM tile texture (``*.1001.png``) in ``files``."""
+    out = []
+    for f in files:
+        if re.search(r"(\.|_)1001\.", f.name):
+            out += [f.with_name(re.sub(r"(\.|_)1001\.", rf"\g<1>{t}.", f.name, count=1)) for t in range(1002, 1100)]
+    return [f for f in out if f.is_file()]
+
+
 def source_digest(path: Path, base_texture: Path | None) -> str:
     """SHA-256 over the model file and every file it references (so an edited texture is a miss)."""
     h = hashlib.sha256()
-    for p in [Path(path), *referenced_files(Path(path))] + ([Path(base_texture)] if base_texture else []):
+    files = referenced_files(Path(path))
+    for p in [Path(path), *files, *udim_siblings(files)] + ([Path(base_texture)] if base_texture else []):
         h.update(str(p.name).encode())
         try:
             h.update(p.read_bytes())
