@@ -309,7 +309,7 @@ def write_glb(src: GltfSource, parts: list, part_set: list[int], sets: list[Text
             part = parts[i]
             new_layout = part.base_uv is not None or "TEXCOORD_0" not in prim.get("attributes", {})
             uv_set = _uv_set(prim) if new_layout and not tile else None
-            material = _material(doc, prim.get("material"), part_set[i], textures, sets,
+            material = _material(src, doc, prim.get("material"), part_set[i], textures, sets,
                                  0 if uv_set is None else uv_set, materials, used_materials,
                                  split=len(tiles_of[prim.get("material")]) > 1)
             if _unchanged(src, prim, part) and uv_set is None and not tile:
@@ -401,16 +401,16 @@ def _rebuilt(src: GltfSource, out: _Bin, prim: dict, part, uv_set: int | None) -
     return new
 
 
-def _material(doc: dict, source: int | None, k: int, textures: list[dict[str, int]], sets: list[TextureSet],
-              tex_coord: int, made: dict, used: set, split: bool = False) -> int:
-    """The material of texture set ``k`` made from material ``source`` (its name and every map
-    it has, base colour and metallic-roughness replaced by the baked ones); the first use of a
+def _material(src: GltfSource, doc: dict, source: int | None, k: int, textures: list[dict[str, int]],
+              sets: list[TextureSet], tex_coord: int, made: dict, used: set, split: bool = False) -> int:
+    """The material of texture set ``k`` made from the source's material ``source`` (its name and
+    every map it has, base colour and metallic-roughness replaced by the baked ones); the first use of a
     source material keeps its index, later sets get a copy.  ``split``: the material's parts
     bake to several UDIM tiles, so each tile's material is named ``<name>.<tile>``."""
     key = (source, k, tex_coord, split)
     if key in made:
         return made[key]
-    base = copy.deepcopy(doc["materials"][source]) if source is not None else {"name": "stainbake"}
+    base = copy.deepcopy(src.doc["materials"][source]) if source is not None else {"name": "stainbake"}
     pbr = base.setdefault("pbrMetallicRoughness", {})
     alpha = float((pbr.get("baseColorFactor") or [1, 1, 1, 1])[3])
     tile = sets[k].tile
