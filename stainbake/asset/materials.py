@@ -100,8 +100,13 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
         samples = 1 if side >= need else bake.supersample
         base, covered = _sample(model, layout, side, samples, device, "base")
         up = {name: _resize(values, side) for name, values in channels.items()}
-        albedo, _ = composite(base[..., :3], up, look)
-        (albedo,) = pad_charts(covered, to_8bit(linear_to_srgb(albedo)))
+        albedo = np.empty((side, side, 3), np.uint8)
+        for rows in np.array_split(np.arange(side), max(1, side // 512)):   # bands: bounded temporaries
+            band = slice(rows[0], rows[-1] + 1)
+            linear, _ = composite(base[band, :, :3], {k: v[band] for k, v in up.items()}, look)
+            albedo[band] = to_8bit(linear_to_srgb(linear))
+        del base, up
+        (albedo,) = pad_charts(covered, albedo)
         images["albedo"] = Image.fromarray(albedo, "RGB")
     if any(model.parts[i].roughness_factor is not None for i in parts):
         constant = {(model.parts[i].roughness_factor, model.parts[i].metallic_factor) for i in parts}
@@ -152,7 +157,7 @@ def _sample(model: Model, parts: list[int], size: int, supersample: int, device:
     """Texels of the layout of ``parts`` at ``size``: (H, W, 4) linear RGBA of the base colour
     ("base"), or alpha = the file's roughness / metallic ("roughness", "metallic", linear), and
     the (H, W) coverage mask.  Sampled through the file's UVs by the resample kernel."""
-    from stainbake.bake.maps import rasterize
+    from stainbake.bake.maps import rasterize_on_device
     from stainbake.grid import GridSpec
     from stainbake.stain import StainVolume
 
@@ -176,5 +181,7 @@ def _sample(model: Model, parts: list[int], size: int, supersample: int, device:
         carriers[i] = dataclasses.replace(p, base_color=image, base_color_factor=(1.0, 1.0, 1.0, float(factor)))
     stand_in = dataclasses.replace(model, parts=[carriers.get(i, p) for i, p in enumerate(model.parts)])
     empty = StainVolume(GridSpec.around(-np.ones(3), np.ones(3), 2, pad=0.0), {})
-    buffers = rasterize(stand_in, parts, empty, size, supersample, device)
-    return buffers.base, buffers.covered
+    arrays, _ = rasterize_on_device(stand_in, parts, empty, size, supersample, device)
+    base, covered = arrays["base"].numpy(), arrays["count"].numpy() > 0
+    del arrays                                  # positions and stains are not needed here
+    return base, covered

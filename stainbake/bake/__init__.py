@@ -32,7 +32,7 @@ class BakeSettings:
                              doc="albedo texels per side; 0: follow the base texture's texel density "
                                  "(at least texture_size, at most albedo_max_size)")
     albedo_max_size: int = param(4096, lo=256, hi=16384, unit="px",
-                                 doc="largest automatic albedo (about 60 bytes of memory per texel while baking); "
+                                 doc="largest automatic albedo (about 40 bytes of memory per texel while baking: 4096 px ~ 0.7 GB); "
                                      "a capped part is named in bake.json's warnings")
 
     def validate(self, where: str) -> None:
