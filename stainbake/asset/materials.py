@@ -80,6 +80,8 @@ def albedo_size(need: int, texture_size: int, bake: BakeSettings) -> int:
 
 def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look: LookSettings,
             bake: BakeSettings, device: str) -> dict[str, Image.Image]:
+    """The maps of one output set from the resample sets ``ks`` (one, or the instances of one
+    primitive) of ``parts``: amounts averaged, albedo at its size, roughness on the source's."""
     from stainbake.bake.maps import composite, pad_charts, to_8bit
 
     sources = [maps.images[k] for k in ks]
