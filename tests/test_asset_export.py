@@ -20,7 +20,7 @@ from PIL import Image
 from conftest import SAMPLES, asset, gradient_volume
 from gltf_validator import errors, validate
 from stainbake.asset.export import build_glb
-from stainbake.asset.gltf import GltfSource, accessor, instances, read_source, triangles
+from stainbake.asset.gltf import GltfSource, accessor, read_source, triangles
 from stainbake.asset.load import load_model
 from stainbake.asset.materials import output_sets
 from stainbake.asset.unwrap import unwrap_model
