@@ -57,8 +57,6 @@ def parse(data: bytes) -> GltfSource:
 
 def write_glb(path, src: GltfSource) -> None:
     """``src`` (one buffer) as a GLB file."""
-    text = json.dumps(src.doc).encode()
-    text += b" " * (-len(text) % 4)
     binary = src.buffers[0] + bytes(-len(src.buffers[0]) % 4)
     src.doc["buffers"] = [{"byteLength": len(binary)}]
     text = json.dumps(src.doc).encode()
