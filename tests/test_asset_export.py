@@ -483,3 +483,32 @@ def test_a_gltf_primitive_on_a_udim_tile_keeps_its_tile(tmp_path, device):
     info = out["materials"][out["meshes"][0]["primitives"][0]["material"]]["pbrMetallicRoughness"]["baseColorTexture"]
     assert info["extensions"]["KHR_texture_transform"]["offset"] == [-1.0, 0.0] and info.get("texCoord", 0) == 0
     assert out["materials"][0]["name"] == "truck", "a primitive on one tile keeps its material's name"
+
+
+def test_a_cut_out_material_keeps_its_alpha(tmp_path, device):
+    """The truck body as an alphaMode MASK material with holes in its texture's alpha: the
+    baked albedo carries the same alpha, texel for texel on its own UVs; mode and cutoff kept."""
+    from stainbake.asset.materials import _sample
+
+    src = read_source(asset("cesium-milk-truck/CesiumMilkTruck.glb"))
+    doc = copy.deepcopy(src.doc)
+    rgba = np.asarray(Image.open(io.BytesIO(src.image_bytes(0))).convert("RGBA")).copy()
+    rgba[::16, :, 3] = 0                                            # transparent stripes
+    buf = io.BytesIO()
+    Image.fromarray(rgba, "RGBA").save(buf, format="PNG")
+    binary = src.buffers[0] + bytes(-len(src.buffers[0]) % 4)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary), "byteLength": len(buf.getvalue())})
+    binary += buf.getvalue()
+    doc["images"][0]["bufferView"] = len(doc["bufferViews"]) - 1
+    doc["materials"][0].update(alphaMode="MASK", alphaCutoff=0.3)
+    path = tmp_path / "truck_mask.glb"
+    write_glb(path, GltfSource(doc=doc, buffers=[binary]))
+    model, sets, _, data = bake(path, device, size=64, volume=clean_volume)
+    assert_valid(data)
+    albedo = sets[0].images["albedo"]
+    assert albedo.mode == "RGBA" and sets[3].images["albedo"].mode == "RGB"     # the wheels stay opaque
+    _, covered = _sample(model, [0], 2048, 1, device, "base")
+    assert np.array_equal(np.asarray(albedo)[..., 3][covered], rgba[..., 3][covered])
+    material = parse(data).doc["materials"][0]
+    assert material["alphaMode"] == "MASK" and material["alphaCutoff"] == 0.3
+    assert material["pbrMetallicRoughness"]["baseColorFactor"][3] == 1.0

@@ -76,8 +76,8 @@ def build_glb(model: Model, sets: list, part_set: list[int],
         if part.uv is None:
             raise BakeError(f"part {part.name!r} has no UVs; run the unwrap stage before export")
     pngs = encode_pngs(sets) if pngs is None else pngs
-    textures = [TextureSet(images={name: pngs[(k, name)] for name in GLB_MAPS}, tile=s.tile, name=s.name)
-                for k, s in enumerate(sets)]
+    textures = [TextureSet(images={name: pngs[(k, name)] for name in GLB_MAPS}, tile=s.tile, name=s.name,
+                           alpha=s.images["albedo"].mode == "RGBA") for k, s in enumerate(sets)]
     source, parts = (model.gltf, model.parts) if model.gltf is not None else _synthesise(model)
     try:
         return write_glb(source, parts, part_set, textures)

@@ -205,11 +205,13 @@ def texture_transform(info: dict | None, uv_gltf: np.ndarray) -> np.ndarray:
 @dataclass
 class TextureSet:
     """One set of baked maps as the GLB uses it: ``images`` name -> PNG bytes ("albedo",
-    "metallic_roughness"), ``tile`` its UDIM tile (0: none), ``name`` for the images' names."""
+    "metallic_roughness"), ``tile`` its UDIM tile (0: none), ``name`` for the images' names;
+    ``alpha``: the albedo carries the base colour's alpha (its factor included)."""
 
     images: dict[str, bytes]
     tile: int = 0
     name: str = ""
+    alpha: bool = False
 
 
 class _Bin:
@@ -422,7 +424,7 @@ def _material(src: GltfSource, doc: dict, source: int | None, k: int, textures: 
             u, v = (tile - 1001) % 10, (tile - 1001) // 10
             info["extensions"] = {"KHR_texture_transform": {"offset": [-float(u), float(v)]}}
         pbr[slot] = info
-    pbr["baseColorFactor"] = [1.0, 1.0, 1.0, alpha]
+    pbr["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0 if sets[k].alpha else alpha]
     pbr["metallicFactor"] = 1.0
     pbr["roughnessFactor"] = 1.0
     if tile and split and base.get("name"):

@@ -96,20 +96,23 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
 
     need = max(model.parts[i].albedo_px for i in parts) if parts else 0
     side = albedo_size(need, size, bake)
-    if side != size or len(ks) > 1:
+    alpha = any(_alpha_mode(model, i) != "OPAQUE" for i in parts)
+    if side != size or len(ks) > 1 or alpha:
         # at or above the source's density one centred sample per texel is sharpest (on the
         # file's own UVs at its own size it copies the texels exactly); below it, supersample
         samples = 1 if side >= need else bake.supersample
         base, covered = _sample(model, layout, side, samples, device, "base")
         up = {name: _resize(values, side) for name, values in channels.items()}
-        albedo = np.empty((side, side, 3), np.uint8)
+        albedo = np.empty((side, side, 4 if alpha else 3), np.uint8)
         for rows in np.array_split(np.arange(side), max(1, side // 512)):   # bands: bounded temporaries
             band = slice(rows[0], rows[-1] + 1)
             linear, _ = composite(base[band, :, :3], {k: v[band] for k, v in up.items()}, look)
-            albedo[band] = to_8bit(linear_to_srgb(linear))
+            albedo[band, :, :3] = to_8bit(linear_to_srgb(linear))
+            if alpha:                           # a cut-out or blended material keeps its alpha
+                albedo[band, :, 3] = to_8bit(base[band, :, 3])
         del base, up
         (albedo,) = pad_charts(covered, albedo)
-        images["albedo"] = Image.fromarray(albedo, "RGB")
+        images["albedo"] = Image.fromarray(albedo, "RGBA" if alpha else "RGB")
     if any(model.parts[i].roughness_factor is not None for i in parts):
         constant = {(model.parts[i].roughness_factor, model.parts[i].metallic_factor) for i in parts}
         if len(constant) == 1 and all(model.parts[i].roughness_texture is None for i in parts) and \
@@ -132,6 +135,17 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
         zero = np.zeros(rough.shape, np.uint8)
         images["metallic_roughness"] = Image.fromarray(np.dstack([zero, np.rint(rough).astype(np.uint8), zero]), "RGB")
     return images
+
+
+def _alpha_mode(model: Model, i: int) -> str:
+    """The glTF alphaMode of part ``i``'s material ("OPAQUE" for other formats)."""
+    part = model.parts[i]
+    if model.gltf is None or part.source is None:
+        return "OPAQUE"
+    prim = model.gltf.doc["meshes"][part.source[1]]["primitives"][part.source[2]]
+    if "material" not in prim:
+        return "OPAQUE"
+    return str(model.gltf.doc["materials"][prim["material"]].get("alphaMode", "OPAQUE"))
 
 
 def _layout_parts(model: Model, parts: list[int]) -> list[int]:
