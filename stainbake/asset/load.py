@@ -369,7 +369,8 @@ def _parts_from_gltf(src, path: Path, notes: list[str]) -> list[Part]:
                         from stainbake.asset.gltf import texture_transform
 
                         moved = texture_transform(base_info, raw[:, :2])
-                        base_uv = np.c_[moved[:, 0], 1.0 - moved[:, 1]].astype(np.float32)
+                        if not np.allclose(moved, raw[:, :2]):        # an identity transform is none
+                            base_uv = np.c_[moved[:, 0], 1.0 - moved[:, 1]].astype(np.float32)
                 else:
                     notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
             normals = None
