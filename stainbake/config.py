@@ -17,7 +17,7 @@ from stainbake.bake import BakeSettings, LookSettings
 from stainbake.errors import ConfigError
 from stainbake.params import build, param
 from stainbake.sdf import VoxelizeSettings
-from stainbake.sim.effects import parse_effects
+from stainbake.effects import parse_effects
 from stainbake.sim.settings import SimSettings
 
 PIPELINES = Path(os.environ.get("STAINBAKE_PIPELINES", Path(__file__).resolve().parent.parent / "pipelines"))
@@ -29,6 +29,9 @@ class WorldSettings:
 
     object_size: float = param(1.0, lo=0.05, hi=100.0, unit="m",
                                doc="largest extent of the model in the simulation (results are scale-free)")
+    rain_mm: float = param(500.0, lo=0.0, hi=100000.0, unit="mm",
+                           doc="exposure: millimetres of rain the asset has weathered (a temperate "
+                               "climate has ~800 a year); the dirt effects integrate over it")
 
 
 @dataclass(frozen=True)

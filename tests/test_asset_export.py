@@ -330,6 +330,7 @@ def udim_obj(path, textured=False):
 
 
 def test_udim_layouts_bake_one_texture_per_tile(tmp_path, device):
+    from stainbake.effects import default_effects
     from stainbake.stages import export
 
     path = udim_obj(tmp_path / "tiles.obj")
@@ -347,8 +348,9 @@ def test_udim_layouts_bake_one_texture_per_tile(tmp_path, device):
     assert sorted(doc["materials"][p["material"]]["name"] for p in prims) == ["stainbake.1001", "stainbake.1002"]
     assert "KHR_texture_transform" in doc["extensionsUsed"]
     assert "KHR_texture_transform" not in doc.get("extensionsRequired", [])
-    job = SimpleNamespace(scene=SimpleNamespace(look=LookSettings()),
-                          preset=SimpleNamespace(bake=BakeSettings(texture_size=64, supersample=1)), device=device)
+    scene = SimpleNamespace(look=LookSettings(), effects=default_effects("insoluble_dirt", "soluble_dirt"))
+    job = SimpleNamespace(scene=scene, preset=SimpleNamespace(bake=BakeSettings(texture_size=64, supersample=1)),
+                          device=device)
     maps = bake_maps(model, gradient_volume(model), job.preset.bake, LookSettings(), device)
     files = export.STAGE.run(job, {"unwrap": model, "resample": maps}, lambda *a: None)
     assert {"_albedo.1001.png", "_albedo.1002.png", "_dirt.1001.png", "_dirt.1002.png"} <= set(files)

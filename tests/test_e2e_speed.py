@@ -103,13 +103,15 @@ def test_the_glb_embeds_each_texture_sets_own_png_bytes(truck_maps):
 def test_export_encodes_each_map_once_and_losslessly(truck_maps, monkeypatch, device):
     from types import SimpleNamespace
 
+    from stainbake.effects import default_effects
     from stainbake.stages import export
 
     model, maps, sets, _ = truck_maps
     calls = []
     encode = export_module.encode_png
     monkeypatch.setattr(export_module, "encode_png", lambda image, name: calls.append(name) or encode(image, name))
-    job = SimpleNamespace(scene=SimpleNamespace(look=LookSettings()), device=device,
+    scene = SimpleNamespace(look=LookSettings(), effects=default_effects("insoluble_dirt", "soluble_dirt"))
+    job = SimpleNamespace(scene=scene, device=device,
                           preset=SimpleNamespace(bake=BakeSettings(texture_size=128, supersample=1)))
     files = export.STAGE.run(job, {"unwrap": model, "resample": maps}, lambda *args: None)
     expected = sum(len(set(export.PNG_MAPS + export_module.GLB_MAPS) & set(s.images)) for s in sets)

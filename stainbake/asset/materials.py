@@ -23,9 +23,9 @@ from stainbake.asset.color import linear_to_srgb
 from stainbake.bake import BakedMaps, BakeSettings, LookSettings
 from stainbake.mesh import Model
 
-#: The 8-bit stain amount maps, as the resample stage names them.
-AMOUNTS = {"dirt_insoluble": "insoluble", "dirt_soluble": "soluble", "dirt": "dirt", "wetness": "wetness",
-           "flow": "flow"}
+#: The core stain channels and the maps the resample stage writes them to (the effects' own
+#: channels come with the scene's layers: ``insoluble`` -> ``dirt_insoluble``, ``moss``, ...).
+CORE_MAPS = {"dirt": "dirt", "wetness": "wetness", "flow": "flow"}
 
 
 @dataclass
@@ -41,8 +41,15 @@ class OutputSet:
 
 
 def output_sets(model: Model, maps: BakedMaps, look: LookSettings, bake: BakeSettings,
-                device: str = "cpu") -> tuple[list[OutputSet], list[int]]:
-    """The output texture sets and, per part, the index of its set."""
+                device: str = "cpu", layers: tuple | None = None) -> tuple[list[OutputSet], list[int]]:
+    """The output texture sets and, per part, the index of its set.
+
+    layers: the look's (tints, {channel: map name}) as the resample stage used them
+    (:func:`stainbake.effects.look_layers`; default :func:`stainbake.bake.maps.default_layers`).
+    """
+    from stainbake.bake.maps import default_layers
+
+    layers = layers if layers is not None else default_layers(look)
     groups: dict[tuple, list[int]] = {}
     for k in range(len(maps.images)):
         owners = [i for i, img in enumerate(maps.part_image) if img == k]
@@ -58,7 +65,7 @@ def output_sets(model: Model, maps: BakedMaps, look: LookSettings, bake: BakeSet
         name = _file_name(first) if first is not None else str(n)
         tiles = {model.parts[i].udim for i in parts}
         tile = tiles.pop() if len(tiles) == 1 else 0          # an atlas of several tiles has none
-        out.append(OutputSet(_images(model, maps, ks, parts, look, bake, device), parts, name, tile))
+        out.append(OutputSet(_images(model, maps, ks, parts, look, layers, bake, device), parts, name, tile))
     return out, part_set
 
 
@@ -79,20 +86,21 @@ def albedo_size(need: int, texture_size: int, bake: BakeSettings) -> int:
 
 
 def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look: LookSettings,
-            bake: BakeSettings, device: str) -> dict[str, Image.Image]:
+            layers: tuple, bake: BakeSettings, device: str) -> dict[str, Image.Image]:
     """The maps of one output set from the resample sets ``ks`` (one, or the instances of one
     primitive) of ``parts``: amounts averaged, albedo at its size, roughness on the source's."""
     from stainbake.bake.maps import composite, pad_charts, to_8bit
 
+    tints, map_names = layers
     sources = [maps.images[k] for k in ks]
     size = sources[0]["roughness"].size[0]
     layout = _layout_parts(model, parts)
+    grey = [name for name, image in sources[0].items() if image.mode == "L" and name != "roughness"]
     amounts = {name: np.mean([np.asarray(s[name], dtype=np.float32) for s in sources], axis=0) / 255.0
-               for name in AMOUNTS if name in sources[0]}
+               for name in grey}
     images = dict(sources[0]) if len(ks) == 1 else {
         name: Image.fromarray(to_8bit(values), "L") for name, values in amounts.items()}
-    channels = {AMOUNTS[name]: values for name, values in amounts.items() if name != "dirt" or
-                ("dirt_insoluble" not in amounts and "dirt_soluble" not in amounts)}
+    channels = {channel: amounts[name] for channel, name in {**CORE_MAPS, **map_names}.items() if name in amounts}
 
     need = max(model.parts[i].albedo_px for i in parts) if parts else 0
     side = albedo_size(need, size, bake)
@@ -106,7 +114,7 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
         albedo = np.empty((side, side, 4 if alpha else 3), np.uint8)
         for rows in np.array_split(np.arange(side), max(1, side // 512)):   # bands: bounded temporaries
             band = slice(rows[0], rows[-1] + 1)
-            linear, _ = composite(base[band, :, :3], {k: v[band] for k, v in up.items()}, look)
+            linear, _ = composite(base[band, :, :3], {k: v[band] for k, v in up.items()}, look, tints)
             albedo[band, :, :3] = to_8bit(linear_to_srgb(linear))
             if alpha:                           # a cut-out or blended material keeps its alpha
                 albedo[band, :, 3] = to_8bit(base[band, :, 3])
@@ -125,7 +133,8 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
             rough0, covered = _sample(model, layout, size, bake.supersample, device, "roughness", look)
             metal, _ = _sample(model, layout, size, bake.supersample, device, "metallic", look)
             rough0, metal = rough0[..., 3], metal[..., 3]
-        _, rough = composite(np.zeros(rough0.shape + (3,), np.float32), channels, look, source_roughness=rough0)
+        _, rough = composite(np.zeros(rough0.shape + (3,), np.float32), channels, look, tints,
+                             source_roughness=rough0)
         rough, metal = pad_charts(covered, to_8bit(rough), to_8bit(metal))
         images["roughness"] = Image.fromarray(rough, "L")
         images["metallic_roughness"] = Image.fromarray(np.dstack([np.zeros_like(rough), rough, metal]), "RGB")

@@ -12,13 +12,16 @@ import re
 
 import numpy as np
 
+from stainbake.effects import REGISTRY
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 
 VERSION = 3   # 3: the source glTF rewritten in place, albedo at source density, roughness relative to the source; 2: PNGs encoded once
 
-#: Maps written beside the .glb (the glb embeds albedo and metallic_roughness).
-PNG_MAPS = ("albedo", "dirt", "dirt_insoluble", "dirt_soluble", "wetness", "flow", "roughness")
+#: Maps written beside the .glb (the glb embeds albedo and metallic_roughness): the core maps and
+#: every effect's own (``dirt_insoluble``, ``dirt_soluble``, ``moss``, ...) where the bake has them.
+PNG_MAPS = ("albedo", "dirt", "wetness", "flow", "drip", "roughness") + tuple(
+    name for effect in REGISTRY.values() for name in effect.map_names().values())
 
 
 def _safe(name: str) -> str:
@@ -26,9 +29,13 @@ def _safe(name: str) -> str:
 
 
 def _params(job) -> dict:
+    from stainbake.effects import in_stage
+
     bake = job.preset.bake
+    # the look is recomposited here (albedo at the source's density, roughness on the source's)
     return {"look": as_dict(job.scene.look), "supersample": bake.supersample,
-            "albedo_size": bake.albedo_size, "albedo_max_size": bake.albedo_max_size}
+            "albedo_size": bake.albedo_size, "albedo_max_size": bake.albedo_max_size,
+            "effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "resample").items())}}
 
 
 def _run(job, inputs, progress):
@@ -36,7 +43,10 @@ def _run(job, inputs, progress):
     from stainbake.asset.materials import output_sets
 
     model, maps = inputs["unwrap"], inputs["resample"]
-    sets, part_set = output_sets(model, maps, job.scene.look, job.preset.bake, job.device)
+    from stainbake.effects import enabled, look_layers
+
+    layers = look_layers(enabled(job.scene.effects), job.scene.look)
+    sets, part_set = output_sets(model, maps, job.scene.look, job.preset.bake, job.device, layers)
     progress(0.5)
     pngs = encode_pngs(sets, PNG_MAPS + GLB_MAPS)     # each map once: the glb reuses the bytes
     progress(0.8)

@@ -1,0 +1,39 @@
+"""What the two dirt effects share: a deposit on the surface that the rain's water picks up,
+carries along its paths and leaves where it slows or is lost, over the scene's exposure.
+
+The transport itself is :func:`stainbake.exposure.expose`; this module turns an effect's
+parameters into its rates, initial deposit, ledger, fields and stain channel.  Amounts are kg
+per stain cell; the look reads them as kg/m^2 through the cells' surface area (the ``area``
+field), so a uniform deposit reads back uniform on any mesh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stainbake.exposure import DirtRates, expose
+
+
+def run(kind: str, initial: np.ndarray, rates: DirtRates, context) -> dict:
+    """Expose dirt ``kind`` with ``initial`` kg per surface cell (K,) at ``rates``.  Returns
+    {"fields": {kind, kind_initial: grid-shaped kg per cell}, "ledger": terms, "report": ...}."""
+    water = context.water
+    result = expose(water, initial, rates, context.seconds)
+    ledger = {"initial": float(np.sum(initial)), "rain_borne": result["rain_borne"],
+              "surface": float(result["deposit"].sum()), "particles": 0.0, "lost": result["lost"]}
+    report = {"picked_up_kg": result["picked_up"], "settled_kg": result["settled"],
+              "epochs": result["epochs"]}
+    return {"fields": {kind: water.to_grid(result["deposit"]), f"{kind}_initial": water.to_grid(initial)},
+            "ledger": ledger, "report": report}
+
+
+def density_channel(smooth: dict[str, np.ndarray], kind: str, surface: np.ndarray,
+                    look_density: float) -> np.ndarray:
+    """The visible amount of dirt ``kind`` in [0, 1]: 1 - exp(-rho / look_density) with rho the
+    deposit per area (kg/m^2, the blurred deposit over the blurred surface area)."""
+    area = smooth.get("area")
+    deposit = smooth.get(kind)
+    if area is None or deposit is None:
+        return np.zeros(surface.shape, np.float32)
+    rho = np.where(surface & (area > 0), deposit / np.maximum(area, 1e-30), 0.0)
+    return (1.0 - np.exp(-rho / look_density)).astype(np.float32)
