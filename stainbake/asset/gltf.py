@@ -12,12 +12,10 @@ Plain JSON handling, no glTF library.
 
 from __future__ import annotations
 
-import base64
 import copy
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from urllib.parse import unquote
 
 import numpy as np
 
@@ -52,9 +50,12 @@ class GltfSource:
         return self.view_bytes(self.doc["images"][index]["bufferView"])
 
 
-def read_source(path: Path) -> GltfSource:
-    """The JSON, buffers and URI images of a .gltf/.glb file (raises ValueError/OSError/KeyError
-    on a damaged file: the loader turns them into one-line errors)."""
+def read_source(path: Path, allow_outside: bool = False) -> GltfSource:
+    """The JSON, buffers and URI images of a .gltf/.glb file, the files found and read through
+    :mod:`stainbake.asset.refs` (raises ValueError/OSError/KeyError on a damaged file and a
+    one-line InputError on a refused or missing reference)."""
+    from stainbake.asset import refs
+
     path = Path(path)
     data = path.read_bytes()
     binary = b""
@@ -70,20 +71,13 @@ def read_source(path: Path) -> GltfSource:
     buffers = []
     for buffer in doc.get("buffers", []):
         uri = buffer.get("uri")
-        blob = binary if uri is None else _uri_bytes(uri, path.parent)
+        blob = binary if uri is None else refs.read_ref(path, refs.locate(path, uri, "buffer", allow_outside=allow_outside))
         if len(blob) < int(buffer.get("byteLength", 0)):
             raise ValueError("a buffer is shorter than its byteLength")
         buffers.append(blob)
-    images = {i: _uri_bytes(image["uri"], path.parent) for i, image in enumerate(doc.get("images", []))
-              if isinstance(image, dict) and image.get("uri")}
+    images = {i: refs.read_ref(path, refs.locate(path, image["uri"], "image", allow_outside=allow_outside))
+              for i, image in enumerate(doc.get("images", [])) if isinstance(image, dict) and image.get("uri")}
     return GltfSource(doc=doc, buffers=buffers, image_files=images)
-
-
-def _uri_bytes(uri: str, folder: Path) -> bytes:
-    if uri.startswith("data:"):
-        header, _, payload = uri.partition(",")
-        return base64.b64decode(payload) if header.endswith(";base64") else unquote(payload).encode()
-    return (folder / unquote(uri)).read_bytes()
 
 
 # --- reading ------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ the user may want to know but that does not stop the bake goes to ``Model.warnin
 from __future__ import annotations
 
 import logging
+import re
 import warnings as pywarnings
 from pathlib import Path
 
@@ -35,7 +36,7 @@ _TRIMESH_PLACEHOLDER = (100, 100, 100, 255)
 
 
 def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=None,
-               uv_mode: str = "keep") -> Model:
+               uv_mode: str = "keep", allow_outside_refs: bool = False) -> Model:
     """Load ``path`` and normalise it into the simulation frame.
 
     up: the model's up axis, "y" (glTF/OBJ convention) or "z"; it becomes +z in the sim frame.
@@ -43,6 +44,7 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
     base_texture: optional PNG/JPG path, the base colour of an OBJ/PLY with UVs but no material.
     uv_mode: "keep" keeps the file's UVs; "auto" drops them so :func:`unwrap_model` re-unwraps
     every part (the base texture is then looked up through ``Part.base_uv``).
+    allow_outside_refs: honour references to files outside the model's folder (asset/refs.py).
     Returns a :class:`Model` whose ``warnings`` lists non-fatal findings.
     """
     path = Path(path)
@@ -64,17 +66,17 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
         raise InputError(f"model file {path.name} is empty (0 bytes); export the model again")
 
     notes: list[str] = []
-    _check_referenced_textures(path, notes)
-    scene = _read_scene(path)
+    _check_referenced_textures(path, notes, allow_outside_refs)
+    scene = _read_scene(path, allow_outside_refs)
     gltf = None
     try:
         if ext in (".gltf", ".glb"):
             from stainbake.asset.gltf import read_source
 
-            gltf = read_source(path)
+            gltf = read_source(path, allow_outside_refs)
             parts = _parts_from_gltf(gltf, path, notes)
         else:
-            parts = _parts_from_scene(scene, path, notes)
+            parts = _parts_from_scene(scene, path, notes, allow_outside_refs)
     except InputError:
         raise
     except Exception as exc:  # a scene trimesh read but whose contents make no sense
@@ -89,14 +91,17 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
                 part.base_uv = part.uv
                 part.uv = None
     to_sim, scale = _sim_transform(parts, up, object_size, path, notes)
+    _check_geometry(parts, path)
     return Model(parts=parts, to_sim=to_sim, scale=scale, up=up, source=str(path), warnings=notes, gltf=gltf)
 
 
 # --- reading -------------------------------------------------------------------------------------
 
-def _read_scene(path: Path):
+def _read_scene(path: Path, allow_outside_refs: bool = False):
     """trimesh Scene of the file, every reader failure turned into an InputError."""
     import trimesh
+
+    from stainbake.asset.refs import trimesh_resolver
 
     ext = path.suffix.lower()
     if ext == ".obj":
@@ -109,7 +114,8 @@ def _read_scene(path: Path):
     try:
         with pywarnings.catch_warnings():
             pywarnings.simplefilter("ignore")
-            scene = trimesh.load(str(path), force="scene", process=False)
+            scene = trimesh.load(str(path), force="scene", process=False,
+                                 resolver=trimesh_resolver(path, allow_outside_refs))
     except InputError:
         raise
     except Exception as exc:  # trimesh raises many types (ValueError, KeyError, struct.error...)
@@ -158,68 +164,54 @@ def _check_ply_counts(path: Path, scene) -> None:
                          "the file is truncated, export it again")
 
 
-def _check_referenced_textures(path: Path, notes: list[str]) -> None:
-    """Base colour textures must exist and decode: OBJ map_Kd files, glTF image URIs and images
-    embedded in glTF buffers (GLB BIN chunk, data: URIs, .bin files).
+def _check_referenced_textures(path: Path, notes: list[str], allow_outside: bool = False) -> None:
+    """Base colour textures must be usable and decode: OBJ map_Kd files, glTF image URIs and
+    images embedded in glTF buffers (GLB BIN chunk, data: URIs, .bin files).  The files are found
+    by :mod:`stainbake.asset.refs`, as trimesh will load them.
 
     trimesh drops a missing or undecodable texture silently, which would bake a grey model; a
     missing MTL file only loses flat colours, so it is a warning.
     """
-    import json
-    from urllib.parse import unquote
+    from stainbake.asset import refs
 
-    external: list[Path] = []
-    embedded: list[tuple[int, bytes]] = []
+    found = refs.find_refs(path, allow_outside)
+    for ref in found:
+        if ref.note and ref.kind != "map":
+            notes.append(f"{path.name}: {ref.note}")
+        if ref.kind == "mtllib" and ref.problem == "missing":
+            notes.append(f"{path.name}: material library {ref.text} not found; using default colours")
+        elif ref.kind in ("texture", "image"):
+            blob = refs.read_ref(path, ref)          # a one-line error when refused or missing
+            try:
+                _decode_image(blob)
+            except Exception as exc:
+                raise InputError(f"{path.name}: texture {Path(ref.text).name} cannot be read "
+                                 f"({type(exc).__name__}); re-save it as PNG or JPG") from None
+        elif ref.problem and ref.kind != "map":      # an MTL or buffer outside, a buffer missing
+            refs.read_ref(path, ref)
+    if path.suffix.lower() not in (".gltf", ".glb"):
+        return
     try:
-        if path.suffix.lower() == ".obj":
-            with open(path, "rb") as f:
-                libraries = [line.split(None, 1)[1].strip().decode(errors="replace")
-                             for line in f if line.startswith(b"mtllib") and len(line.split()) > 1]
-            for library in libraries:
-                mtl = path.parent / library
-                if not mtl.is_file():
-                    notes.append(f"{path.name}: material library {library} not found; using default colours")
-                    continue
-                for line in mtl.read_text(errors="replace").splitlines():
-                    words = line.split()
-                    if words and words[0] == "map_Kd" and len(words) > 1:
-                        external.append(mtl.parent / words[-1])
-        elif path.suffix.lower() in (".gltf", ".glb"):
-            data = path.read_bytes()
-            binary = b""
-            if path.suffix.lower() == ".glb":
-                if data[:4] != b"glTF" or len(data) < 20:
-                    return                     # the reader reports a broken container
-                length = int.from_bytes(data[12:16], "little")
-                rest = data[20 + length:]
-                if len(rest) >= 8 and rest[4:8] == b"BIN\0":
-                    binary = rest[8:8 + int.from_bytes(rest[0:4], "little")]
-                data = data[20:20 + length]
-            doc = json.loads(data.decode("utf-8"))
-            if not isinstance(doc, dict):
-                return
-            for i, image in enumerate(doc.get("images", [])):
-                if not isinstance(image, dict):
-                    continue
-                uri = image.get("uri", "")
-                if isinstance(uri, str) and uri.startswith("data:"):
-                    embedded.append((i, _data_uri_bytes(uri)))
-                elif isinstance(uri, str) and uri:
-                    external.append(path.parent / unquote(uri))
-                elif "bufferView" in image:
-                    embedded.append((i, _buffer_view_bytes(doc, image["bufferView"], binary, path.parent)))
-    except (OSError, ValueError, UnicodeDecodeError, KeyError, TypeError, IndexError):
+        data = path.read_bytes()
+        doc = refs.gltf_json(data, path.suffix.lower())
+    except (OSError, ValueError, RecursionError):
         return                                 # a damaged file is reported by the reader
-    for texture in external:
-        if not texture.is_file():
-            raise InputError(f"{path.name} references texture {texture.name}, which is missing at {texture}; "
-                             "copy it next to the model (keep the folder layout)")
+    binary = b""
+    if path.suffix.lower() == ".glb":
+        rest = data[20 + int.from_bytes(data[12:16], "little"):]
+        if len(rest) >= 8 and rest[4:8] == b"BIN\0":
+            binary = rest[8:8 + int.from_bytes(rest[0:4], "little")]
+    images = doc.get("images", [])
+    for i, image in enumerate(images if isinstance(images, list) else []):
+        if not isinstance(image, dict) or image.get("uri") or "bufferView" not in image:
+            continue
         try:
-            _decode_image(texture.read_bytes())
-        except Exception as exc:
-            raise InputError(f"{path.name}: texture {texture.name} cannot be read ({type(exc).__name__}); "
-                             "re-save it as PNG or JPG") from None
-    for i, blob in embedded:
+            blob = _buffer_view_bytes(doc, image["bufferView"], binary, path, allow_outside)
+        except InputError:
+            raise
+        except (KeyError, TypeError, IndexError, ValueError):
+            raise InputError(f"{path.name}: embedded texture {i} points at a missing buffer view; "
+                             "re-export the model") from None
         try:
             _decode_image(blob)
         except Exception as exc:
@@ -236,26 +228,18 @@ def _decode_image(blob: bytes) -> None:
         im.load()
 
 
-def _data_uri_bytes(uri: str) -> bytes:
-    import base64
-
-    header, _, payload = uri.partition(",")
-    return base64.b64decode(payload) if header.endswith(";base64") else payload.encode()
-
-
-def _buffer_view_bytes(doc: dict, view_index: int, binary: bytes, folder: Path) -> bytes:
+def _buffer_view_bytes(doc: dict, view_index: int, binary: bytes, model: Path,
+                       allow_outside: bool = False) -> bytes:
     """The bytes of a glTF bufferView (GLB BIN chunk, data: URI or .bin file)."""
-    from urllib.parse import unquote
+    from stainbake.asset import refs
 
     view = doc["bufferViews"][view_index]
     buffer = doc["buffers"][view["buffer"]]
     uri = buffer.get("uri")
     if uri is None:
         data = binary
-    elif uri.startswith("data:"):
-        data = _data_uri_bytes(uri)
     else:
-        data = (folder / unquote(uri)).read_bytes()
+        data = refs.read_ref(model, refs.locate(model, uri, "buffer", allow_outside=allow_outside))
     start = int(view.get("byteOffset", 0))
     return data[start:start + int(view["byteLength"])]
 
@@ -286,7 +270,7 @@ def _check_obj_indices(path: Path) -> None:
         raise InputError(f"cannot read {path.name}: {exc.strerror}; check the file permissions") from None
 
 
-def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
+def _parts_from_scene(scene, path: Path, notes: list[str], allow_outside: bool = False) -> list[Part]:
     """One Part per mesh instance of the scene graph, validated."""
     import trimesh
 
@@ -310,7 +294,8 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
             name = f"{name}.{names_seen[name]}"
         else:
             names_seen[name] = 0
-        part = _part_from_mesh(geom, name, np.asarray(transform, dtype=np.float64), path, notes, images)
+        part = _part_from_mesh(geom, name, np.asarray(transform, dtype=np.float64), path, notes, images,
+                               allow_outside)
         if part is not None:
             parts.append(part)
     if not parts:
@@ -468,7 +453,7 @@ def _obj_objects(path: Path) -> dict[str, str]:
 
 
 def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: list[str],
-                    images: dict) -> Part | None:
+                    images: dict, allow_outside: bool = False) -> Part | None:
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces)
     if faces.size == 0 or len(vertices) == 0:
@@ -516,8 +501,8 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
         vertices, faces = welded, faces_welded
     maps = {}
     if uv is not None and path.suffix.lower() == ".obj":
-        maps = _obj_maps(mesh, path, name, notes, images)
-        tiles = _udim_textures(path, material_name, images)
+        maps = _obj_maps(mesh, path, name, notes, images, allow_outside)
+        tiles = _udim_textures(path, material_name, images, allow_outside)
         if tiles:         # the tile set replaces the one tile trimesh read (or its folded colour)
             maps.update(tiles)
             base_color, factor = tiles[min(tiles)], (1.0, 1.0, 1.0, 1.0)
@@ -531,49 +516,85 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
 OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
 
 
-def _udim_textures(path: Path, material: str, images: dict) -> dict:
-    """{"base.<tile>": RGBA PIL image} when the material's map_Kd names a UDIM tile set
-    (``wall.1001.png`` or ``wall.<UDIM>.png``, with at least two tiles on disk), else {}."""
-    import re
+#: A UDIM tile set's file name: ``wall.1001.png``, ``wall_1001.png`` or ``wall.<UDIM>.png``.
+_UDIM_NAME = re.compile(r"(\.|_)(1001|<UDIM>)\.")
 
-    from PIL import Image
 
-    texture = None
-    for library in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", path.read_bytes(), re.M):
-        mtl = path.parent / library.decode(errors="replace")
-        if not mtl.is_file():
-            continue
-        current = None
-        for line in mtl.read_text(errors="replace").splitlines():
-            words = line.split()
-            if words[:1] == ["newmtl"] and len(words) > 1:
-                current = " ".join(words[1:])
-            elif words[:1] == ["map_Kd"] and len(words) > 1 and current == material:
-                texture = mtl.parent / words[-1]
-    if texture is None or not re.search(r"(\.|_)(1001|<UDIM>)\.", texture.name):
+def udim_tile_refs(model: Path, texture, allow_outside: bool = False) -> dict:
+    """{tile: usable Ref} of the tile set a map_Kd :class:`~stainbake.asset.refs.Ref` names
+    (``wall.1001.png`` with ``wall.1002.png`` ... beside it, found through asset/refs.py),
+    or {} when it names no tile set."""
+    from stainbake.asset import refs
+
+    if texture is None or texture.problem or texture.path is None or not _UDIM_NAME.search(texture.path.name):
         return {}
     out = {}
     for tile in range(1001, 1100):
-        candidate = texture.with_name(re.sub(r"(\.|_)(1001|<UDIM>)\.", rf"\g<1>{tile}.", texture.name, count=1))
-        if not candidate.is_file():
-            continue
-        key = (candidate, "RGBA")
-        if key not in images:
-            try:
-                with Image.open(candidate) as im:
-                    images[key] = im.convert("RGBA")
-                    images[key].load()
-            except (OSError, ValueError):
-                raise InputError(f"{path.name}: UDIM tile {candidate.name} cannot be read; "
-                                 "re-save it as PNG or JPG") from None
-        out[f"base.{tile}"] = images[key]
+        name = _UDIM_NAME.sub(rf"\g<1>{tile}.", texture.path.name, count=1)
+        ref = refs.locate(model, name, "texture", base=texture.path.parent, allow_outside=allow_outside)
+        if not ref.problem and not ref.note:
+            out[tile] = ref
     return out if len(out) >= 2 else {}
 
 
-def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict) -> dict:
-    """{"normal" | "emissive": PIL RGB image} named by the part's MTL material (trimesh keeps
-    the raw statements in ``material.kwargs``); a missing or unreadable one is a note."""
+def _map_kd_ref(path: Path, material: str, allow_outside: bool):
+    """The Ref of ``material``'s map_Kd in the OBJ's MTL libraries, or None."""
+    from stainbake.asset import refs
+
+    found = None
+    for library in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", path.read_bytes(), re.M):
+        mtl = refs.locate(path, library.decode(errors="replace"), "mtllib", allow_outside=allow_outside)
+        if mtl.problem:
+            continue
+        current = None
+        for line in mtl.path.read_text(errors="replace").splitlines():
+            words = line.split(None, 1)
+            if len(words) == 2 and words[0] == "newmtl":
+                current = words[1].strip()
+            elif len(words) == 2 and words[0].lower() == "map_kd" and current == material:
+                name = refs.mtl_map_file(words[1])
+                if name:
+                    found = refs.locate(path, name, "texture", base=mtl.path.parent, allow_outside=allow_outside)
+    return found
+
+
+def _udim_textures(path: Path, material: str, images: dict, allow_outside: bool = False) -> dict:
+    """{"base.<tile>": RGBA PIL image} when the material's map_Kd names a UDIM tile set, else {}."""
+    import io
+
     from PIL import Image
+
+    from stainbake.asset import refs
+
+    out = {}
+    for tile, ref in udim_tile_refs(path, _map_kd_ref(path, material, allow_outside), allow_outside).items():
+        key = (ref.path, "RGBA")
+        if key not in images:
+            try:
+                with Image.open(io.BytesIO(refs.read_ref(path, ref))) as im:
+                    images[key] = im.convert("RGBA")
+                    images[key].load()
+            except (OSError, ValueError):
+                raise InputError(f"{path.name}: UDIM tile {ref.path.name} cannot be read; "
+                                 "re-save it as PNG or JPG") from None
+        out[f"base.{tile}"] = images[key]
+    return out
+
+
+#: MTL statements of the maps an OBJ material may carry besides map_Kd, and the glTF slot each
+#: becomes (map_Bump/bump/norm as a tangent-space normal map, as Blender reads it).
+OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
+
+
+def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict, allow_outside: bool = False) -> dict:
+    """{"normal" | "emissive": PIL RGB image} named by the part's MTL material (trimesh keeps
+    the raw statements in ``material.kwargs``; the files are found through asset/refs.py); one
+    that cannot be used is a note, and the bake goes on without it."""
+    import io
+
+    from PIL import Image
+
+    from stainbake.asset import refs
 
     statements = getattr(getattr(mesh.visual, "material", None), "kwargs", None) or {}
     out = {}
@@ -581,18 +602,23 @@ def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict) -> di
         words = statements.get(key)
         if not words or slot in out:
             continue
-        file = path.parent / (words[-1] if isinstance(words, (list, tuple)) else str(words))
-        if (file, "RGB") not in images:
+        text = refs.mtl_map_file(" ".join(words) if isinstance(words, (list, tuple)) else str(words))
+        ref = refs.locate(path, text, "map", allow_outside=allow_outside) if text else None
+        if ref is None or ref.problem:
+            notes.append(f"{path.name}: part {name!r}: its {slot} map {Path(text).name} cannot be used "
+                         f"({ref.problem if ref else 'no file name'}); baked without it")
+            continue
+        if (ref.path, "RGB") not in images:
             try:
-                with Image.open(file) as im:
-                    images[(file, "RGB")] = im.convert("RGB")
-                    images[(file, "RGB")].load()
-            except (OSError, ValueError) as exc:
-                notes.append(f"{path.name}: part {name!r}: its {slot} map {file.name} cannot be read "
+                with Image.open(io.BytesIO(refs.read_ref(path, ref))) as im:
+                    images[(ref.path, "RGB")] = im.convert("RGB")
+                    images[(ref.path, "RGB")].load()
+            except (OSError, ValueError, InputError) as exc:
+                notes.append(f"{path.name}: part {name!r}: its {slot} map {ref.path.name} cannot be read "
                              f"({type(exc).__name__}); baked without it")
-                images[(file, "RGB")] = None
-        if images[(file, "RGB")] is not None:
-            out[slot] = images[(file, "RGB")]
+                images[(ref.path, "RGB")] = None
+        if images[(ref.path, "RGB")] is not None:
+            out[slot] = images[(ref.path, "RGB")]
     return out
 
 
@@ -752,6 +778,28 @@ def up_rotation(up: str) -> np.ndarray:
     if up == "y":   # rotate +90 degrees about x: y -> z, z -> -y
         r[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
     return r
+
+
+#: Largest coordinate a glTF (float32) file can store, with headroom for the transforms.
+FLOAT32_LIMIT = 1e37
+
+
+def _check_geometry(parts: list[Part], path: Path) -> None:
+    """Coordinates that would overflow float32 (the glb would hold infinities) and meshes whose
+    every face has zero area (nothing for the rain to land on) are InputErrors."""
+    for part in parts:
+        with np.errstate(all="ignore"):
+            biggest = max(float(np.abs(part.vertices).max()), float(np.abs(part.world_vertices()).max()))
+        if not biggest < FLOAT32_LIMIT:
+            raise InputError(f"{path.name}: part {part.name!r} has coordinates up to {biggest:.3g}, beyond "
+                             "what 32-bit floats (glTF) hold; scale the model down in your modelling tool")
+    area = 0.0
+    for part in parts:
+        v = part.vertices[part.faces]
+        area += float(np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1).sum())
+    if not area > 0.0:
+        raise InputError(f"{path.name}: every face has zero area (degenerate triangles only); "
+                         "export the model again with real faces")
 
 
 def _sim_transform(parts: list[Part], up: str, object_size: float, path: Path,

@@ -12,7 +12,7 @@ import re
 
 import numpy as np
 
-from stainbake.effects import REGISTRY
+from stainbake.effects import REGISTRY, enabled, in_stage, look_layers
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 
@@ -29,8 +29,6 @@ def _safe(name: str) -> str:
 
 
 def _params(job) -> dict:
-    from stainbake.effects import in_stage
-
     bake = job.preset.bake
     # the look is recomposited here (albedo at the source's density, roughness on the source's)
     return {"look": as_dict(job.scene.look), "supersample": bake.supersample,
@@ -43,8 +41,6 @@ def _run(job, inputs, progress):
     from stainbake.asset.materials import output_sets
 
     model, maps = inputs["unwrap"], inputs["resample"]
-    from stainbake.effects import enabled, look_layers
-
     layers = look_layers(enabled(job.scene.effects), job.scene.look)
     sets, part_set = output_sets(model, maps, job.scene.look, job.preset.bake, job.device, layers)
     progress(0.5)
@@ -70,4 +66,6 @@ def _decode(arrays, info):
     return {n: arrays[f"f{i}"].tobytes() for i, n in enumerate(info["names"])}
 
 
-STAGE = Stage("export", VERSION, ("unwrap", "resample"), _params, _run, _encode, _decode, label="export")
+STAGE = Stage("export", VERSION, ("unwrap", "resample"), _params, _run, _encode, _decode,
+              reads=("scene.look", "scene.effects", "preset.bake.supersample", "preset.bake.albedo_size",
+                     "preset.bake.albedo_max_size"))

@@ -67,6 +67,7 @@ def _params(job) -> dict:
     return {"effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "expose").items())},
             "rain_mm": job.scene.world.rain_mm,
             "statistics_sigma": statistics_sigma(job),
+            "seed": job.seed,                      # the surface-area samples
             "textures": texture_digests(sources_for(job.scene.effects, "expose"), scene_dir(job))}
 
 
@@ -81,7 +82,7 @@ def _run(job, inputs, progress):
     vertices, faces, _ = model.sim_mesh()
     area, up = surface_area(vertices, faces, spec, seed=job.seed)
     progress(0.2)
-    window = float(sim.diagnostics.get("window_s", job.preset.simulate.duration))
+    window = float(sim.diagnostics.get("window_s", 0.0))
     water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up,
                                          resolution=statistics_sigma(job))
     sources = sources_for(job.scene.effects, "expose")
@@ -116,4 +117,5 @@ def _decode(arrays, info):
 
 
 STAGE = Stage("expose", VERSION, ("simulate", "voxelize", "load"), _params, _run, _encode, _decode,
-              label="expose")
+              reads=("scene.effects", "scene.world.rain_mm", "scene.source", "preset.accumulate.blur",
+                     "preset.simulate.particle_spacing", "seed"))

@@ -43,7 +43,7 @@ def _decode(arrays, info):
 
 
 STAGE = Stage("resample", VERSION, ("unwrap", "accumulate"), _params, _run, _encode, _decode,
-              label="resample")
+              reads=("preset.bake", "scene.look", "scene.effects"))
 
 
 def _image(pixels: np.ndarray, mode: str) -> Image.Image:
