@@ -10,6 +10,7 @@ the user may want to know but that does not stop the bake goes to ``Model.warnin
 from __future__ import annotations
 
 import logging
+import re
 import warnings as pywarnings
 from pathlib import Path
 
@@ -67,8 +68,15 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
     notes: list[str] = []
     _check_referenced_textures(path, notes, allow_outside_refs)
     scene = _read_scene(path, allow_outside_refs)
+    gltf = None
     try:
-        parts = _parts_from_scene(scene, path, notes)
+        if ext in (".gltf", ".glb"):
+            from stainbake.asset.gltf import read_source
+
+            gltf = read_source(path, allow_outside_refs)
+            parts = _parts_from_gltf(gltf, path, notes)
+        else:
+            parts = _parts_from_scene(scene, path, notes, allow_outside_refs)
     except InputError:
         raise
     except Exception as exc:  # a scene trimesh read but whose contents make no sense
@@ -84,7 +92,7 @@ def load_model(path, *, up: str = "y", object_size: float = 1.0, base_texture=No
                 part.uv = None
     to_sim, scale = _sim_transform(parts, up, object_size, path, notes)
     _check_geometry(parts, path)
-    return Model(parts=parts, to_sim=to_sim, scale=scale, up=up, source=str(path), warnings=notes)
+    return Model(parts=parts, to_sim=to_sim, scale=scale, up=up, source=str(path), warnings=notes, gltf=gltf)
 
 
 # --- reading -------------------------------------------------------------------------------------
@@ -262,7 +270,7 @@ def _check_obj_indices(path: Path) -> None:
         raise InputError(f"cannot read {path.name}: {exc.strerror}; check the file permissions") from None
 
 
-def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
+def _parts_from_scene(scene, path: Path, notes: list[str], allow_outside: bool = False) -> list[Part]:
     """One Part per mesh instance of the scene graph, validated."""
     import trimesh
 
@@ -270,20 +278,24 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
     skipped_points = 0
     names_seen: dict[str, int] = {}
     images: dict = {}
+    objects = _obj_objects(path) if path.suffix.lower() == ".obj" else {}
     for node in scene.graph.nodes_geometry:
         transform, geom_name = scene.graph[node]
         geom = scene.geometry.get(geom_name)
         if not isinstance(geom, trimesh.Trimesh):
             skipped_points += 1
             continue
-        # Mesh names are what the artist named (trimesh invents node names for unnamed nodes).
-        name = str(geom_name)
+        # Mesh names are what the artist named (trimesh invents node names for unnamed nodes);
+        # trimesh splits an OBJ by material, so a material used by one object takes its name.
+        material = getattr(getattr(geom.visual, "material", None), "name", None)
+        name = objects.get(material) or str(geom_name)
         if name in names_seen:
             names_seen[name] += 1
             name = f"{name}.{names_seen[name]}"
         else:
             names_seen[name] = 0
-        part = _part_from_mesh(geom, name, np.asarray(transform, dtype=np.float64), path, notes, images)
+        part = _part_from_mesh(geom, name, np.asarray(transform, dtype=np.float64), path, notes, images,
+                               allow_outside)
         if part is not None:
             parts.append(part)
     if not parts:
@@ -297,8 +309,151 @@ def _parts_from_scene(scene, path: Path, notes: list[str]) -> list[Part]:
     return parts
 
 
+def _parts_from_gltf(src, path: Path, notes: list[str]) -> list[Part]:
+    """One Part per triangle primitive of every mesh instance of the glTF's default scene, read
+    from the file's own accessors so each part knows its (node, mesh, primitive) and every
+    vertex its source vertex (export rewrites the file in place: :mod:`stainbake.asset.gltf`)."""
+    from stainbake.asset.gltf import accessor, instances, triangles
+
+    doc = src.doc
+    parts: list[Part] = []
+    names_seen: dict[str, int] = {}
+    images: dict = {}
+    skipped = 0
+    for node_index, mesh_index, world in instances(doc):
+        node, mesh = doc["nodes"][node_index], doc["meshes"][mesh_index]
+        for p, prim in enumerate(mesh.get("primitives", [])):
+            attributes = prim.get("attributes", {})
+            if "POSITION" not in attributes:
+                skipped += 1
+                continue
+            vertices = accessor(src, attributes["POSITION"])
+            faces = triangles(src, prim, len(vertices))
+            if faces is None:
+                skipped += 1
+                continue
+            name = str(node.get("name") or mesh.get("name") or f"node{node_index}") + (f"_{p}" if p else "")
+            if name in names_seen:
+                names_seen[name] += 1
+                name = f"{name}.{names_seen[name]}"
+            else:
+                names_seen[name] = 0
+            _check_part(path, name, vertices, faces, world)
+            if faces.size == 0:
+                notes.append(f"{path.name}: part {name!r} has no faces and was ignored")
+                continue
+            material = doc["materials"][prim["material"]] if "material" in prim else {}
+            pbr = material.get("pbrMetallicRoughness", {})
+            uv = base_uv = None
+            if "TEXCOORD_0" in attributes:
+                raw = accessor(src, attributes["TEXCOORD_0"])
+                if np.all(np.isfinite(raw)):
+                    uv = np.c_[raw[:, 0], 1.0 - raw[:, 1]].astype(np.float32)
+                    base_info = pbr.get("baseColorTexture")
+                    if base_info and (base_info.get("extensions") or {}).get("KHR_texture_transform"):
+                        from stainbake.asset.gltf import texture_transform
+
+                        moved = texture_transform(base_info, raw[:, :2])
+                        if not np.allclose(moved, raw[:, :2]):        # an identity transform is none
+                            base_uv = np.c_[moved[:, 0], 1.0 - moved[:, 1]].astype(np.float32)
+                else:
+                    notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
+            normals = None
+            if "NORMAL" in attributes:
+                normals = repair_normals(accessor(src, attributes["NORMAL"]), vertices, faces, name, path, notes)
+            colors = None
+            if "COLOR_0" in attributes:
+                raw = accessor(src, attributes["COLOR_0"])
+                colors = np.c_[raw, np.ones(len(raw))][:, :4].astype(np.float32) if raw.shape[1] == 3 else raw.astype(np.float32)
+            factor = tuple(float(v) for v in pbr.get("baseColorFactor", (1.0, 1.0, 1.0, 1.0)))
+            base = _gltf_image(src, pbr.get("baseColorTexture"), images, "RGBA", path, name)
+            if base is not None and np.ptp(np.asarray(base).reshape(-1, 4), axis=0).max() == 0:
+                c = np.asarray(base).reshape(-1, 4)[0] / 255.0          # a flat swatch is a factor
+                factor = tuple(float(v) for v in np.asarray(factor) * np.r_[srgb_to_linear(c[:3]), c[3]])
+                base = None
+            parts.append(Part(
+                name=name, vertices=vertices, faces=faces, transform=world, uv=uv, base_color=base,
+                base_color_factor=factor, material_name=str(material.get("name", "") or ""),
+                normals=normals, base_uv=base_uv if uv is not None else None, colors=colors,
+                roughness_factor=float(pbr.get("roughnessFactor", 1.0)),
+                metallic_factor=float(pbr.get("metallicFactor", 1.0)),
+                roughness_texture=_gltf_image(src, pbr.get("metallicRoughnessTexture"), images, "RGB", path, name),
+                source=(node_index, mesh_index, p), source_index=np.arange(len(vertices), dtype=np.int64)))
+    if not parts:
+        if skipped:
+            raise InputError(f"{path.name} holds only points or lines (a point cloud?), no triangles; "
+                             "give a triangle mesh (reconstruct a surface first)")
+        raise InputError(f"{path.name} contains no triangles (empty or unreadable mesh); "
+                         "export the model again with its faces")
+    if skipped:
+        notes.append(f"{path.name}: ignored {skipped} point/line geometries (no triangles)")
+    return parts
+
+
+def _gltf_image(src, info: dict | None, images: dict, mode: str, path: Path, name: str):
+    """The PIL image (converted to ``mode``) a glTF textureInfo points at, or None."""
+    import io
+
+    from PIL import Image
+
+    if not info or "index" not in info:
+        return None
+    texture = src.doc["textures"][info["index"]]
+    if "source" not in texture:
+        return None
+    key = (texture["source"], mode)
+    if key not in images:
+        try:
+            with Image.open(io.BytesIO(src.image_bytes(texture["source"]))) as im:
+                images[key] = im.convert(mode)
+                images[key].load()
+        except Exception as exc:
+            raise InputError(f"{path.name}: the texture of part {name!r} cannot be decoded ({type(exc).__name__}); "
+                             "re-save it as PNG or JPG") from None
+    return images[key]
+
+
+def _check_part(path: Path, name: str, vertices: np.ndarray, faces: np.ndarray, transform: np.ndarray) -> None:
+    """One-line InputErrors for malformed, out-of-range or non-finite part data."""
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise InputError(f"{path.name}: part {name!r} has malformed vertex or face data (vertices {vertices.shape}, "
+                         f"faces {faces.shape}); the file is corrupt, export it again")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError(f"{path.name}: part {name!r} has face indices out of range "
+                         f"(max {int(faces.max())}, {len(vertices)} vertices); the file is corrupt, export it again")
+    if not np.all(np.isfinite(vertices)):
+        bad = int((~np.isfinite(vertices)).any(axis=1).sum())
+        raise InputError(f"{path.name}: part {name!r} has {bad} vertices with NaN or infinite "
+                         "coordinates; fix or remove them in your modelling tool")
+    if not np.all(np.isfinite(transform)):
+        raise InputError(f"{path.name}: node {name!r} has a NaN or infinite transform; fix the node in your modelling tool")
+
+
+def _obj_objects(path: Path) -> dict[str, str]:
+    """{material: the one OBJ object (``o``, else ``g``) using it} for materials used by exactly
+    one object."""
+    users: dict[str, set] = {}
+    current, material = "", None
+    try:
+        with open(path, "rb") as f:
+            for raw in f:
+                words = raw.split(None, 1)
+                if not words:
+                    continue
+                head = words[0]
+                if head in (b"o", b"g") and len(words) > 1:
+                    current = words[1].strip().decode(errors="replace")
+                elif head == b"usemtl" and len(words) > 1:
+                    material = words[1].strip().decode(errors="replace")
+                elif head == b"f" and current and material is not None:
+                    users.setdefault(material, set()).add(current)
+    except OSError:
+        return {}
+    return {m: next(iter(names)) for m, names in users.items() if len(names) == 1}
+
+
 def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: list[str],
-                    images: dict) -> Part | None:
+                    images: dict, allow_outside: bool = False) -> Part | None:
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces)
     if faces.size == 0 or len(vertices) == 0:
@@ -328,7 +483,7 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
         else:
             notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
 
-    normals = _file_normals(mesh, len(vertices))
+    normals = _file_normals(mesh, faces, vertices, name, path, notes)
     base_color, factor, material_name = _material(mesh, path, name, notes, images)
     colors = None
     if getattr(visual, "kind", None) == "vertex":
@@ -336,16 +491,135 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
         if raw.shape == (len(vertices), 4):
             colors = raw / 255.0
 
-    if uv is None:
+    if uv is None and normals is None:
+        # unshared (e.g. STL) vertices are welded; a file with normals keeps its vertices (and
+        # their normals: hard edges stay hard), unwrap welds them for xatlas itself
         welded, faces_welded, merged = weld_positions(vertices, faces)
         if merged:
-            normals = None   # unshared (e.g. STL) vertices: normals recomputed after unwrap
             if colors is not None:   # each welded vertex takes the mean colour of its copies
                 colors = _mean_per_target(colors, faces, faces_welded, len(welded))
         vertices, faces = welded, faces_welded
+    maps = {}
+    if uv is not None and path.suffix.lower() == ".obj":
+        maps = _obj_maps(mesh, path, name, notes, images, allow_outside)
+        tiles = _udim_textures(path, material_name, images, allow_outside)
+        if tiles:         # the tile set replaces the one tile trimesh read (or its folded colour)
+            maps.update(tiles)
+            base_color, factor = tiles[min(tiles)], (1.0, 1.0, 1.0, 1.0)
     return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
                 base_color=base_color, base_color_factor=factor, material_name=material_name,
-                normals=normals, colors=colors)
+                normals=normals, colors=colors, maps=maps)
+
+
+#: MTL statements of the maps an OBJ material may carry besides map_Kd, and the glTF slot each
+#: becomes (map_Bump/bump/norm as a tangent-space normal map, as Blender reads it).
+OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
+
+
+#: A UDIM tile set's file name: ``wall.1001.png``, ``wall_1001.png`` or ``wall.<UDIM>.png``.
+_UDIM_NAME = re.compile(r"(\.|_)(1001|<UDIM>)\.")
+
+
+def udim_tile_refs(model: Path, texture, allow_outside: bool = False) -> dict:
+    """{tile: usable Ref} of the tile set a map_Kd :class:`~stainbake.asset.refs.Ref` names
+    (``wall.1001.png`` with ``wall.1002.png`` ... beside it, found through asset/refs.py),
+    or {} when it names no tile set."""
+    from stainbake.asset import refs
+
+    if texture is None or texture.problem or texture.path is None or not _UDIM_NAME.search(texture.path.name):
+        return {}
+    out = {}
+    for tile in range(1001, 1100):
+        name = _UDIM_NAME.sub(rf"\g<1>{tile}.", texture.path.name, count=1)
+        ref = refs.locate(model, name, "texture", base=texture.path.parent, allow_outside=allow_outside)
+        if not ref.problem and not ref.note:
+            out[tile] = ref
+    return out if len(out) >= 2 else {}
+
+
+def _map_kd_ref(path: Path, material: str, allow_outside: bool):
+    """The Ref of ``material``'s map_Kd in the OBJ's MTL libraries, or None."""
+    from stainbake.asset import refs
+
+    found = None
+    for library in re.findall(rb"^\s*mtllib\s+(.+?)\s*$", path.read_bytes(), re.M):
+        mtl = refs.locate(path, library.decode(errors="replace"), "mtllib", allow_outside=allow_outside)
+        if mtl.problem:
+            continue
+        current = None
+        for line in mtl.path.read_text(errors="replace").splitlines():
+            words = line.split(None, 1)
+            if len(words) == 2 and words[0] == "newmtl":
+                current = words[1].strip()
+            elif len(words) == 2 and words[0].lower() == "map_kd" and current == material:
+                name = refs.mtl_map_file(words[1])
+                if name:
+                    found = refs.locate(path, name, "texture", base=mtl.path.parent, allow_outside=allow_outside)
+    return found
+
+
+def _udim_textures(path: Path, material: str, images: dict, allow_outside: bool = False) -> dict:
+    """{"base.<tile>": RGBA PIL image} when the material's map_Kd names a UDIM tile set, else {}."""
+    import io
+
+    from PIL import Image
+
+    from stainbake.asset import refs
+
+    out = {}
+    for tile, ref in udim_tile_refs(path, _map_kd_ref(path, material, allow_outside), allow_outside).items():
+        key = (ref.path, "RGBA")
+        if key not in images:
+            try:
+                with Image.open(io.BytesIO(refs.read_ref(path, ref))) as im:
+                    images[key] = im.convert("RGBA")
+                    images[key].load()
+            except (OSError, ValueError):
+                raise InputError(f"{path.name}: UDIM tile {ref.path.name} cannot be read; "
+                                 "re-save it as PNG or JPG") from None
+        out[f"base.{tile}"] = images[key]
+    return out
+
+
+#: MTL statements of the maps an OBJ material may carry besides map_Kd, and the glTF slot each
+#: becomes (map_Bump/bump/norm as a tangent-space normal map, as Blender reads it).
+OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
+
+
+def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict, allow_outside: bool = False) -> dict:
+    """{"normal" | "emissive": PIL RGB image} named by the part's MTL material (trimesh keeps
+    the raw statements in ``material.kwargs``; the files are found through asset/refs.py); one
+    that cannot be used is a note, and the bake goes on without it."""
+    import io
+
+    from PIL import Image
+
+    from stainbake.asset import refs
+
+    statements = getattr(getattr(mesh.visual, "material", None), "kwargs", None) or {}
+    out = {}
+    for key, slot in OBJ_MAPS.items():
+        words = statements.get(key)
+        if not words or slot in out:
+            continue
+        text = refs.mtl_map_file(" ".join(words) if isinstance(words, (list, tuple)) else str(words))
+        ref = refs.locate(path, text, "map", allow_outside=allow_outside) if text else None
+        if ref is None or ref.problem:
+            notes.append(f"{path.name}: part {name!r}: its {slot} map {Path(text).name} cannot be used "
+                         f"({ref.problem if ref else 'no file name'}); baked without it")
+            continue
+        if (ref.path, "RGB") not in images:
+            try:
+                with Image.open(io.BytesIO(refs.read_ref(path, ref))) as im:
+                    images[(ref.path, "RGB")] = im.convert("RGB")
+                    images[(ref.path, "RGB")].load()
+            except (OSError, ValueError, InputError) as exc:
+                notes.append(f"{path.name}: part {name!r}: its {slot} map {ref.path.name} cannot be read "
+                             f"({type(exc).__name__}); baked without it")
+                images[(ref.path, "RGB")] = None
+        if images[(ref.path, "RGB")] is not None:
+            out[slot] = images[(ref.path, "RGB")]
+    return out
 
 
 def _mean_per_target(values: np.ndarray, faces_from: np.ndarray, faces_to: np.ndarray, count: int) -> np.ndarray:
@@ -358,19 +632,41 @@ def _mean_per_target(values: np.ndarray, faces_from: np.ndarray, faces_to: np.nd
     return (total / np.maximum(hits, 1.0)[:, None]).astype(np.float32)
 
 
-def _file_normals(mesh, count: int) -> np.ndarray | None:
-    """Vertex normals stored in the file (not computed by trimesh), or None."""
+def _file_normals(mesh, faces: np.ndarray, vertices: np.ndarray, name: str, path: Path,
+                  notes: list[str]) -> np.ndarray | None:
+    """Vertex normals stored in the file (not computed by trimesh), repaired, or None."""
     cached = getattr(getattr(mesh, "_cache", None), "cache", {})
     normals = cached.get("vertex_normals") if isinstance(cached, dict) else None
     if normals is None:
         return None
-    normals = np.asarray(normals, dtype=np.float64)
-    if normals.shape != (count, 3) or not np.all(np.isfinite(normals)):
+    return repair_normals(np.asarray(normals, dtype=np.float64), vertices, faces, name, path, notes)
+
+
+def repair_normals(normals: np.ndarray, vertices: np.ndarray, faces: np.ndarray, name: str, path: Path,
+                   notes: list[str]) -> np.ndarray | None:
+    """(N, 3) unit normals: the file's, with the few that are zero-length or not finite replaced
+    by the area-weighted normal of their faces (a note says how many).  None when the array
+    does not fit the vertices or more than half of it is bad (then normals are recomputed)."""
+    if normals.shape != (len(vertices), 3):
         return None
-    length = np.linalg.norm(normals, axis=1)
-    if np.any(length < 1e-6):
+    length = np.linalg.norm(np.nan_to_num(normals, nan=0.0, posinf=0.0, neginf=0.0), axis=1)
+    bad = ~np.all(np.isfinite(normals), axis=1) | ~(length >= 1e-6)
+    if bad.mean() > 0.5:
+        notes.append(f"{path.name}: part {name!r}: most of its normals are zero or invalid; they were recomputed")
         return None
-    return normals / length[:, None]
+    out = np.where(bad[:, None], 0.0, normals) / np.where(bad, 1.0, length)[:, None]
+    if bad.any():
+        corners = vertices[faces]
+        face_n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        smooth = np.zeros_like(out)
+        np.add.at(smooth, faces.reshape(-1), np.repeat(face_n, 3, axis=0))
+        norm = np.linalg.norm(smooth, axis=1)
+        fix = bad & (norm > 1e-30)
+        out[fix] = smooth[fix] / norm[fix, None]
+        out[bad & ~fix] = (0.0, 0.0, 1.0)        # a vertex no face uses
+        notes.append(f"{path.name}: part {name!r}: repaired {int(bad.sum())} zero-length or invalid "
+                     f"normal(s) of {len(out)} from their faces")
+    return out
 
 
 def weld_positions(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:

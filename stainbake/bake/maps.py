@@ -186,12 +186,15 @@ def _layer_channels(tints: list[Tint], present) -> list[str | None]:
 
 
 def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettings,
-              tints: list[Tint] | None = None) -> tuple[np.ndarray, np.ndarray]:
+              tints: list[Tint] | None = None,
+              source_roughness: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Apply the stain look (module docstring) to linear base colours.
 
     base: (..., 3) linear RGB; amounts: channel name -> (...) in [0, 1]; tints: the layers
-    (default: :func:`default_layers`).  Returns the albedo (..., 3) linear RGB and the
-    roughness (...) in [0, 1].
+    (default: :func:`default_layers`); source_roughness: (...) the file's own roughness in
+    [0, 1], or None (then ``look.roughness_clean``): clean texels keep it and dirt adds
+    ``roughness_dirty - roughness_clean`` to it (clamped to [0, 1]).  Returns the albedo
+    (..., 3) linear RGB and the roughness (...) in [0, 1].
     """
     if tints is None:
         tints = default_layers(look)[0]
@@ -217,7 +220,9 @@ def composite(base: np.ndarray, amounts: dict[str, np.ndarray], look: LookSettin
     for tint, a in layers:
         c += (srgb_to_linear(np.asarray(tint.color, dtype=dtype)) - c) * a
     c *= 1.0 - dtype(look.wet_darkening) * wet
-    rough = look.roughness_clean + (look.roughness_dirty - look.roughness_clean) * dirty
+    clean = (look.roughness_clean if source_roughness is None
+             else np.clip(np.asarray(source_roughness, dtype=dtype), 0.0, 1.0)[..., None])
+    rough = np.clip(clean + (look.roughness_dirty - look.roughness_clean) * dirty, 0.0, 1.0)
     rough = rough + (look.roughness_wet - rough) * wet
     return c, rough[..., 0]
 

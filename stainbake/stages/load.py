@@ -8,7 +8,26 @@ from stainbake.errors import InputError
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_model, encode_model
 
-VERSION = 2   # 2: parts carry vertex colours
+VERSION = 3   # 3: glTF read from its own JSON (source kept for export), PBR factors, repaired normals; 2: vertex colours
+
+
+def udim_digest(model: Path, allow_outside: bool) -> str:
+    """SHA-256 over the other tiles of every UDIM tile set an OBJ's map_Kd names (the source
+    digest covers the file it names, not the tiles beside it); '' when there are none."""
+    import hashlib
+
+    from stainbake.asset import refs
+    from stainbake.asset.load import udim_tile_refs
+
+    if Path(model).suffix.lower() != ".obj":
+        return ""
+    h, any_tiles = hashlib.sha256(), False
+    for ref in refs.find_refs(model, allow_outside):
+        if ref.kind == "texture":
+            for tile, tile_ref in sorted(udim_tile_refs(model, ref, allow_outside).items()):
+                h.update(f"{tile}\0".encode() + refs.read_ref(model, tile_ref))
+                any_tiles = True
+    return h.hexdigest() if any_tiles else ""
 
 
 def _params(job) -> dict:
@@ -18,7 +37,7 @@ def _params(job) -> dict:
 
     return {"source": digest(job.model, job.base_texture, job.allow_outside_refs), "up": job.up,
             "object_size": job.scene.world.object_size, "uv_mode": job.uv_mode,
-            "outside_refs": job.allow_outside_refs}
+            "outside_refs": job.allow_outside_refs, "udim_tiles": udim_digest(job.model, job.allow_outside_refs)}
 
 
 def _run(job, inputs, progress):
