@@ -132,7 +132,7 @@ class Pipeline:
             if stage.background:
                 inputs = {i: self._resolve(job, i, keys, result) for i in stage.inputs}
                 self.reporter.message(f"{name:<11} started in the background")
-                self._pending[name] = (pool.submit(run_stage_in_worker, name, view(job, stage), inputs),
+                self._pending[name] = (pool.submit(run_stage_in_worker, stage, view(job, stage), inputs),
                                        time.perf_counter())
 
     def _resolve(self, job, name: str, keys: dict, result: RunResult) -> Any:
@@ -201,11 +201,9 @@ def view(job, stage: Stage):
     return JobView(job, stage.reads)
 
 
-def run_stage_in_worker(name: str, job, inputs: dict):
-    """Entry point of a background stage's worker process (``job``: the stage's view)."""
-    from stainbake.stages import all_stages
-
-    stage = next(s for s in all_stages() if s.name == name)
+def run_stage_in_worker(stage: Stage, job, inputs: dict):
+    """Entry point of a background stage's worker process (``job``: the stage's view; the stage
+    travels by pickle, its functions by their module-level names)."""
     return stage.run(job, inputs, lambda fraction, note=None: None)
 
 

@@ -136,16 +136,6 @@ def _sampled(model: Model, source: MapSource, part_index: np.ndarray, tri: np.nd
     return result
 
 
-def sources_for(effects: dict, stage: str) -> dict[str, MapSource]:
-    """{surface input name: MapSource} asked for by the enabled ``effects`` of ``stage``."""
-    from stainbake.effects import enabled, in_stage
-
-    sources = {}
-    for effect, params in enabled(in_stage(effects, stage)):
-        sources.update(effect.surface_inputs(params))
-    return sources
-
-
 def texture_digests(sources: dict[str, MapSource], base_dir: Path) -> dict[str, str]:
     """Content hashes of the textures ``sources`` read (an edited mask is a cache miss)."""
     import hashlib
@@ -158,12 +148,11 @@ def texture_digests(sources: dict[str, MapSource], base_dir: Path) -> dict[str, 
     return out
 
 
-def paint_stage_inputs(job, stage: str, model: Model, wall, spec: GridSpec) -> dict[str, np.ndarray]:
-    """Every surface input the enabled effects of ``stage`` read, painted on ``spec``
-    ({name: (nx, ny, nz) float32}; empty when none asks)."""
+def paint_all(sources: dict[str, MapSource], job, model: Model, wall, spec: GridSpec) -> dict[str, np.ndarray]:
+    """Every surface input of ``sources`` painted on ``spec`` ({name: (nx, ny, nz) float32};
+    empty when there are none); paths are relative to the job's scene file."""
     from stainbake.stain import surface_distance
 
-    sources = sources_for(job.scene.effects, stage)
     if not sources:
         return {}
     distance = surface_distance(wall, spec, job.device)

@@ -30,7 +30,7 @@ REGISTRY: dict[str, Effect] = {e.name: e for e in (
 EFFECTS: dict[str, type] = {name: e.Params for name, e in REGISTRY.items()}
 
 __all__ = ["EFFECTS", "REGISTRY", "STAGES", "Effect", "Tint", "default_effects", "enabled",
-           "in_stage", "look_layers", "parse_effects"]
+           "in_stage", "look_layers", "parse_effects", "surface_sources"]
 
 
 def parse_effects(table: dict | None, where: str) -> dict[str, object]:
@@ -87,6 +87,14 @@ def in_stage(effects: dict[str, object], stage: str) -> dict[str, object]:
     if stage not in STAGES:
         raise ValueError(f"unknown stage {stage!r}; effects act in {', '.join(STAGES)}")
     return {e.name: p for e, p in enabled(effects) if e.stage == stage}
+
+
+def surface_sources(effects: dict[str, object], stage: str) -> dict:
+    """{surface input name: MapSource} the enabled ``effects`` of ``stage`` read."""
+    sources = {}
+    for effect, params in enabled(in_stage(effects, stage)):
+        sources.update(effect.surface_inputs(params))
+    return sources
 
 
 def look_layers(effects: list, look) -> tuple[list[Tint], dict[str, str]]:

@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stainbake.effects import enabled, in_stage
+from stainbake.effects import enabled, in_stage, surface_sources
 from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.stages.simulate import scene_dir
-from stainbake.surface_maps import sources_for, texture_digests
+from stainbake.surface_maps import texture_digests
 
 VERSION = 2   # 2: water statistics averaged at the particle spacing
 
@@ -68,13 +68,13 @@ def _params(job) -> dict:
             "rain_mm": job.scene.world.rain_mm,
             "statistics_sigma": statistics_sigma(job),
             "seed": job.seed,                      # the surface-area samples
-            "textures": texture_digests(sources_for(job.scene.effects, "expose"), scene_dir(job))}
+            "textures": texture_digests(surface_sources(job.scene.effects, "expose"), scene_dir(job))}
 
 
 def _run(job, inputs, progress):
     from stainbake.exposure import SurfaceWater, surface_area
     from stainbake.sim.diagnostics import close
-    from stainbake.surface_maps import paint_stage_inputs
+    from stainbake.surface_maps import paint_all
 
     sim, wall, model = inputs["simulate"], inputs["voxelize"], inputs["load"]
     spec = sim.spec
@@ -84,7 +84,7 @@ def _run(job, inputs, progress):
     window = float(sim.diagnostics.get("window_s", 0.0))
     water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up,
                                          resolution=statistics_sigma(job))
-    painted = paint_stage_inputs(job, "expose", model, wall, spec)
+    painted = paint_all(surface_sources(job.scene.effects, "expose"), job, model, wall, spec)
     context = Context(water=water, seconds=exposure_seconds(job), inputs=painted)
     progress(0.4)
     out = Exposure(spec=spec, fields={"area": area.astype(np.float32)},

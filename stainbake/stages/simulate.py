@@ -8,9 +8,9 @@ from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.sim import simulate
-from stainbake.effects import in_stage
+from stainbake.effects import in_stage, surface_sources
 from stainbake.sim.result import SimResult
-from stainbake.surface_maps import sources_for, texture_digests
+from stainbake.surface_maps import texture_digests
 
 VERSION = 5   # 5: spin-up to steady wall flow, then a window of surface water statistics; no dirt (4: device clock)
 
@@ -31,16 +31,16 @@ def _params(job) -> dict:
     return {"settings": as_dict(job.preset.simulate),
             "effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "simulate").items())},
             "surface_resolution": job.preset.accumulate.resolution,
-            "textures": texture_digests(sources_for(job.scene.effects, "simulate"), scene_dir(job)),
+            "textures": texture_digests(surface_sources(job.scene.effects, "simulate"), scene_dir(job)),
             "seed": job.seed}
 
 
 def _run(job, inputs, progress):
-    from stainbake.surface_maps import paint_stage_inputs
+    from stainbake.surface_maps import paint_all
 
     wall, model = inputs["voxelize"], inputs["load"]
     surface = surface_grid(wall.spec, job.preset.accumulate.resolution)
-    surface_inputs = paint_stage_inputs(job, "simulate", model, wall, surface)
+    surface_inputs = paint_all(surface_sources(job.scene.effects, "simulate"), job, model, wall, surface)
     return simulate(wall, surface, job.preset.simulate, job.scene.effects, job.seed,
                     job.device, progress, surface_inputs=surface_inputs)
 
