@@ -1,4 +1,5 @@
-"""The rain simulation: SPH rain on a wall field, adhesion, Dorsey dirt transport.
+"""The rain simulation: SPH rain on a wall field, adhesion, evaporation, and the surface water
+statistics the exposure reads.
 
 Public API: :class:`SimSettings`, :data:`EFFECTS`, :func:`parse_effects`, :func:`simulate`,
 :class:`SimResult`.  The physics is described in docs/physics.md.
