@@ -16,7 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from PIL import Image, ImageDraw
+from PIL import Image, ImageDraw, ImageFont
 
 from figures import save_side_by_side
 
@@ -46,7 +46,9 @@ def main(argv=None) -> int:
         subprocess.run(run + ["preview", str(out / f"{model.stem}.glb"), "--map", args.map, "-o", str(picture),
                               "--size", args.size, "--view", args.view], check=True, stdout=subprocess.DEVNULL)
         image = Image.open(picture).convert("RGB")
-        ImageDraw.Draw(image).text((10, image.height - 24), f"{mm:g} mm of rain", fill=(0, 0, 0))
+        draw = ImageDraw.Draw(image)
+        draw.rectangle((0, 0, image.width, 40), fill="white")                 # over the file name
+        draw.text((10, 6), f"{mm:g} mm of rain", fill=(0, 0, 0), font=ImageFont.load_default(size=26))
         panels.append(image)
     save_side_by_side(panels, Path(args.image))
     print(args.image)
