@@ -90,13 +90,7 @@ def _meshes(path: Path, up: str, override: np.ndarray | None = None):
         if uv is not None and (tex is not None or override is not None) and len(uv) == len(v):
             poly.active_texture_coordinates = np.asarray(uv, dtype=np.float32)
             image = override if override is not None else np.asarray(tex.convert("RGB"))
-        if normals is not None:
-            poly.point_data["Normals"] = normals
-            poly.point_data.active_normals_name = "Normals"
-        else:
-            poly = poly.compute_normals(cell_normals=False, split_vertices=True, feature_angle=CREASE_DEG,
-                                            auto_orient_normals=False)   # none in the file: crease-aware
-        out.append((poly, image, colour))
+        out.append((_shaded(poly, normals), image, colour))
     if not out:
         raise InputError(f"{path} has no triangle geometry to preview")
     return out
@@ -145,13 +139,7 @@ def _gltf_meshes(path: Path, up: str, override: np.ndarray | None):
                         if source not in images:
                             images[source] = np.asarray(Image.open(io.BytesIO(src.image_bytes(source))).convert("RGB"))
                         image = images[source]
-                if normals is not None:
-                    poly.point_data["Normals"] = normals
-                    poly.point_data.active_normals_name = "Normals"
-                else:
-                    poly = poly.compute_normals(cell_normals=False, split_vertices=True, feature_angle=CREASE_DEG,
-                                            auto_orient_normals=False)   # none in the file: crease-aware
-                out.append((poly, image, colour))
+                out.append((_shaded(poly, normals), image, colour))
     except Exception as exc:
         raise InputError(f"cannot read {path} for preview ({type(exc).__name__}); give a valid model file") from None
     if not out:
@@ -169,6 +157,16 @@ def file_normals(geom, transform: np.ndarray) -> np.ndarray | None:
     normals = np.asarray(normals, dtype=np.float64) @ np.linalg.inv(transform[:3, :3])
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     return np.where(length > 1e-12, normals / np.maximum(length, 1e-12), (0.0, 0.0, 1.0))
+
+
+def _shaded(poly, normals):
+    """``poly`` shaded with the file's vertex ``normals``, or crease-aware ones when it has none."""
+    if normals is None:
+        return poly.compute_normals(cell_normals=False, split_vertices=True, feature_angle=CREASE_DEG,
+                                    auto_orient_normals=False)
+    poly.point_data["Normals"] = normals
+    poly.point_data.active_normals_name = "Normals"
+    return poly
 
 
 def render_preview(glb: Path, out: Path, compare: Path | None = None, size=(1200, 900),

@@ -459,19 +459,8 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
     if faces.size == 0 or len(vertices) == 0:
         notes.append(f"{path.name}: part {name!r} has no faces and was ignored")
         return None
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-        raise InputError(f"{path.name}: part {name!r} has malformed vertex or face data (vertices {vertices.shape}, "
-                         f"faces {faces.shape}); the file is corrupt, export it again")
     faces = faces.astype(np.int64)
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise InputError(f"{path.name}: part {name!r} has face indices out of range "
-                         f"(max {int(faces.max())}, {len(vertices)} vertices); the file is corrupt, export it again")
-    if not np.all(np.isfinite(vertices)):
-        bad = int((~np.isfinite(vertices)).any(axis=1).sum())
-        raise InputError(f"{path.name}: part {name!r} has {bad} vertices with NaN or infinite "
-                         "coordinates; fix or remove them in your modelling tool")
-    if not np.all(np.isfinite(transform)):
-        raise InputError(f"{path.name}: node {name!r} has a NaN or infinite transform; fix the node in your modelling tool")
+    _check_part(path, name, vertices, faces, transform)
 
     uv = None
     visual = mesh.visual
