@@ -269,22 +269,13 @@ def _stage_info(result: RunResult, cache: Cache, name: str) -> dict:
         return {}
 
 
-def _sim_summary(result: RunResult, cache: Cache) -> dict:
-    """Ledgers and diagnostics of the simulate stage, from memory or the cached artifact's meta."""
-    sim = result.artifacts.get("simulate")
-    if sim is not None:
-        return {"ledgers": sim.ledgers, "diagnostics": sim.diagnostics}
-    info = _stage_info(result, cache, "simulate")
-    return {"ledgers": info.get("ledgers", {}), "diagnostics": info.get("diagnostics", {})}
-
-
-def _exposure_summary(result: RunResult, cache: Cache) -> dict:
-    """Ledgers and report of the expose stage, from memory or the cached artifact's meta."""
-    exposure = result.artifacts.get("expose")
-    if exposure is not None:
-        return {"ledgers": exposure.ledgers, "report": exposure.report}
-    info = _stage_info(result, cache, "expose")
-    return {"ledgers": info.get("ledgers", {}), "report": info.get("report", {})}
+def _stage_summary(result: RunResult, cache: Cache, name: str, keys: tuple[str, ...]) -> dict:
+    """``keys`` of stage ``name``'s artifact (attributes of it in memory, else its cached meta)."""
+    artifact = result.artifacts.get(name)
+    if artifact is not None:
+        return {k: getattr(artifact, k) for k in keys}
+    info = _stage_info(result, cache, name)
+    return {k: info.get(k, {}) for k in keys}
 
 
 def _model_warnings(result: RunResult, cache: Cache) -> list[str]:
@@ -300,8 +291,8 @@ def _model_warnings(result: RunResult, cache: Cache) -> list[str]:
 
 
 def bake_report(job: Job, result: RunResult, cache: Cache, seconds: float) -> dict:
-    summary = _sim_summary(result, cache)
-    exposure = _exposure_summary(result, cache)
+    summary = _stage_summary(result, cache, "simulate", ("ledgers", "diagnostics"))
+    exposure = _stage_summary(result, cache, "expose", ("ledgers", "report"))
     warnings = (list(result.warnings) + _model_warnings(result, cache)
                 + list(summary.get("diagnostics", {}).get("warnings", [])))
     return {

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 
 from stainbake.effects import dirt
 from stainbake.effects.base import Effect, Tint
