@@ -180,7 +180,27 @@ def setup_process(command: str, debug: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """Run one command; ``argv=None`` means this process's own command line (the ``stainbake``
+    entry point), which after an interrupt ends the process at once with 130 or 143."""
+    from stainbake import interrupt
+
+    as_process = argv is None
+    previous = interrupt.handlers()
+    try:
+        code = _run(list(sys.argv[1:] if argv is None else argv))
+    finally:
+        interrupt.restore(previous)       # called in-process (tests, scripts): leave Python as it was
+    if not interrupt.INTERRUPTED.is_set():
+        return code
+    if as_process:
+        # Leave now: unwinding the interpreter after a Ctrl-C can re-raise it (CI saw exit by SIGINT
+        # instead of 130 after the one-line message); the stages have already cleaned up.
+        interrupt.exit_now(code)
+    interrupt.INTERRUPTED.clear()         # in-process: the next bake starts uninterrupted
+    return code
+
+
+def _run(argv: list[str]) -> int:
     debug = "--debug" in argv
     from stainbake import interrupt
 

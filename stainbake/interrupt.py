@@ -37,6 +37,32 @@ def install() -> None:
         signal.signal(signal.SIGTERM, _on_signal)
 
 
+def handlers() -> dict:
+    """The SIGINT and SIGTERM handlers now installed, for :func:`restore`."""
+    return {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def restore(previous: dict) -> None:
+    """Put back handlers saved by :func:`handlers` (main thread only; a no-op elsewhere)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig, handler in previous.items():
+            if handler is not None:
+                signal.signal(sig, handler)
+
+
+def exit_now(code: int) -> None:
+    """End the process with ``code`` after an interrupt: flush the streams, ignore further
+    signals and skip interpreter teardown (workers die with us, see :func:`die_with_parent`)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def exit_status() -> int:
     """128 + the signal that stopped the bake: 130 for Ctrl-C, 143 for SIGTERM."""
     return 128 + int(RECEIVED["signal"])
