@@ -219,8 +219,11 @@ def bake_pair(case: Case, work: Path, settings: Settings) -> tuple[dict, dict]:
 
 
 def cell_values(field_: np.ndarray, spec, model, points: np.ndarray) -> np.ndarray:
-    """An expose-stage field (nx, ny, nz) at model points (N, 3): the value of the stain cell
-    containing each point (the nearest cell centre)."""
+    """An expose-stage field (2, nx, ny, nz) (or one-sided (nx, ny, nz)) at model points (N, 3):
+    the value of the stain cell containing each point (the nearest cell centre), both sides."""
+    field_ = np.asarray(field_)
+    if field_.ndim == 4:
+        field_ = field_.sum(axis=0)
     sim = np.c_[points, np.ones(len(points))] @ model.to_sim.T
     idx = np.rint((sim[:, :3] - spec.lower) / spec.voxel_size).astype(int)
     idx = np.clip(idx, 0, np.asarray(spec.shape) - 1)

@@ -36,12 +36,15 @@ SURFACE_AREA_FACTOR = 2.0
 #: per-point sort buffers (4 i32, 2x for radix sort).  Effects add ``Effect.particle_bytes``.
 PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32
 
-#: Per stain cell: on the device, wetness/flow f32 and exposure (shell, up, sheltered) f32
-#: (effects add ``Effect.cell_bytes``); on the host, the initial dirt fields f64 x 2, the six
-#: result fields f32, the surface-distance samples (point vec3 + vec4), the blurred fields and
-#: the five normalised stain channels f32 (with scipy's blur temporaries, f64 x 2).
-STAIN_DEVICE_BYTES = 2 * 4 + 3 * 4
-STAIN_HOST_BYTES = 2 * 8 + 6 * 4 + 28 + 6 * 4 + 5 * 4 + 2 * 8
+#: Per stain cell (two-sided: :data:`stainbake.grid.SIDES` slots a cell): on the device, the six
+#: water statistics f32, the flow vector vec3 and the wet-step marker i32 for both sides, and
+#: the cell's reference normal vec3 (effects add ``Effect.cell_bytes``); on the host, what lives
+#: together at the peak (the accumulate stage): its fields and blurred fields (~12 x 2 f32
+#: each), the stain channels (6 x 2 f32), the wall samples at the centres (point vec3 + vec4,
+#: reference vec3, distance f32), scipy's blur temporaries (f64 x 2) and the distance
+#: transform's indices (3 i64).  Measured: 355 bytes a cell at the peak on the CPU (3 M cells).
+STAIN_DEVICE_BYTES = 2 * (6 * 4 + 12 + 4) + 12
+STAIN_HOST_BYTES = 2 * (2 * 12 * 4) + 2 * 6 * 4 + 44 + 2 * 8 * 2 + 3 * 8
 
 #: Per texel of one texture set: device accumulators (base vec4, stain channels 5 f32, position
 #: vec3, count i32); host: float64 composites of every map (~12 channels), 8-bit images and

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import splu
 
-from stainbake.grid import GridSpec
+from stainbake.grid import SIDES, GridSpec, as_sided, side_of, sided_shape
 
 #: Offsets of the 26 neighbours of a cell, (26, 3) int, and their unit directions.
 OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
@@ -39,20 +39,25 @@ DIRECTIONS = OFFSETS / np.linalg.norm(OFFSETS, axis=1, keepdims=True)
 ROUTING_COS = 0.5
 
 
-def surface_area(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, samples_per_cell: int = 40,
-                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def surface_area(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, reference: np.ndarray | None = None,
+                 samples_per_cell: int = 40, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Surface area (m^2) and area-weighted mean upward normal component max(n_z, 0) per cell
-    of ``spec``, each (nx, ny, nz) float64, from stratified area-weighted samples of the mesh
-    (vertices (V, 3) m, faces (F, 3)) binned into the cell that holds them (the same mapping as
-    a particle's contact cell: the cell holding its closest surface point)."""
+    and side of ``spec``, each (2, nx, ny, nz) float64, from stratified area-weighted samples of
+    the mesh (vertices (V, 3) m, faces (F, 3), outward by winding) binned into the cell that
+    holds them and the side their face's normal is on against the cell's ``reference`` normal
+    ((nx, ny, nz, 3), the wall normal at the centre; None: all on side 0).  The same mapping as
+    a particle's contact slot: the cell holding its closest surface point, the side of its wall
+    normal (:func:`stainbake.kernels.sph.stat_slot`)."""
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
     total = float(area.sum())
     shape = tuple(spec.shape)
+    sided = sided_shape(spec)
     if total <= 0:
-        return np.zeros(shape), np.zeros(shape)
-    normal_z = np.where(area > 0, cross[:, 2] / np.maximum(2 * area, 1e-300), 0.0)
+        return np.zeros(sided), np.zeros(sided)
+    normals = np.where(area[:, None] > 0, cross / np.maximum(2 * area, 1e-300)[:, None], 0.0)
+    normal_z = normals[:, 2]
     count = int(np.clip(samples_per_cell * total / spec.voxel_size ** 2, 1e4, 2e7))
     rng = np.random.default_rng(seed)
     # stratified: each face gets floor(share) samples plus one with the remaining probability
@@ -68,10 +73,12 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, sample
     inside = np.all((ijk >= 0) & (ijk < np.asarray(shape)), axis=1)
     flat = np.ravel_multi_index(ijk[inside].T, shape)
     n = int(np.prod(shape))
-    cell_area = np.bincount(flat, weights=weight[inside], minlength=n)
-    up = np.bincount(flat, weights=(weight * np.maximum(normal_z[face], 0.0))[inside], minlength=n)
+    if reference is not None:
+        flat = flat + n * side_of(normals[face[inside]], np.asarray(reference).reshape(-1, 3)[flat])
+    cell_area = np.bincount(flat, weights=weight[inside], minlength=SIDES * n)
+    up = np.bincount(flat, weights=(weight * np.maximum(normal_z[face], 0.0))[inside], minlength=SIDES * n)
     up = np.where(cell_area > 0, up / np.maximum(cell_area, 1e-300), 0.0)
-    return cell_area.reshape(shape), up.reshape(shape)
+    return cell_area.reshape(sided), up.reshape(sided)
 
 
 #: Water statistics averaged over the surface at the water's resolution (drip events are not).
@@ -80,12 +87,14 @@ SMOOTHED = ("wetness", "flow", "flow_x", "flow_y", "flow_z", "wet_time", "arriva
 
 def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cells: float) -> dict:
     """``fields`` with :data:`SMOOTHED` blurred over ``mask`` (normalised convolution, sigma in
-    cells; sums over the mask are kept up to the blur's edge losses); others unchanged."""
+    cells; sums over the mask are kept up to the blur's edge losses); others unchanged.  Two-sided
+    fields (2, nx, ny, nz) are blurred within each side: the sides never mix."""
     from scipy.ndimage import gaussian_filter
 
     if sigma_cells <= 0:
         return dict(fields)
     m = mask.astype(np.float64)
+    sigma_cells = (0.0,) * (m.ndim - 3) + (sigma_cells,) * 3
     weight = gaussian_filter(m, sigma_cells, mode="constant")
     out = dict(fields)
     for name in SMOOTHED:
@@ -98,8 +107,9 @@ def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cel
 
 @dataclass
 class SurfaceWater:
-    """The steady water of the averaging window on the K surface cells that hold surface or
-    water (``cells``: flat indices into the stain grid), as rates per simulated second.
+    """The steady water of the averaging window on the K surface slots (side, cell) that hold
+    surface or water (``cells``: flat indices into the two-sided grid (2, nx, ny, nz); the cell
+    is ``cells % ncell``), as rates per simulated second.
 
     area (K,) m^2; up (K,) mean max(n_z, 0); wet (K,) fraction of time wet; water (K,) kg
     present on average; speed (K,) m/s mean speed of that water; loss (K,) kg/s water lost in
@@ -123,18 +133,24 @@ class SurfaceWater:
     @staticmethod
     def from_statistics(fields: dict[str, np.ndarray], drips: dict[str, np.ndarray], spec: GridSpec,
                         window: float, area: np.ndarray, up: np.ndarray,
-                        resolution: float = 0.0) -> "SurfaceWater":
+                        resolution: float = 0.0, reference: np.ndarray | None = None) -> "SurfaceWater":
         """Rates from the window's statistics (``SimResult.fields``/``drips``, ``window`` s) and
-        the cells' surface ``area`` and ``up`` (grid-shaped, :func:`surface_area`).
+        the cells' surface ``area`` and ``up`` (two-sided grid-shaped (2, nx, ny, nz),
+        :func:`surface_area`).  The graph's nodes are (side, cell) slots; water runs to the
+        neighbouring cells' slot on the same face: the same side where the two cells' reference
+        normals ((nx, ny, nz, 3), None: one side) agree, the other where they oppose.
 
         resolution: the water's own resolution (m, a fraction of the particle spacing): the
         statistics are averaged over the surface with a Gaussian of this sigma, since a cell
         smaller than a particle sees a particle's passage as noise, not as a path."""
         window = max(float(window), 1e-12)
-        mask = (area > 0) | (np.asarray(fields.get("wetness", np.zeros(spec.shape))) > 0)
+        shape = sided_shape(spec)
+        fields = {k: as_sided(v, spec) for k, v in fields.items()}
+        area, up = as_sided(area, spec), as_sided(up, spec)
+        mask = (area > 0) | (np.asarray(fields.get("wetness", np.zeros(shape))) > 0)
         fields = smooth_statistics(fields, mask, resolution / spec.voxel_size)
         flat = {k: np.asarray(v, np.float64).reshape(-1) for k, v in fields.items()}
-        zeros = np.zeros(int(np.prod(spec.shape)))
+        zeros = np.zeros(int(np.prod(shape)))
         wetness = flat.get("wetness", zeros)
         keep = mask.reshape(-1)
         cells = np.flatnonzero(keep)
@@ -146,7 +162,11 @@ class SurfaceWater:
         flux = np.linalg.norm(vec, axis=1) / spec.voxel_size                 # kg/s through one cell
         rows, cols, rates = [], [], []
         runoff = np.zeros(len(cells))
-        ijk = np.stack(np.unravel_index(cells, spec.shape), axis=1)
+        sijk = np.stack(np.unravel_index(cells, shape), axis=1)
+        side, ijk = sijk[:, 0], sijk[:, 1:]
+        ref = (np.asarray(reference, np.float64).reshape(-1, 3) if reference is not None
+               else np.zeros((int(np.prod(spec.shape)), 3)))
+        own_ref = ref[cells % int(np.prod(spec.shape))]
         direction = np.where(flux[:, None] > 0, vec / np.maximum(np.linalg.norm(vec, axis=1, keepdims=True), 1e-300), 0.0)
         weights = np.zeros((len(cells), len(OFFSETS)))
         targets = np.full((len(cells), len(OFFSETS)), -1, np.int64)
@@ -154,7 +174,10 @@ class SurfaceWater:
             n = ijk + offset
             ok = np.all((n >= 0) & (n < np.asarray(spec.shape)), axis=1)
             target = np.full(len(cells), -1, np.int64)
-            target[ok] = index[np.ravel_multi_index(n[ok].T, spec.shape)]
+            neighbour = np.ravel_multi_index(n[ok].T, spec.shape)
+            flip = np.einsum("ij,ij->i", own_ref[ok], ref[neighbour]) < 0.0
+            target_side = np.where(flip, 1 - side[ok], side[ok])
+            target[ok] = index[neighbour + target_side * int(np.prod(spec.shape))]
             cos = direction @ unit
             weights[:, o] = np.where((target >= 0) & (cos > ROUTING_COS), cos ** 2, 0.0)
             targets[:, o] = target
@@ -183,10 +206,11 @@ class SurfaceWater:
                             runoff=runoff)
 
     def to_grid(self, values: np.ndarray) -> np.ndarray:
-        """(K,) values on the cells -> grid-shaped float32 (0 elsewhere)."""
-        out = np.zeros(int(np.prod(self.spec.shape)), np.float64)
+        """(K,) values on the slots -> two-sided grid-shaped (2, nx, ny, nz) float32 (0 elsewhere)."""
+        shape = sided_shape(self.spec)
+        out = np.zeros(int(np.prod(shape)), np.float64)
         out[self.cells] = values
-        return out.reshape(self.spec.shape).astype(np.float32)
+        return out.reshape(shape).astype(np.float32)
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,35 @@ class GridSpec:
                         tuple(int(v) for v in d["shape"]))
 
 
+#: Sides of a surface grid cell: 0 where the surface's normal agrees with the cell's reference
+#: normal (the wall normal at its centre), 1 where it opposes it (the far face of a feature
+#: thinner than a cell, e.g. the underside of a thin sill).  Surface fields on a grid are
+#: two-sided, shaped (SIDES, nx, ny, nz).
+SIDES = 2
+
+
+def sided_shape(spec: GridSpec) -> tuple[int, int, int, int]:
+    """The shape of a two-sided surface field on ``spec``: (SIDES, nx, ny, nz)."""
+    return (SIDES,) + tuple(int(v) for v in spec.shape)
+
+
+def as_sided(values: np.ndarray, spec: GridSpec) -> np.ndarray:
+    """A surface field as two-sided: (nx, ny, nz) values go to side 0 (side 1 empty); an
+    already two-sided array is returned as is."""
+    values = np.asarray(values)
+    if values.shape == sided_shape(spec):
+        return values
+    if values.shape != tuple(spec.shape):
+        raise ValueError(f"surface field of shape {values.shape} on a grid of shape {tuple(spec.shape)}")
+    return np.stack([values, np.zeros_like(values)])
+
+
+def side_of(normals: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Side (0 or 1, int) of surface points with unit ``normals`` (P, 3) in cells whose
+    reference normals are ``reference`` (P, 3): 1 where they oppose."""
+    return (np.einsum("ij,ij->i", normals, reference) < 0.0).astype(np.int64)
+
+
 def trilinear(values: np.ndarray, spec: GridSpec, points: np.ndarray, outside: float = 0.0) -> np.ndarray:
     """Sample a grid field trilinearly at points (host reference, used by tests and resampling).
 

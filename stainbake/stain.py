@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stainbake.grid import GridSpec
+from stainbake.grid import SIDES, GridSpec, as_sided, sided_shape
 
 #: Channels every stain volume carries, each (nx, ny, nz) float32 in [0, 1]: ``dirt``: visible
 #: grime (the sum of the dirt effects' channels); ``wetness``: the fraction of the rain's time
@@ -31,15 +31,26 @@ class WaterScale:
 
 @dataclass
 class StainVolume:
-    """Normalised stain fields on ``spec``; values extended a few voxels off the surface so that
-    texel points slightly off the sampled surface still read the surface value."""
+    """Normalised stain fields on ``spec``.
+
+    channels: {name: (2, nx, ny, nz) float32 in [0, 1]}, two-sided (:data:`stainbake.grid.SIDES`;
+    a (nx, ny, nz) channel is one-sided), values extended a few voxels off the surface so that
+    points slightly off the sampled surface still read the surface value.  area: (2, nx, ny, nz)
+    surface area per slot (m^2, blurred like the channels), the weights of an area-true read
+    (None: plain trilinear); reference: (nx, ny, nz, 3) the normal that tells each cell's sides
+    apart (None: one side).  A surface point with normal n reads, at each of its 8 trilinear
+    corners, the side n is on, weighted by trilinear weight x area (:mod:`stainbake.bake.raster`).
+    """
 
     spec: GridSpec
     channels: dict[str, np.ndarray]
+    area: np.ndarray | None = None
+    reference: np.ndarray | None = None
 
 
-def surface_distance(wall, spec: GridSpec, device: str) -> np.ndarray:
-    """Signed wall distance (m) at every cell centre of ``spec``, (nx, ny, nz) float32."""
+def surface_geometry(wall, spec: GridSpec, device: str) -> tuple[np.ndarray, np.ndarray]:
+    """Signed wall distance (m), (nx, ny, nz) float32, and the wall normal, (nx, ny, nz, 3)
+    float32 (zero where the field has none), at every cell centre of ``spec``."""
     import warp as wp
 
     from stainbake.kernels.sample import sample_wall_points
@@ -48,7 +59,14 @@ def surface_distance(wall, spec: GridSpec, device: str) -> np.ndarray:
     pts = wp.array(points, dtype=wp.vec3, device=device)
     out = wp.zeros(len(points), dtype=wp.vec4, device=device)
     wp.launch(sample_wall_points, dim=len(points), inputs=[wall.to_warp(device), pts, out], device=device)
-    return out.numpy()[:, 0].reshape(spec.shape)
+    values = out.numpy()
+    return (values[:, 0].reshape(spec.shape),
+            np.ascontiguousarray(values[:, 1:4].reshape(tuple(spec.shape) + (3,)), dtype=np.float32))
+
+
+def surface_distance(wall, spec: GridSpec, device: str) -> np.ndarray:
+    """Signed wall distance (m) at every cell centre of ``spec``, (nx, ny, nz) float32."""
+    return surface_geometry(wall, spec, device)[0]
 
 
 def _masked_blur(values: np.ndarray, mask: np.ndarray, sigma: float,
@@ -60,6 +78,7 @@ def _masked_blur(values: np.ndarray, mask: np.ndarray, sigma: float,
     if sigma <= 0:
         return values
     m = mask.astype(np.float32)
+    sigma = (0.0,) * (m.ndim - 3) + (sigma,) * 3          # two-sided: each side on its own
     num = gaussian_filter(values * m, sigma, mode="constant")
     den = gaussian_filter(m, sigma, mode="constant") if weight is None else weight
     return np.where(mask, num / np.maximum(den, 1e-12), 0.0).astype(np.float32)
@@ -81,11 +100,12 @@ def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: Gri
     """``wetness``, ``flow`` and ``drip`` in [0, 1] from the blurred water statistics.
 
     With ``scale`` (and the statistics present): wetness = wet_time / window; flow = 1 -
-    exp(-q / q_ref), q = |flow vector| / (window voxel^2) the runoff per width (kg/(m s)),
-    q_ref = rain_rate RUNOFF_LENGTH; drip = 1 - exp(-d / rain_rate), d = drip / (window area)
-    (kg/(m^2 s)).  Without: wetness and flow relative to their 99th percentile (older artifacts).
+    exp(-q / q_ref), q = |flow vector| / (window area) the runoff per width (kg/(m s): water per
+    area times its speed), q_ref = rain_rate RUNOFF_LENGTH; drip = 1 - exp(-d / rain_rate), d =
+    drip / (window area) (kg/(m^2 s)); area: the slot's surface area (voxel^2 without it).
+    Without ``scale``: wetness and flow relative to their 99th percentile (older artifacts).
     """
-    zeros = np.zeros(spec.shape, dtype=np.float32)
+    zeros = np.zeros(surface.shape, dtype=np.float32)
     if scale is None or "wet_time" not in smooth or scale.window <= 0:
         return {"wetness": scale_to_unit(smooth.get("wetness", zeros), surface, None, 99),
                 "flow": np.sqrt(scale_to_unit(smooth.get("flow", zeros), surface, None, 99)),
@@ -93,13 +113,11 @@ def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: Gri
     rate = max(scale.rain_rate, 1e-12)
     wet = np.clip(smooth["wet_time"] / scale.window, 0.0, 1.0)
     vec = np.sqrt(sum(smooth.get(f"flow_{a}", zeros).astype(np.float64) ** 2 for a in "xyz"))
-    runoff = vec / (scale.window * spec.voxel_size ** 2)
-    flow = 1.0 - np.exp(-runoff / (rate * RUNOFF_LENGTH))
     area = smooth.get("area")
-    if area is not None:
-        drip_flux = np.where(area > 0, smooth.get("drip", zeros) / (scale.window * np.maximum(area, 1e-30)), 0.0)
-    else:
-        drip_flux = smooth.get("drip", zeros) / (scale.window * spec.voxel_size ** 2)
+    per_area = (np.where(area > 0, 1.0 / (scale.window * np.maximum(area, 1e-30)), 0.0) if area is not None
+                else np.full(surface.shape, 1.0 / (scale.window * spec.voxel_size ** 2)))
+    flow = 1.0 - np.exp(-vec * per_area / (rate * RUNOFF_LENGTH))
+    drip_flux = smooth.get("drip", zeros) * per_area
     drip = 1.0 - np.exp(-drip_flux / rate)
     return {name: np.where(surface, v, 0.0).astype(np.float32)
             for name, v in (("wetness", wet), ("flow", flow), ("drip", drip))}
@@ -107,28 +125,37 @@ def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: Gri
 
 def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: np.ndarray,
                        blur_cells: float, effects: list = (), water: WaterScale | None = None,
-                       extend_cells: int = 4) -> StainVolume:
+                       extend_cells: int = 4, reference: np.ndarray | None = None) -> StainVolume:
     """Turn the simulation's and exposure's surface fields (physical units) into a :class:`StainVolume`.
 
-    fields: per-cell arrays (the water statistics, the exposure's ``area`` and deposits),
-    (nx, ny, nz); distance: signed wall distance at the cell centres (m); effects: [(Effect,
-    Params)] of the scene, whose :meth:`~stainbake.effects.base.Effect.channels` add their
-    channels; water: what makes the water channels absolute (:func:`water_channels`).  Surface
-    cells are those the surface passes through; every field is blurred over surface cells
-    (``blur_cells``; ratios such as kg/m^2 are ratios of blurred fields), ``dirt`` is the sum of
-    the dirt effects' channels, and every channel is copied to cells up to ``extend_cells`` away
-    by nearest surface cell.  Invariant: every channel is finite and within [0, 1].
+    fields: per-slot arrays (the water statistics, the exposure's ``area`` and deposits),
+    two-sided (2, nx, ny, nz) or one-sided (nx, ny, nz) (side 0); distance: signed wall distance
+    at the cell centres (m); reference: (nx, ny, nz, 3) the cells' reference normals (kept for
+    the read); effects: [(Effect, Params)] of the scene, whose
+    :meth:`~stainbake.effects.base.Effect.channels` add their channels; water: what makes the
+    water channels absolute (:func:`water_channels`).  Surface slots: on side 0 the cells the
+    surface passes through, on either side the slots holding surface area or water; every field
+    is blurred over surface slots within its side (``blur_cells``; ratios such as kg/m^2 are
+    ratios of blurred fields), ``dirt`` is the sum of the dirt effects' channels, and every
+    channel is copied to cells up to ``extend_cells`` away by nearest surface slot of its side.
+    Invariant: every channel is finite and within [0, 1].
     """
     from scipy.ndimage import distance_transform_edt, gaussian_filter
 
-    surface = np.abs(distance) <= 0.5 * spec.voxel_size * np.sqrt(3.0)   # cells the surface passes through
+    fields = {k: as_sided(v, spec) for k, v in fields.items()}
+    zeros = np.zeros(sided_shape(spec), dtype=np.float32)
+    surface = zeros > 0
+    surface[0] = np.abs(distance) <= 0.5 * spec.voxel_size * np.sqrt(3.0)   # cells the surface passes through
+    for name in ("area", "wetness"):
+        if name in fields:
+            surface |= np.asarray(fields[name]) > 0
     if not surface.any():
         raise ValueError("no stain grid cell lies on the surface")
-    weight = gaussian_filter(surface.astype(np.float32), blur_cells, mode="constant") if blur_cells > 0 else None
+    sigma = (0.0, blur_cells, blur_cells, blur_cells)
+    weight = gaussian_filter(surface.astype(np.float32), sigma, mode="constant") if blur_cells > 0 else None
     smooth = {k: _masked_blur(np.nan_to_num(v if k.startswith("flow_") else np.maximum(v, 0.0)).astype(np.float32),
                               surface, blur_cells, weight)
               for k, v in fields.items()}
-    zeros = np.zeros(spec.shape, dtype=np.float32)
     channels = water_channels(smooth, surface, spec, water)
     dirt = zeros
     for effect, params in effects:
@@ -138,10 +165,16 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
             for values in added.values():
                 dirt = dirt + values
     channels["dirt"] = np.clip(dirt, 0, 1)
-    # Extend surface values outward so trilinear reads near the surface see surface values.
-    gap, nearest = distance_transform_edt(~surface, return_indices=True)
-    near = gap <= extend_cells
-    for name, values in channels.items():
-        filled = values[tuple(nearest)]
-        channels[name] = np.where(near, filled, 0.0).astype(np.float32)
-    return StainVolume(spec=spec, channels=channels)
+    # Extend surface values outward (within each side) so reads near the surface see surface values.
+    for side in range(SIDES):
+        if not surface[side].any():
+            continue
+        gap, nearest = distance_transform_edt(~surface[side], return_indices=True)
+        near = gap <= extend_cells
+        for name, values in channels.items():
+            values[side] = np.where(near, values[side][tuple(nearest)], 0.0)
+    channels = {name: values.astype(np.float32) for name, values in channels.items()}
+    area = smooth.get("area")
+    return StainVolume(spec=spec, channels=channels,
+                       area=None if area is None else np.where(surface, area, 0.0).astype(np.float32),
+                       reference=reference)

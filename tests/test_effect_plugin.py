@@ -79,7 +79,7 @@ def test_contact_exchange_and_settle_hooks_run_where_water_touches(with_touch):
     solver.run(settings.duration)
     state = solver.states["touch_count"]
     per_cell = state.per_cell.numpy()
-    wet = solver.model.surf.wet_time.numpy() > 0
+    wet = solver.model.surf.wet_time.numpy().reshape(2, -1).sum(axis=0) > 0     # the hooks see cells, not sides
     assert per_cell.sum() > 0 and np.array_equal(per_cell > 0, wet)
     assert state.per_particle.numpy().sum() == per_cell.sum() == state.settled.numpy()[0]
     assert solver.launches["exchange"] > 0

@@ -210,10 +210,10 @@ def test_ctrl_c_to_the_process_group_always_stops(tmp_path):
             known_noise.append(delay)     # trimesh kept the swallowed KeyboardInterrupt as a stand-in class
             continue
         # hard: the bake stopped, said so, and left no output
-        assert proc.returncode in (130, -signal.SIGINT) and INTERRUPTED in lines, (seen, err)
+        assert proc.returncode in (130, -signal.SIGINT) and any(INTERRUPTED in line for line in lines), (seen, err)
         assert not (out / "bake.json").exists()
-        if len(lines) > 1:                # soft: CPython prints interrupts it could not deliver
-            known_noise.append(delay)
+        if lines != [INTERRUPTED]:        # soft: CPython prints interrupts it could not deliver, and a
+            known_noise.append(delay)     # worker killed with us may leave half a "Fatal Python error" line
     if known_noise:
         pytest.xfail(f"{len(known_noise)} interrupt(s) printed more than the one line: CPython's 'Exception "
                      f"ignored in ...' reports ({KNOWN_EXIT_NOISE!r} from the concurrent.futures exit hook, "

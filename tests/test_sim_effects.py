@@ -117,7 +117,7 @@ def test_all_effects_together(scene):
     assert {"wetness", "flow", "flow_x", "wet_time", "arrival", "drip", "water_loss"} <= set(result.fields)
     assert result.diagnostics["spinup"]["seconds"] > 0 and result.diagnostics["window_s"] >= SETTINGS.duration
     for v in result.fields.values():
-        assert v.shape == tuple(spec.shape) and v.dtype == np.float32 and np.isfinite(v).all()
+        assert v.shape == (2,) + tuple(spec.shape) and v.dtype == np.float32 and np.isfinite(v).all()   # two-sided
     arrays, meta = result.to_arrays()
     back = type(result).from_arrays(arrays, meta)
     assert back.ledgers == result.ledgers and back.spec == result.spec
@@ -131,7 +131,7 @@ def test_slanted_rain_enters_through_the_upwind_face_and_wets_the_windward_side(
     solver.run(SETTINGS.duration)
     result = solver.result()
     x = spec.centres()[..., 0]
-    wet = result.fields["wetness"]
+    wet = result.fields["wetness"].sum(axis=0)            # both sides of each cell
     windward = wet[(x < -0.18) & (x > -0.26)].sum()       # the -x face of the block
     lee = wet[(x > 0.18) & (x < 0.26)].sum()              # the +x face (below and above the ledge)
     assert windward > 5 * max(lee, 1e-12)

@@ -24,7 +24,9 @@ def runs():
 def test_statistics_are_physical(runs):
     spec, out = runs
     r = out[60.0]
-    f, window = r.fields, r.diagnostics["window_s"]
+    window = r.diagnostics["window_s"]
+    assert all(v.shape == (2,) + tuple(spec.shape) for v in r.fields.values())     # two-sided
+    f = {k: v.sum(axis=0) for k, v in r.fields.items()}                          # both sides of each cell
     assert window == pytest.approx(SETTINGS.duration, rel=0.05)
     assert (f["wet_time"] <= window * (1 + 1e-4)).all() and f["wet_time"].max() > 0
     assert f["arrival"].sum() > 0 and f["water_loss"].min() >= 0
@@ -42,7 +44,8 @@ def test_drips_leave_lower_edges_and_land_below(runs):
     drips = r.drips
     assert len(drips["mass"]) > 0 and (drips["mass"] > 0).all()
     c = spec.centres().reshape(-1, 3)
-    fall = c[drips["from"], 2] - c[drips["to"], 2]
+    ncell = len(c)
+    fall = c[drips["from"] % ncell, 2] - c[drips["to"] % ncell, 2]            # slots -> cells
     assert np.average(fall, weights=drips["mass"]) > 0.05            # drips land lower down
     assert r.fields["drip"].sum() >= drips["mass"].sum() * (1 - 1e-6)
 
@@ -54,3 +57,34 @@ def test_rain_off_leaves_no_statistics(runs):
     for name, values in r.fields.items():
         assert not np.any(values), name
     assert len(r.drips["mass"]) == 0 and r.diagnostics["spinup"]["steady"]
+
+
+@pytest.fixture(scope="module")
+def thin_slab_runs():
+    """Rain on a slab 12 mm thick whose faces share one layer of 50 mm stain cells."""
+    from stainbake.grid import GridSpec
+    from stainbake.sim.analytic import box, sdf_grid
+
+    wall_spec = GridSpec.around(np.full(3, -0.5), np.full(3, 0.5), 201, 0.0)          # 5 mm SDF
+    wall = sdf_grid(box((-0.25, -0.25, -0.006), (0.25, 0.25, 0.006)), wall_spec, band=8)
+    surface = GridSpec((-0.5, -0.5, -0.498), 0.05, (21, 21, 20))     # cell centres at z = 0.002 + 0.05 k
+    out = {}
+    for rate in (60.0, 0.0):
+        effects = parse_effects({"rain": {"rate": rate}, "adhesion": {}}, "effects")
+        out[rate] = simulate(wall, surface, SimSettings(particle_spacing=0.02, max_particles=6000,
+                                                        duration=0.4, spinup_max=0.4), effects, 3, "cpu")
+    return surface, out
+
+
+def test_a_thin_slab_keeps_its_wet_top_apart_from_its_dry_underside(thin_slab_runs):
+    """Both faces of the slab lie in the same cells; their water goes to the cells' two sides.
+    Expected: in the slab's middle the top side holds > 80 % of the cells' wet time, the
+    underside < 5 % of the top's; with the rain off there is none (the control fails it)."""
+    spec, out = thin_slab_runs
+    c = spec.centres()
+    middle = (np.abs(c[..., 0]) < 0.15) & (np.abs(c[..., 1]) < 0.15) & (np.abs(c[..., 2]) < 0.03)
+    for rate, run in out.items():
+        wet = run.fields["wet_time"]
+        top, under = wet[0][middle].sum(), wet[1][middle].sum()
+        holds = top > 0.8 * wet[:, middle].sum() > 0 and under < 0.05 * top
+        assert holds == (rate > 0), (rate, top, under)

@@ -31,6 +31,7 @@ from stainbake.bake import raster
 from stainbake.errors import BakeError
 from stainbake.mesh import Model
 from stainbake.effects.base import Tint
+from stainbake.grid import SIDES, as_sided, sided_shape
 from stainbake.stain import CORE_CHANNELS, StainVolume
 
 
@@ -54,17 +55,53 @@ class TexelBuffers:
 
 
 def volume_array(volume: StainVolume) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Stack the volume's channels (the core ones first, then the effects') into (nx, ny, nz, C) float32."""
+    """Stack the volume's channels (the core ones first, then the effects') into two-sided
+    (2 nx, ny, nz, C) float32: side 0 in i < nx, side 1 in i >= nx (a one-sided channel fills
+    side 0)."""
     names = tuple(c for c in CORE_CHANNELS if c in volume.channels)
     names += tuple(c for c in volume.channels if c not in names)
     shape = tuple(volume.spec.shape)
+    sided = sided_shape(volume.spec)
     for name in names:
-        if volume.channels[name].shape != shape:
+        if volume.channels[name].shape not in (shape, sided):
             raise BakeError(f"stain channel {name!r} has shape {volume.channels[name].shape}, grid is {shape}; "
                             "clear the cache and rerun the accumulate stage")
+    flat = (SIDES * shape[0],) + shape[1:]
     if not names:
-        return np.zeros(shape + (1,), dtype=np.float32), ()
-    return np.ascontiguousarray(np.stack([volume.channels[n] for n in names], axis=-1), dtype=np.float32), names
+        return np.zeros(flat + (1,), dtype=np.float32), ()
+    stacked = np.stack([as_sided(volume.channels[n], volume.spec) for n in names], axis=-1)
+    return np.ascontiguousarray(stacked.reshape(flat + (len(names),)), dtype=np.float32), names
+
+
+def volume_weights(volume: StainVolume) -> tuple[np.ndarray, np.ndarray]:
+    """The read's weights: slot areas (2 nx, ny, nz) float32 (ones when the volume has none:
+    a plain trilinear read) and reference normals (nx, ny, nz, 3) float32 (zeros: one side)."""
+    shape = tuple(volume.spec.shape)
+    flat = (SIDES * shape[0],) + shape[1:]
+    if volume.area is None:
+        area = np.ones(flat, np.float32)
+    else:
+        area = as_sided(volume.area, volume.spec).reshape(flat)
+    reference = np.zeros(shape + (3,), np.float32) if volume.reference is None else volume.reference
+    return np.ascontiguousarray(area, dtype=np.float32), np.ascontiguousarray(reference, dtype=np.float32)
+
+
+def read_surface(volume: StainVolume, points: np.ndarray, normals: np.ndarray,
+                 device: str = "cpu") -> dict[str, np.ndarray]:
+    """The stain channels a texel at each surface point would read (the resample stage's
+    area-true two-sided read): points (P, 3) m and outward normals (P, 3) in the sim frame ->
+    {channel: (P,) float32}."""
+    values, names = volume_array(volume)
+    area, reference = volume_weights(volume)
+    with wp.ScopedDevice(device):
+        out = wp.zeros((len(points), 1, values.shape[3]), dtype=wp.float32)
+        wp.launch(raster.sample_surface_points, dim=len(points), inputs=[
+            wp.array(values, dtype=wp.float32), wp.array(area, dtype=wp.float32),
+            wp.array(reference, dtype=wp.vec3), wp.vec3(*[float(v) for v in volume.spec.origin]),
+            float(1.0 / volume.spec.voxel_size), wp.array(np.asarray(points, np.float32), dtype=wp.vec3),
+            wp.array(np.asarray(normals, np.float32), dtype=wp.vec3), out])
+        result = out.numpy()[:, 0, :]
+    return {name: result[:, k] for k, name in enumerate(names)}
 
 
 #: uint8 code -> value: sRGB-decoded for colour channels, /255 for alpha.
@@ -99,9 +136,12 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
     """
     cache = {} if texture_cache is None else texture_cache
     values, names = volume_array(volume)
+    area, reference = volume_weights(volume)
     spec = volume.spec
     with wp.ScopedDevice(device):
         volume_wp = wp.array(values, dtype=wp.float32)
+        area_wp = wp.array(area, dtype=wp.float32)
+        reference_wp = wp.array(reference, dtype=wp.vec3)
         out = {"base": wp.zeros((size, size), dtype=wp.vec4),
                "stain": wp.zeros((size, size, values.shape[3]), dtype=wp.float32),
                "position": wp.zeros((size, size), dtype=wp.vec3),
@@ -129,7 +169,8 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
                 wp.array(np.asarray(base_uv, dtype=np.float32), dtype=wp.vec2),
                 cache[key][1],
                 wp.vec4(*[float(v) for v in part.base_color_factor]),
-                volume_wp, wp.vec3(*[float(v) for v in spec.origin]), float(1.0 / spec.voxel_size),
+                volume_wp, area_wp, reference_wp, wp.vec3(*[float(v) for v in spec.origin]),
+                float(1.0 / spec.voxel_size),
                 int(supersample), out["base"], out["stain"], out["position"], out["count"]])
     return out, names
 
@@ -321,4 +362,4 @@ def bake_maps(model: Model, volume: StainVolume, bake: BakeSettings, look: LookS
 
 
 __all__ = ["TexelBuffers", "bake_maps", "composite", "encode_maps", "encode_on_device", "pad_charts", "rasterize",
-           "rasterize_on_device", "volume_array"]
+           "rasterize_on_device", "read_surface", "volume_array", "volume_weights"]

@@ -44,6 +44,67 @@ def trilinear_channel(volume: wp.array4d(dtype=wp.float32), origin: wp.vec3, inv
 
 
 @wp.func
+def surface_corner(volume: wp.array4d(dtype=wp.float32), reference: wp.array3d(dtype=wp.vec3),
+                   origin: wp.vec3, inv_voxel: float, x: wp.vec3, n: wp.vec3, corner: int) -> wp.vec4:
+    """Trilinear corner ``corner`` (0..7) of point x with normal n on a two-sided volume
+    (2 nx, ny, nz, C): (i of the side n is on at that cell, j, k, trilinear weight); weight 0
+    outside the grid."""
+    q = (x - origin) * inv_voxel
+    nx = reference.shape[0]
+    ny = reference.shape[1]
+    nz = reference.shape[2]
+    if q[0] < 0.0 or q[1] < 0.0 or q[2] < 0.0:
+        return wp.vec4(0.0, 0.0, 0.0, 0.0)
+    if q[0] > float(nx - 1) or q[1] > float(ny - 1) or q[2] > float(nz - 1):
+        return wp.vec4(0.0, 0.0, 0.0, 0.0)
+    i = wp.min(int(q[0]), nx - 2)
+    j = wp.min(int(q[1]), ny - 2)
+    k = wp.min(int(q[2]), nz - 2)
+    dx = corner & 1
+    dy = (corner >> 1) & 1
+    dz = (corner >> 2) & 1
+    fx = q[0] - float(i)
+    fy = q[1] - float(j)
+    fz = q[2] - float(k)
+    w = wp.where(dx == 1, fx, 1.0 - fx) * wp.where(dy == 1, fy, 1.0 - fy) * wp.where(dz == 1, fz, 1.0 - fz)
+    ci = i + dx
+    cj = j + dy
+    ck = k + dz
+    side = wp.where(wp.dot(n, reference[ci, cj, ck]) < 0.0, 1, 0)
+    return wp.vec4(float(ci + side * nx), float(cj), float(ck), w)
+
+
+@wp.func
+def add_surface_sample(volume: wp.array4d(dtype=wp.float32), area: wp.array3d(dtype=wp.float32),
+                       reference: wp.array3d(dtype=wp.vec3), origin: wp.vec3, inv_voxel: float,
+                       x: wp.vec3, n: wp.vec3, out: wp.array3d(dtype=wp.float32), y: int, xt: int):
+    """Add the area-true two-sided read of every channel at x (normal n) to out[y, xt, :]:
+    sum_corners w a v / sum_corners w a, with w the trilinear weight and a the area of the
+    corner cell's slot on n's side (cells without surface on that side do not count); where no
+    corner has surface, the plain trilinear value of the sides n is on (the extended values)."""
+    den = float(0.0)
+    for corner in range(8):
+        cw = surface_corner(volume, reference, origin, inv_voxel, x, n, corner)
+        if cw[3] > 0.0:
+            den += cw[3] * area[int(cw[0]), int(cw[1]), int(cw[2])]
+    for c in range(volume.shape[3]):
+        value = float(0.0)
+        for corner in range(8):
+            cw = surface_corner(volume, reference, origin, inv_voxel, x, n, corner)
+            if cw[3] > 0.0:
+                i = int(cw[0])
+                j = int(cw[1])
+                k = int(cw[2])
+                if den > 0.0:
+                    value += cw[3] * area[i, j, k] * volume[i, j, k, c]
+                else:
+                    value += cw[3] * volume[i, j, k, c]
+        if den > 0.0:
+            value = value / den
+        out[y, xt, c] += value
+
+
+@wp.func
 def texel_wrap(i: int, n: int) -> int:
     """Repeat addressing (the glTF default sampler)."""
     r = i % n
@@ -78,7 +139,9 @@ def resample_texels(
     base_uv: wp.array(dtype=wp.vec2),           # (N,) UVs into base_image
     base_image: wp.array2d(dtype=wp.vec4),      # (Hb, Wb) linear RGBA base colour
     base_factor: wp.vec4,                       # linear RGBA multiplier
-    volume: wp.array4d(dtype=wp.float32),       # (nx, ny, nz, C) stain channels
+    volume: wp.array4d(dtype=wp.float32),       # (2 nx, ny, nz, C) two-sided stain channels
+    area: wp.array3d(dtype=wp.float32),         # (2 nx, ny, nz) surface area per slot, m^2
+    reference: wp.array3d(dtype=wp.vec3),       # (nx, ny, nz) normals telling the sides apart
     origin: wp.vec3,                            # centre of voxel 0, m
     inv_voxel: float,                           # 1 / voxel size, 1/m
     supersample: int,                           # sub-samples per texel per axis
@@ -88,7 +151,8 @@ def resample_texels(
     out_count: wp.array2d(dtype=wp.int32),      # (H, W) covered sub-samples (0: background)
     row0: int,                                  # first row of this launch (launches in row bands)
 ):
-    """One thread per texel: average the covered sub-samples' base colour, stains and position.
+    """One thread per texel: average the covered sub-samples' base colour, stains (the area-true
+    two-sided read, :func:`add_surface_sample`, with the face's normal) and position.
 
     Texels no sub-sample of this part covers are left untouched (other parts of an atlas, or
     background for the dilation pass).
@@ -113,14 +177,14 @@ def resample_texels(
                 b1 = hit.v
                 b2 = 1.0 - hit.u - hit.v
                 p = b0 * sim_points[i0] + b1 * sim_points[i1] + b2 * sim_points[i2]
+                normal = wp.cross(sim_points[i1] - sim_points[i0], sim_points[i2] - sim_points[i0])
                 t = b0 * base_uv[i0] + b1 * base_uv[i1] + b2 * base_uv[i2]
                 base_sum += wp.cw_mul(bilinear_repeat(base_image, t), base_factor)
                 position_sum += p
                 if count == 0:
                     for c in range(channels):
                         out_stain[y, x, c] = 0.0
-                for c in range(channels):
-                    out_stain[y, x, c] += trilinear_channel(volume, origin, inv_voxel, p, c)
+                add_surface_sample(volume, area, reference, origin, inv_voxel, p, normal, out_stain, y, x)
                 count += 1
     if count > 0:
         inv = 1.0 / float(count)
@@ -143,6 +207,22 @@ def sample_volume_points(
     i = wp.tid()
     for c in range(volume.shape[3]):
         out[i, c] = trilinear_channel(volume, origin, inv_voxel, points[i], c)
+
+
+@wp.kernel
+def sample_surface_points(
+    volume: wp.array4d(dtype=wp.float32),       # (2 nx, ny, nz, C)
+    area: wp.array3d(dtype=wp.float32),         # (2 nx, ny, nz)
+    reference: wp.array3d(dtype=wp.vec3),       # (nx, ny, nz)
+    origin: wp.vec3,
+    inv_voxel: float,
+    points: wp.array(dtype=wp.vec3),            # (P,) surface points, m
+    normals: wp.array(dtype=wp.vec3),           # (P,) their outward normals
+    out: wp.array3d(dtype=wp.float32),          # (P, 1, C), zeroed
+):
+    """The texels' read (:func:`add_surface_sample`) at arbitrary surface points."""
+    i = wp.tid()
+    add_surface_sample(volume, area, reference, origin, inv_voxel, points[i], normals[i], out, i, 0)
 
 
 @wp.func

@@ -63,13 +63,20 @@ class Tables:
 @wp.struct
 class Surface:
     """Surface cells (flattened (nx, ny, nz) C order) and the water statistics every run keeps
-    on them (zeroed when the averaging window starts; the exposure stage reads them)."""
+    on them (zeroed when the averaging window starts; the exposure stage reads them).
+
+    The statistics are two-sided: slot ``c`` holds the water on the side of cell c whose normal
+    agrees with the cell's reference normal (the wall normal at its centre), slot ``c + ncell``
+    the water on the opposite face (the underside of a sill thinner than a cell); see
+    :func:`stat_slot`.  Effects' hooks see the plain cell c."""
 
     origin: wp.vec3
     inv_voxel: float
     nx: int
     ny: int
     nz: int
+    ncell: int                          # nx * ny * nz
+    reference: wp.array(dtype=wp.vec3)  # (ncell,) wall normal at each cell centre (0: none)
     wetness: wp.array(dtype=float)      # water mass x contact time, kg s
     flow: wp.array(dtype=float)         # water mass x distance moved in contact, kg m
     flow_vec: wp.array(dtype=wp.vec3)   # water mass x displacement in contact, kg m (vector)
@@ -191,13 +198,34 @@ def surface_cell(s: Surface, p: wp.vec3) -> int:
     return (i * s.ny + j) * s.nz + k
 
 
+@wp.func
+def stat_slot(s: Surface, c: int, n: wp.vec3) -> int:
+    """The statistics slot of a contact in cell c (-1: none) whose wall normal is n: c on the
+    reference side, c + ncell on the opposite one."""
+    if c < 0:
+        return -1
+    if wp.dot(n, s.reference[c]) < 0.0:
+        return c + s.ncell
+    return c
+
+
+@wp.func
+def slot_cell(s: Surface, slot: int) -> int:
+    """The cell of a statistics slot (-1 stays -1)."""
+    if slot < 0:
+        return -1
+    return slot % s.ncell
+
+
 #: A particle that leaves contact and touches again more than this many cells away dripped.
 DRIP_CELLS = wp.constant(2)
 
 
 @wp.func
-def cell_distance(s: Surface, a: int, b: int) -> int:
-    """Chebyshev distance between surface cells a and b (cells)."""
+def cell_distance(s: Surface, slot_a: int, slot_b: int) -> int:
+    """Chebyshev distance between the cells of two statistics slots (cells)."""
+    a = slot_cell(s, slot_a)
+    b = slot_cell(s, slot_b)
     ak = a % s.nz
     aj = (a // s.nz) % s.ny
     ai = a // (s.nz * s.ny)
@@ -210,9 +238,9 @@ def cell_distance(s: Surface, a: int, b: int) -> int:
 @wp.func
 def record_contact(s: Surface, i: int, c: int, w: float, dx: wp.vec3, dt: float, step: int,
                    last_cell: wp.array(dtype=int)):
-    """Statistics of particle i (water w kg, moved dx m this substep) now at contact cell c (-1:
-    airborne).  last_cell[i]: its contact cell last substep, or -(k + 2) airborne since leaving
-    cell k, or -1 never in contact.  A landing more than DRIP_CELLS from where it left is a
+    """Statistics of particle i (water w kg, moved dx m this substep) now at statistics slot c
+    (-1: airborne; :func:`stat_slot`).  last_cell[i]: its slot last substep, or -(k + 2)
+    airborne since leaving slot k, or -1 never in contact.  A landing more than DRIP_CELLS from where it left is a
     drip from there (recorded as an event); a shorter flight is a bounce (nothing recorded)."""
     prev = last_cell[i]
     if c >= 0:
@@ -497,7 +525,7 @@ def make_kernels(module: str, Fx, hooks: dict):
         c_new = int(-1)
         if has_wall and d < fluid.contact:
             c_new = surface_cell(surf, x_new - d * n)
-        cell[i] = c_new
+        cell[i] = stat_slot(surf, c_new, n)      # the side of the cell this particle wets
         speed = wp.length(v_new)            # after the projection, for the exchange and dt
         if c_new >= 0:
             for k in range(wp.static(len(CONTACT))):
@@ -512,12 +540,12 @@ def make_kernels(module: str, Fx, hooks: dict):
     exchange = None
     if EXCHANGE:
         @kernel
-        def exchange(clock: Clock, alive: wp.array(dtype=int), cell: wp.array(dtype=int), fx: Fx):
+        def exchange(surf: Surface, clock: Clock, alive: wp.array(dtype=int), cell: wp.array(dtype=int), fx: Fx):
             """Exchange pass 2 of the effects that have one (after every contact hook ran)."""
             if clock.dt[0] <= 0.0:
                 return
             i = wp.tid()
-            c = cell[i]
+            c = slot_cell(surf, cell[i])
             if alive[i] != 1 or c < 0:
                 return
             for k in range(wp.static(len(EXCHANGE))):
@@ -547,9 +575,9 @@ def make_kernels(module: str, Fx, hooks: dict):
             dx = x_new[i] - x[i]
             x[i] = x_new[i]
             v[i] = v_new[i]
-        c = cell[i]
+        c = cell[i]                   # statistics slot (two-sided); the hooks get its cell
         for k in range(wp.static(len(SETTLE))):
-            wp.static(SETTLE[k])(i, c, fx)
+            wp.static(SETTLE[k])(i, slot_cell(surf, c), fx)
         w = water[i]
         if c >= 0:
             wf = float(w)
@@ -588,7 +616,7 @@ def make_kernels(module: str, Fx, hooks: dict):
             if prev <= -2:
                 wp.atomic_add(surf.drip, -(prev + 2), float(w))     # fell off the object
         for k in range(wp.static(len(DIE))):
-            wp.static(DIE[k])(i, c, book, fx)
+            wp.static(DIE[k])(i, slot_cell(surf, c), book, fx)
         water[i] = wp.float64(0.0)
         alive[i] = 0
         x[i] = parked_position(fluid, i)

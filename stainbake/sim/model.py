@@ -11,7 +11,7 @@ import math
 import numpy as np
 import warp as wp
 
-from stainbake.grid import GridSpec
+from stainbake.grid import SIDES, GridSpec, sided_shape
 from stainbake.kernels import sph
 from stainbake.sdf import SdfGrid
 from stainbake.sim import tables as tbl
@@ -21,8 +21,8 @@ GRAVITY = 9.81  #: m/s^2, along -z
 
 _tables_cache: dict[tuple[float, float], tbl.WallTables] = {}
 
-#: Scalar water statistics kept per surface cell over the averaging window (see sph.Surface):
-#: wetness (kg s), flow (kg m), wet_time (s), arrival, drip, water_loss (kg).
+#: Scalar water statistics kept per surface cell and side over the averaging window (see
+#: sph.Surface): wetness (kg s), flow (kg m), wet_time (s), arrival, drip, water_loss (kg).
 SURFACE_FIELDS = ("wetness", "flow", "wet_time", "arrival", "drip", "water_loss")
 #: Most drip events one run records (beyond: counted as dropped, warned about).
 LINK_CAPACITY = 4_000_000
@@ -96,10 +96,13 @@ class SimModel:
         surf.origin = wp.vec3(*surface.origin)
         surf.inv_voxel = 1.0 / surface.voxel_size
         surf.nx, surf.ny, surf.nz = (int(v) for v in surface.shape)
+        surf.ncell = n
+        surf.reference = alloc("reference", self.reference_normals(), dtype=wp.vec3)
+        slots = SIDES * n
         for name in SURFACE_FIELDS:
-            setattr(surf, name, alloc(name, np.zeros(n, np.float32)))
-        surf.flow_vec = alloc("flow_vec", np.zeros((n, 3), np.float32), dtype=wp.vec3)
-        surf.wet_step = alloc("wet_step", np.zeros(n, np.int32))
+            setattr(surf, name, alloc(name, np.zeros(slots, np.float32)))
+        surf.flow_vec = alloc("flow_vec", np.zeros((slots, 3), np.float32), dtype=wp.vec3)
+        surf.wet_step = alloc("wet_step", np.zeros(slots, np.int32))
         capacity = min(LINK_CAPACITY, 4 * self.settings.max_particles + 65536)
         surf.links = alloc("links", np.zeros((capacity, 3), np.int32), dtype=wp.vec3i)
         surf.link_mass = alloc("link_mass", np.zeros(capacity, np.float32))
@@ -112,10 +115,21 @@ class SimModel:
         for name in SURFACE_FIELDS + ("flow_vec", "wet_step", "link_count"):
             getattr(surf, name).zero_()
 
+    def reference_normals(self) -> np.ndarray:
+        """The wall normal at every surface cell centre, (ncell, 3) float32 (zero where the
+        field has none): what tells a cell's two sides apart (:func:`sph.stat_slot`)."""
+        from stainbake.kernels.sample import sample_wall_points
+
+        pts = self.surface.centres().reshape(-1, 3).astype(np.float32)
+        out = wp.zeros(len(pts), dtype=wp.vec4, device=self.device)
+        wp.launch(sample_wall_points, dim=len(pts), inputs=[self.field, wp.array(pts, dtype=wp.vec3, device=self.device), out],
+                  device=self.device)
+        return np.ascontiguousarray(out.numpy()[:, 1:4], dtype=np.float32)
+
     def statistics(self) -> dict[str, np.ndarray]:
-        """The surface statistics as grid-shaped float32 arrays ({name: (nx, ny, nz)}, flow_vec
-        as flow_x/y/z), see :data:`SURFACE_FIELDS`."""
-        shape = tuple(self.surface.shape)
+        """The surface statistics as two-sided grid-shaped float32 arrays ({name: (2, nx, ny,
+        nz)}, side 0 the reference side; flow_vec as flow_x/y/z), see :data:`SURFACE_FIELDS`."""
+        shape = sided_shape(self.surface)
         surf = self.surf
         out = {name: getattr(surf, name).numpy().reshape(shape).astype(np.float32) for name in SURFACE_FIELDS}
         vec = surf.flow_vec.numpy()
@@ -124,7 +138,8 @@ class SimModel:
         return out
 
     def drip_links(self) -> tuple[dict[str, np.ndarray], int]:
-        """Drip events merged by (from, to) cell: {"from", "to": (E,) int32 flat cell indices,
+        """Drip events merged by (from, to) slot: {"from", "to": (E,) int32 flat indices into
+        the two-sided grid (2, nx, ny, nz),
         "mass": (E,) float64 kg}, and the number of events the buffer dropped."""
         count, dropped = (int(v) for v in self.surf.link_count.numpy())
         count = min(count, self.surf.link_mass.shape[0])

@@ -255,7 +255,7 @@ class Solver:
                                           p.wall_sample, p.pos4, p.vel4, p.x_next, p.v_next, p.cell,
                                           p.step_stats, p.penetration, p.counters, self.fx])
         if k["exchange"] is not None:
-            self.launch(k["exchange"], self.n, [self.clock, p.alive, p.cell, self.fx])
+            self.launch(k["exchange"], self.n, [m.surf, self.clock, p.alive, p.cell, self.fx])
         self.launch(k["finish"], self.n, [m.fluid, m.surf, self.clock, p.x_next, p.v_next, p.x,
                                           p.v, p.alive, p.age, p.water, p.cell, p.book, p.counters,
                                           p.free_stack, p.free_top, p.last_cell, self.fx])

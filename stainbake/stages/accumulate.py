@@ -7,9 +7,9 @@ from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
-from stainbake.stain import StainVolume, WaterScale, build_stain_volume, surface_distance
+from stainbake.stain import StainVolume, WaterScale, build_stain_volume, surface_geometry
 
-VERSION = 4   # 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
+VERSION = 5   # 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
@@ -21,20 +21,26 @@ def _params(job) -> dict:
 
 def _run(job, inputs, progress):
     sim, exposure, wall = inputs["simulate"], inputs["expose"], inputs["voxelize"]
-    distance = surface_distance(wall, sim.spec, job.device)
+    distance, reference = surface_geometry(wall, sim.spec, job.device)
     progress(0.3)
     blur_cells = job.preset.accumulate.blur * job.preset.simulate.particle_spacing / sim.spec.voxel_size
     water = WaterScale(window=float(sim.diagnostics.get("window_s", 0.0)), rain_rate=job.scene.effects["rain"].rate)
     fields = dict(sim.fields, **exposure.fields)
-    return build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water)
+    return build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water,
+                              reference=reference)
 
 
 def _encode(volume: StainVolume):
-    return encode_volume(volume.spec, volume.channels)
+    arrays, info = encode_volume(volume.spec, volume.channels)
+    for name in ("area", "reference"):
+        if getattr(volume, name) is not None:
+            arrays[name] = getattr(volume, name)
+    return arrays, info
 
 
 def _decode(arrays, info):
-    return StainVolume(GridSpec.from_dict(info["spec"]), decode_channels(arrays))
+    return StainVolume(GridSpec.from_dict(info["spec"]), decode_channels(arrays),
+                       area=arrays.get("area"), reference=arrays.get("reference"))
 
 
 STAGE = Stage("accumulate", VERSION, ("simulate", "expose", "voxelize"), _params, _run, _encode, _decode,

@@ -19,14 +19,14 @@ from stainbake.pipeline import Stage
 from stainbake.stages.simulate import scene_dir
 from stainbake.surface_maps import texture_digests
 
-VERSION = 2   # 2: water statistics averaged at the particle spacing
+VERSION = 3   # 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
 
 
 @dataclass
 class Exposure:
-    """Fields on ``spec`` (grid-shaped float32): ``area`` (m^2 of surface per cell) and each
-    effect's (e.g. ``insoluble``, ``insoluble_initial``, kg per cell); closed ledgers and a
-    report per effect (bake.json)."""
+    """Two-sided fields on ``spec`` ((2, nx, ny, nz) float32, :data:`stainbake.grid.SIDES`):
+    ``area`` (m^2 of surface per slot) and each effect's (e.g. ``insoluble``,
+    ``insoluble_initial``, kg per slot); closed ledgers and a report per effect (bake.json)."""
 
     spec: GridSpec
     fields: dict[str, np.ndarray]
@@ -48,7 +48,8 @@ class Context:
         values = self.inputs.get(name)
         if values is None:
             return np.full(len(self.water.cells), default, np.float64)
-        return np.asarray(values, np.float64).reshape(-1)[self.water.cells]
+        cell = self.water.cells % int(np.prod(self.water.spec.shape))      # both sides read their cell
+        return np.asarray(values, np.float64).reshape(-1)[cell]
 
 
 def exposure_seconds(job) -> float:
@@ -76,14 +77,17 @@ def _run(job, inputs, progress):
     from stainbake.sim.diagnostics import close
     from stainbake.surface_maps import paint_all
 
+    from stainbake.stain import surface_geometry
+
     sim, wall, model = inputs["simulate"], inputs["voxelize"], inputs["load"]
     spec = sim.spec
     vertices, faces, _ = model.sim_mesh()
-    area, up = surface_area(vertices, faces, spec, seed=job.seed)
+    _, reference = surface_geometry(wall, spec, job.device)
+    area, up = surface_area(vertices, faces, spec, reference, seed=job.seed)
     progress(0.2)
     window = float(sim.diagnostics.get("window_s", 0.0))
     water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up,
-                                         resolution=statistics_sigma(job))
+                                         resolution=statistics_sigma(job), reference=reference)
     painted = paint_all(surface_sources(job.scene.effects, "expose"), job, model, wall, spec)
     context = Context(water=water, seconds=exposure_seconds(job), inputs=painted)
     progress(0.4)
