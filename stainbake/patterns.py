@@ -212,11 +212,10 @@ def read_baked(glb: Path) -> BakedSurface:
 
 
 def read_map(png: Path) -> np.ndarray:
-    """A baked grey map as (H, W) float64 in [0, 1] (row 0 at the top of the image)."""
-    from PIL import Image
+    """A baked grey map (16- or 8-bit) as (H, W) float64 in [0, 1] (row 0 at the top of the image)."""
+    from stainbake.asset.images import read_data_map
 
-    with Image.open(png) as im:
-        return np.asarray(im.convert("L"), dtype=np.float64) / 255.0
+    return read_data_map(png)
 
 
 def map_at(surface: BakedSurface, image: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:

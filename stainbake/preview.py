@@ -37,15 +37,14 @@ def _pyvista():
 def _map_texture(glb: Path, name: str) -> np.ndarray:
     """A baked grey map beside ``glb`` (``<stem>_<name>.png``) as an RGB image, amounts shown
     dark on white (1 - value), for previews of what the rain left instead of the albedo."""
-    from PIL import Image
+    from stainbake.asset.images import read_data_map
 
     path = glb.with_name(f"{glb.stem}_{name}.png")
     if not path.is_file():
         raise InputError(f"--map {name}: {path.name} not found beside {glb.name}; "
                          "give a map the bake wrote (dirt, wetness, flow, ...)")
     try:
-        with Image.open(path) as im:
-            grey = 255 - np.asarray(im.convert("L"))
+        grey = np.rint(255.0 * (1.0 - read_data_map(path))).astype(np.uint8)   # shown at 8 bits
     except (OSError, ValueError) as exc:
         raise InputError(f"--map {name}: {path.name} cannot be read ({type(exc).__name__}); bake again") from None
     return np.repeat(grey[:, :, None], 3, axis=2)

@@ -55,11 +55,12 @@ def part_values(model: Model, source: MapSource) -> np.ndarray:
 
 
 def _texture(path: Path) -> np.ndarray:
-    from PIL import Image, UnidentifiedImageError
+    from PIL import UnidentifiedImageError
+
+    from stainbake.asset.images import read_data_map
 
     try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("L"), dtype=np.float64) / 255.0
+        return read_data_map(path)           # 8- or 16-bit grey, or a colour image's luma
     except (OSError, UnidentifiedImageError) as exc:
         raise InputError(f"surface map texture {path} cannot be read ({type(exc).__name__}); "
                          "give a PNG or JPEG on the model's UVs") from None

@@ -261,7 +261,9 @@ def check_bake(report: dict, out_dir: Path, stem: str, volume=None, sim=None) ->
     assert sim_report["nan_respawned"] == 0, sim_report
     assert sim_report["particles_emitted"] > 0, "no rain was emitted"
     for png in sorted(Path(out_dir).glob(f"{stem}_*.png")):
-        pixels = np.asarray(Image.open(png), dtype=np.float64) / 255.0
+        with Image.open(png) as im:
+            raw = np.asarray(im)                     # the data maps 16-bit, the albedo 8-bit
+        pixels = raw.astype(np.float64) / (65535.0 if raw.dtype == np.uint16 else 255.0)
         assert pixels.size and np.isfinite(pixels).all() and 0.0 <= pixels.min() and pixels.max() <= 1.0, png
     if volume is not None:
         for name, channel in volume.channels.items():

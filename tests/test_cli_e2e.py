@@ -13,6 +13,7 @@ import trimesh
 from PIL import Image
 
 from conftest import TEST_DEVICE, TINY, ledge_tower
+from stainbake.asset.images import read_data_map
 from stainbake.cli import main
 
 
@@ -112,7 +113,7 @@ def surface_samples(glb: Path, png: Path, count: int = 20000):
     points, face = trimesh.sample.sample_surface(mesh, count, seed=7)
     bary = trimesh.triangles.points_to_barycentric(mesh.triangles[face], points)
     uv = (mesh.visual.uv[mesh.faces[face]] * bary[:, :, None]).sum(axis=1)
-    image = np.asarray(Image.open(png).convert("L"), dtype=np.float64) / 255
+    image = read_data_map(png)
     h, w = image.shape
     px = np.clip((uv[:, 0] * w).astype(int), 0, w - 1)
     py = np.clip(((1 - uv[:, 1]) * h).astype(int), 0, h - 1)

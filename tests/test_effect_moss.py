@@ -6,9 +6,9 @@ import sys
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from conftest import ROOT, TINY, ledge_tower
+from stainbake.asset.images import read_data_map
 from stainbake.effects import REGISTRY, parse_effects
 from stainbake.sim import SimSettings
 from stainbake.sim.analytic import ledge_scene
@@ -65,7 +65,7 @@ def _bake(model, out, cache, scene):
     assert proc.returncode == 0, proc.stderr
     report = json.loads((out / "bake.json").read_text())
     statuses = {s["name"]: s["status"] for s in report["stages"]}
-    return np.asarray(Image.open(out / "tower_moss.png"), np.float64) / 255, statuses, out
+    return read_data_map(out / "tower_moss.png"), statuses, out
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,7 @@ def test_moss_grows_only_where_rain_wet_the_surface(tower):
     coverage x wetness; with the rain off (rate 0, the control) there is none at all."""
     root, model = tower
     moss, _, out = _bake(model, root / "rain", root / "cache", _scene(root / "rain.toml", 60.0, 1.0))
-    wet = np.asarray(Image.open(out / "tower_wetness.png"), np.float64) / 255
+    wet = read_data_map(out / "tower_wetness.png")
     assert moss.max() > 0.2, moss.max()
     assert (moss <= wet + 2.5 / 255).all()
     dry, _, _ = _bake(model, root / "dry", root / "cache", _scene(root / "dry.toml", 0.0, 1.0))

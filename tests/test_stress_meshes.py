@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 
 import stress_meshes as sm
 from conftest import TINY, asset
+from stainbake.asset.images import read_data_map
 from stainbake.bakery import bake, make_job
 from stainbake.cache import Cache
 from stainbake.pipeline import Pipeline
@@ -160,7 +160,7 @@ def test_knife_edge(tmp_path, cache_dir):
 VARIANTS = {"unit": (1.0, (0.0, 0.0, 0.0)), "scale_1e-3": (1e-3, (0.0, 0.0, 0.0)),
             "scale_1e4": (1e4, (0.0, 0.0, 0.0)), "offset_1e5": (1.0, (1e5, -1e5, 1e5))}
 MAPS = ("dirt", "wetness", "flow")
-#: Tolerances on map differences (8-bit maps, values 0..1).  The loader maps every variant into
+#: Tolerances on map differences (values 0..1, in 8-bit grey levels; the maps are 16-bit).  The loader maps every variant into
 #: the same sim frame in float64; the residual is ~1e-16 relative (scale) and ~1e5 * 1e-16 = 1e-11 m
 #: (offset), four orders below the float32 resolution of the sim (1e-7 m at 1 m), so the runs are
 #: identical up to an occasional ulp; an ulp may still flip one trajectory in a chaotic splash.
@@ -191,7 +191,7 @@ def test_maps_independent_of_scale_and_offset(tmp_path, cache_dir):
         out = tmp_path / f"out_{name}"
         reports[name] = bake_tiny(model, out, cache_dir, seed=seed)
         sm.check_bake(reports[name], out, model.stem)
-        maps[name] = {m: np.asarray(Image.open(out / f"{model.stem}_{m}.png"), np.float64) / 255 for m in MAPS}
+        maps[name] = {m: read_data_map(out / f"{model.stem}_{m}.png") for m in MAPS}
     for name in VARIANTS:
         assert maps[name]["dirt"].shape == maps["unit"]["dirt"].shape
         diff = map_difference(maps[name], maps["unit"])

@@ -220,6 +220,8 @@ class Baker:
 
     def maps(self, bake: Bake) -> list[dict[str, np.ndarray]]:
         """The compared maps of ``bake``, per texture set: name -> (H, W) float64 in [0, 1]."""
+        from stainbake.asset.images import read_data_map
+
         baked = self.artifact(bake, "resample")
-        return [{name: np.asarray(images[name].convert("L"), dtype=np.float64) / 255.0 for name in MAPS}
+        return [{name: read_data_map(images[name]) for name in MAPS}
                 for images in baked.images]
