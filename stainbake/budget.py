@@ -44,10 +44,10 @@ STAIN_DEVICE_BYTES = 2 * 4 + 3 * 4
 STAIN_HOST_BYTES = 2 * 8 + 6 * 4 + 28 + 6 * 4 + 5 * 4 + 2 * 8
 
 #: Per texel of one texture set: device accumulators (base vec4, stain channels 5 f32, position
-#: vec3, count i32); host: float64 composites of every map (~12 channels), 8-bit images and
-#: PNG encoding (~16 bytes).
+#: vec3, count i32); host: float64 composites of every map (~12 channels), the images (8-bit
+#: albedo, 16-bit data maps) and PNG encoding (~24 bytes).
 TEXEL_DEVICE_BYTES = 16 + 5 * 4 + 12 + 4
-TEXEL_HOST_BYTES = 12 * 8 + 16
+TEXEL_HOST_BYTES = 12 * 8 + 24
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from conftest import SAMPLES, asset, gradient_volume
 from gltf_validator import errors, validate
 from stainbake.asset.export import build_glb
 from stainbake.asset.gltf import GltfSource, accessor, read_source, triangles
+from stainbake.asset.images import read_data_map
 from stainbake.asset.load import load_model
 from stainbake.asset.materials import output_sets
 from stainbake.asset.unwrap import unwrap_model
@@ -127,6 +128,68 @@ def test_instances_share_one_texture_set(truck):
     wheels = [i for i, p in enumerate(model.parts) if p.name.startswith("Wheels")]
     assert len(wheels) == 2 and part_set[wheels[0]] == part_set[wheels[1]]
     assert len(sets) == 4
+
+
+def test_instances_average_into_16_bit_maps(truck):
+    """The wheels' merged set (amounts averaged on the host) keeps 16-bit data maps, and its
+    glb metallic_roughness is its roughness map rounded to 8 bits."""
+    model, sets, part_set, _ = truck
+    wheels = sets[part_set[next(i for i, p in enumerate(model.parts) if p.name.startswith("Wheels"))]]
+    for name in ("dirt", "wetness", "flow", "roughness"):
+        assert wheels.images[name].mode == "I;16", name
+    rough = np.asarray(wheels.images["roughness"])
+    assert np.array_equal(np.asarray(wheels.images["metallic_roughness"])[..., 1],
+                          np.rint(rough / 65535 * 255).astype(np.uint8))
+
+
+def png_depth(data: bytes) -> tuple[int, int]:
+    """(bit depth, colour type) from a PNG's IHDR."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
+    return data[24], data[25]
+
+
+def ramp_volume(model):
+    """dirt, wetness and flow as slow linear ramps over the model (trilinear reads them exactly)."""
+    points = np.concatenate([model.sim_vertices(p) for p in model.parts])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    spec = GridSpec.around(lo, hi, 16, pad=0.05)
+    t = (spec.centres() - lo) / (hi - lo)
+    ramp = lambda a, b, c: np.clip(0.1 + 0.8 * (a * t[..., 0] + b * t[..., 1] + c * t[..., 2]), 0, 1).astype(np.float32)
+    return StainVolume(spec, {"dirt": ramp(0.5, 0.3, 0.2), "wetness": ramp(0.2, 0.5, 0.3), "flow": ramp(0.3, 0.2, 0.5)})
+
+
+def test_exported_data_maps_are_16_bit_and_the_glb_and_albedo_stay_8_bit(device):
+    """Baked and exported as the export stage does: a smooth ramp's data maps have far more than
+    256 levels in 16-bit PNGs, each within half a 16-bit step of the sampled field; the albedo
+    PNG and every image in the glb are 8-bit."""
+    from stainbake.asset.export import GLB_MAPS, encode_pngs
+    from stainbake.bake.maps import rasterize
+    from stainbake.stages.export import PNG_MAPS
+
+    size = 256
+    settings = BakeSettings(texture_size=size, supersample=1)
+    model = unwrap_model(load_model(SAMPLES / "plate.obj"), texture_size=size, padding_px=settings.padding_texels)
+    volume = ramp_volume(model)
+    sets, part_set = output_sets(model, bake_maps(model, volume, settings, LookSettings(), device),
+                                 LookSettings(), settings, device)
+    pngs = encode_pngs(sets, PNG_MAPS + GLB_MAPS)
+    truth = rasterize(model, [0], volume, size, 1, device)
+    for k, name in enumerate(("dirt", "wetness", "flow")):
+        data = pngs[(0, name)]
+        assert png_depth(data) == (16, 0), name                       # 16-bit greyscale
+        values = read_data_map(io.BytesIO(data))
+        assert len(np.unique(values[truth.covered])) > 1000, name
+        expected = np.clip(truth.stain[..., truth.channels.index(name)], 0, 1)
+        assert np.abs(values - expected)[truth.covered].max() <= 0.5 / 65535 + 1e-6, name
+    assert png_depth(pngs[(0, "roughness")]) == (16, 0)
+    assert png_depth(pngs[(0, "albedo")]) == (8, 2)                   # 8-bit sRGB RGB
+    assert png_depth(pngs[(0, "metallic_roughness")]) == (8, 2)
+    data = build_glb(model, sets, part_set, pngs)
+    assert_valid(data)
+    glb = parse(data)
+    assert len(glb.doc["images"]) == 2
+    for index in range(len(glb.doc["images"])):
+        assert png_depth(glb.image_bytes(index))[0] == 8, index
 
 
 def test_duck_keeps_its_camera(device):
@@ -285,15 +348,14 @@ def test_truck_clean_roughness_is_the_gltf_default_one(device):
     """The truck says nothing about roughness: glTF's default is 1.0, not roughness_clean."""
     _, sets, _, _ = bake(asset("cesium-milk-truck/CesiumMilkTruck.glb"), device, size=64, volume=clean_volume)
     for s in sets:
-        assert np.all(np.asarray(s.images["roughness"]) == 255), s.name
+        assert np.all(read_data_map(s.images["roughness"]) == 1.0), s.name
+        assert np.all(np.asarray(s.images["metallic_roughness"])[..., 1] == 255), s.name
 
 
 def test_dirt_moves_roughness_relative_to_the_source(duck_with_maps, device):
     look = LookSettings(roughness_clean=0.7, roughness_dirty=0.9, roughness_wet=0.35)
     _, sets, _, _ = bake(duck_with_maps[0], device, size=64, look=look)
-    rough = np.asarray(sets[0].images["roughness"], dtype=float) / 255
-    dirt = np.asarray(sets[0].images["dirt"], dtype=float) / 255
-    wet = np.asarray(sets[0].images["wetness"], dtype=float) / 255
+    rough, dirt, wet = (read_data_map(sets[0].images[name]) for name in ("roughness", "dirt", "wetness"))
     expected = np.clip(0.4 + 0.2 * dirt, 0, 1)
     expected = expected + (0.35 - expected) * wet
     assert np.abs(rough - expected).max() < 3 / 255

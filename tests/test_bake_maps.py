@@ -12,6 +12,7 @@ from PIL import Image
 
 from conftest import SAMPLES, asset
 from stainbake.asset.color import linear_to_srgb, srgb_to_linear
+from stainbake.asset.images import read_data_map, to_16bit
 from stainbake.asset.load import load_model
 from stainbake.asset.unwrap import unwrap_model
 from stainbake.bake import BakeSettings, LookSettings, bake_maps
@@ -149,7 +150,8 @@ def _seam_pairs(part: Part):
 
 
 def _seam_error(image: np.ndarray, pairs, level: int) -> float:
-    img = _mip(image.astype(np.float64) / 255.0, level)
+    """image: values in [0, 1]."""
+    img = _mip(np.asarray(image, dtype=np.float64), level)
     t = np.linspace(0.15, 0.85, 5)[:, None]
     worst = 0.0
     for (a0, a1), (b0, b1) in pairs:
@@ -171,9 +173,9 @@ def test_seams_match_on_both_sides_up_to_the_padded_mip_level(padding, clean_lev
                                      "wetness": lambda x, y, z: np.clip(0.5 - z, 0, 1)})
     buffers = rasterize(building, [0], volume, 256, 2, device)
     maps, covered = encode_maps(buffers, LookSettings(), device)
-    dirt = np.asarray(maps["dirt"])
-    albedo = np.asarray(maps["albedo"])
-    # bounded by the field's change across ~1.5 texels of the level, plus 8-bit rounding
+    dirt = read_data_map(maps["dirt"])
+    albedo = np.asarray(maps["albedo"]) / 255.0
+    # bounded by the field's change across ~1.5 texels of the level, plus the albedo's 8-bit rounding
     for level in range(clean_levels):
         tolerance = 0.015 * 2**level
         assert _seam_error(dirt, pairs, level) < tolerance, level
@@ -260,15 +262,61 @@ def test_composite_kernel_matches_the_host_reference(rng, channels, device):
     amounts = {name: stain[..., i] for i, name in enumerate(channels)}
     albedo, rough = composite(base[..., :3].astype(np.float64), amounts, look)
     assert np.abs(np.asarray(maps["albedo"]).astype(int) - to_8bit(linear_to_srgb(albedo))).max() <= 1
-    assert np.abs(np.asarray(maps["roughness"]).astype(int) - to_8bit(rough)).max() <= 1
+    assert np.abs(np.asarray(maps["roughness"]).astype(int) - to_16bit(rough)).max() <= 1
+    assert np.abs(np.asarray(maps["metallic_roughness"])[..., 1].astype(int) - to_8bit(rough)).max() <= 1
     zero = np.zeros(size)
     dirt = amounts.get("dirt", np.clip(np.clip(amounts.get("soluble", zero), 0, 1)
                                        + np.clip(amounts.get("insoluble", zero), 0, 1), 0, 1))
-    assert np.abs(np.asarray(maps["dirt"]).astype(int) - to_8bit(np.clip(dirt, 0, 1))).max() <= 1
+    assert np.abs(np.asarray(maps["dirt"]).astype(int) - to_16bit(np.clip(dirt, 0, 1))).max() <= 1
     for name in ("wetness", "flow"):
-        expected = to_8bit(np.clip(amounts.get(name, zero), 0, 1))
+        expected = to_16bit(np.clip(amounts.get(name, zero), 0, 1))
         assert np.abs(np.asarray(maps[name]).astype(int) - expected).max() <= 1
     assert ("dirt_soluble" in maps) == ("soluble" in channels)
+
+
+def test_data_maps_keep_16_bit_precision_and_the_colour_maps_stay_8_bit(device):
+    """A slow ramp over 1024 texels has ~1024 levels in every data map (8 bits: at most 256,
+    and bands), each within half a 16-bit step of the value; the albedo and the glb's
+    metallic_roughness are 8-bit, G the roughness map rounded."""
+    size = (4, 1024)
+    ramp = np.tile(np.linspace(0.1, 0.9, size[1], dtype=np.float32), (size[0], 1))
+    channels = ("dirt", "wetness", "flow", "drip", "soluble")
+    stain = np.stack([ramp, 1 - ramp, ramp ** 2, ramp, 0.5 * ramp], axis=-1)
+    base = np.full(size + (4,), 0.5, np.float32)
+    maps, _ = encode_maps(TexelBuffers(base, stain, np.zeros(size + (3,)), np.ones(size, np.int32), channels),
+                          LookSettings(), device)
+    for name, k in {"dirt": 0, "wetness": 1, "flow": 2, "drip": 3, "dirt_soluble": 4}.items():
+        assert maps[name].mode == "I;16", name
+        values = read_data_map(maps[name])
+        assert len(np.unique(values)) > 512, name
+        assert np.abs(values - stain[..., k]).max() <= 0.5 / 65535 + 1e-6, name
+    rough = np.asarray(maps["roughness"])
+    assert maps["roughness"].mode == "I;16" and len(np.unique(rough)) > 256
+    assert maps["albedo"].mode == "RGB" and np.asarray(maps["albedo"]).dtype == np.uint8
+    mr = np.asarray(maps["metallic_roughness"])
+    assert maps["metallic_roughness"].mode == "RGB" and mr.dtype == np.uint8
+    assert np.array_equal(mr[..., 1], to_8bit(rough / 65535))
+
+
+def test_the_resample_cache_keeps_16_bit_maps(device, tmp_path):
+    """The resample stage's cached arrays (an npz on disk) give back the same images, modes included."""
+    from stainbake.bake import BakedMaps
+    from stainbake.stages import resample
+
+    size = (8, 300)
+    ramp = np.tile(np.linspace(0, 1, size[1], dtype=np.float32), (size[0], 1))
+    maps, covered = encode_maps(TexelBuffers(np.full(size + (4,), 0.3, np.float32), np.stack([ramp, ramp], -1),
+                                             np.zeros(size + (3,)), np.ones(size, np.int32), ("dirt", "wetness")),
+                                LookSettings(), device)
+    arrays, info = resample._encode(BakedMaps(images=[maps], part_image=[0], coverage=[covered]))
+    np.savez(tmp_path / "a.npz", **arrays)
+    with np.load(tmp_path / "a.npz") as npz:
+        back = resample._decode({k: npz[k] for k in npz.files}, info)
+    assert set(back.images[0]) == set(maps)
+    for name, image in maps.items():
+        assert back.images[0][name].mode == image.mode, name
+        assert np.array_equal(np.asarray(back.images[0][name]), np.asarray(image)), name
+    assert len(np.unique(np.asarray(back.images[0]["dirt"]))) == size[1]
 
 
 def test_base_texture_follows_a_re_unwrap(device):
@@ -314,9 +362,9 @@ def test_multi_part_per_part_and_atlas_maps(device):
     names = {"albedo", "roughness", "metallic_roughness", "dirt", "wetness", "flow", "dirt_soluble", "dirt_insoluble"}
     for images in per_part.images:
         assert set(images) == names
-        assert images["albedo"].mode == "RGB" and images["dirt"].mode == "L" and images["albedo"].size == (64, 64)
+        assert images["albedo"].mode == "RGB" and images["dirt"].mode == "I;16" and images["albedo"].size == (64, 64)
         rough = np.asarray(images["roughness"])
-        assert np.array_equal(np.asarray(images["metallic_roughness"])[..., 1], rough)
+        assert np.array_equal(np.asarray(images["metallic_roughness"])[..., 1], to_8bit(rough / 65535))
         assert not np.asarray(images["metallic_roughness"])[..., 2].any()
     atlas_settings = BakeSettings(texture_size=128, supersample=1, atlas=True)
     atlas_model = unwrap_model(truck, texture_size=128, padding_px=atlas_settings.padding_texels, atlas=True)

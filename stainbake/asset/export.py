@@ -31,7 +31,8 @@ PNG_DATA = {"compress_type": zlib.Z_RLE}
 
 
 def encode_png(image, name: str) -> bytes:
-    """PNG bytes of the PIL ``image`` of map ``name`` (RGB or L; lossless)."""
+    """PNG bytes of the PIL ``image`` of map ``name`` (lossless; an RGB(A) image 8-bit, an I;16
+    data map a 16-bit greyscale PNG)."""
     buf = io.BytesIO()
     image.save(buf, format="PNG", **(PNG_COLOUR if name == "albedo" else PNG_DATA))
     return buf.getvalue()

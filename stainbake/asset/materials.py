@@ -20,6 +20,7 @@ import numpy as np
 from PIL import Image
 
 from stainbake.asset.color import linear_to_srgb
+from stainbake.asset.images import data_image, metallic_roughness, read_data_map, to_16bit
 from stainbake.bake import BakedMaps, BakeSettings, LookSettings
 from stainbake.mesh import Model
 
@@ -30,9 +31,10 @@ CORE_MAPS = {"dirt": "dirt", "wetness": "wetness", "flow": "flow"}
 
 @dataclass
 class OutputSet:
-    """One texture set of the output: ``images`` map name -> PIL image (albedo RGB sRGB, the
-    grey maps, metallic_roughness); ``parts`` the model parts using it; ``name`` for its files
-    (``<stem>_<name>_<map>[.<tile>].png``); ``tile`` its UDIM tile (0: none)."""
+    """One texture set of the output: ``images`` map name -> PIL image (albedo RGB 8-bit sRGB,
+    the grey data maps 16-bit linear, metallic_roughness RGB 8-bit); ``parts`` the model parts
+    using it; ``name`` for its files (``<stem>_<name>_<map>[.<tile>].png``); ``tile`` its UDIM
+    tile (0: none)."""
 
     images: dict[str, Image.Image]
     parts: list[int]
@@ -95,11 +97,10 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
     sources = [maps.images[k] for k in ks]
     size = sources[0]["roughness"].size[0]
     layout = _layout_parts(model, parts)
-    grey = [name for name, image in sources[0].items() if image.mode == "L" and name != "roughness"]
-    amounts = {name: np.mean([np.asarray(s[name], dtype=np.float32) for s in sources], axis=0) / 255.0
-               for name in grey}
-    images = dict(sources[0]) if len(ks) == 1 else {
-        name: Image.fromarray(to_8bit(values), "L") for name, values in amounts.items()}
+    grey = [name for name in sources[0] if name not in ("albedo", "metallic_roughness", "roughness")]
+    amounts = {name: np.mean([read_data_map(s[name]) for s in sources], axis=0).astype(np.float32)
+               for name in grey}          # the 16-bit values (an 8-bit map reads as well)
+    images = dict(sources[0]) if len(ks) == 1 else {name: data_image(values) for name, values in amounts.items()}
     channels = {channel: amounts[name] for channel, name in {**CORE_MAPS, **map_names}.items() if name in amounts}
 
     need = max(model.parts[i].albedo_px for i in parts) if parts else 0
@@ -135,14 +136,13 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
             rough0, metal = rough0[..., 3], metal[..., 3]
         _, rough = composite(np.zeros(rough0.shape + (3,), np.float32), channels, look, tints,
                              source_roughness=rough0)
-        rough, metal = pad_charts(covered, to_8bit(rough), to_8bit(metal))
-        images["roughness"] = Image.fromarray(rough, "L")
-        images["metallic_roughness"] = Image.fromarray(np.dstack([np.zeros_like(rough), rough, metal]), "RGB")
+        rough, metal = pad_charts(covered, to_16bit(rough), to_8bit(metal))
+        images["roughness"] = data_image(rough)
+        images["metallic_roughness"] = metallic_roughness(rough, metal)
     elif len(ks) > 1:
-        rough = np.mean([np.asarray(s["roughness"], dtype=np.float32) for s in sources], axis=0)
-        images["roughness"] = Image.fromarray(np.rint(rough).astype(np.uint8), "L")
-        zero = np.zeros(rough.shape, np.uint8)
-        images["metallic_roughness"] = Image.fromarray(np.dstack([zero, np.rint(rough).astype(np.uint8), zero]), "RGB")
+        rough = to_16bit(np.mean([read_data_map(s["roughness"]) for s in sources], axis=0))
+        images["roughness"] = data_image(rough)
+        images["metallic_roughness"] = metallic_roughness(rough)
     return images
 
 

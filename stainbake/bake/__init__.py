@@ -69,12 +69,14 @@ class LookSettings:
 
 @dataclass
 class BakedMaps:
-    """Baked textures: ``images[k]`` maps name -> 8-bit PIL image; part ``i`` uses
+    """Baked textures: ``images[k]`` maps name -> PIL image; part ``i`` uses
     ``images[part_image[i]]``.
 
-    Map names: "albedo" (RGB, sRGB), "roughness" (L, linear), "metallic_roughness" (RGB, glTF
-    layout: G = roughness, B = metallic = 0), "dirt", "wetness", "flow" (L, linear amounts in
-    [0, 1]) and "dirt_soluble" / "dirt_insoluble" when the volume has those channels.
+    Map names: "albedo" (RGB, 8-bit sRGB), "metallic_roughness" (RGB, 8-bit, glTF layout: G =
+    roughness, B = metallic = 0), and the 16-bit linear data maps (I;16,
+    :mod:`stainbake.asset.images`): "roughness", "dirt", "wetness", "flow" (amounts in [0, 1]),
+    "drip" and the effects' own ("dirt_soluble", "dirt_insoluble", ...) when the volume has
+    those channels.
     ``coverage[k]``: (H, W) bool, texels inside a UV triangle (before padding).
     """
 

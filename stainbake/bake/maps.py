@@ -1,6 +1,7 @@
 """Orchestration of the resample stage: rasterise parts, sample the stain volume, composite the
-look, encode 8-bit maps, pad the charts.  The per-texel work runs in Warp kernels
-(:mod:`.raster`) on the bake's device; :func:`composite` is the look's host reference.
+look, encode the maps (8-bit sRGB albedo, 16-bit linear data maps), pad the charts.  The
+per-texel work runs in Warp kernels (:mod:`.raster`) on the bake's device; :func:`composite` is
+the look's host reference.
 
 Colour model (all in linear RGB, amounts clamped to [0, 1]; see docs/maps.md).  The look is a
 list of tint layers (:class:`~stainbake.effects.base.Tint`), one or more per effect, in registry
@@ -13,7 +14,9 @@ for the first dirt layer when the volume has none of the layers' channels):
 * each layer tints toward its colour, in order: ``c = lerp(c, color_k, a_k)``
 * damp areas darken: ``c *= 1 - wet_darkening * w``
 * roughness: ``r = lerp(roughness_clean, roughness_dirty, D)``, then ``lerp(r, roughness_wet, w)``
-The albedo is encoded sRGB; every other map stores its linear value * 255.
+The albedo is encoded sRGB, 8 bit; the data maps (roughness, dirt, wetness, flow, drip and the
+effects' own) store round(65535 * value), 16-bit linear (:mod:`stainbake.asset.images`), and the
+glb's 8-bit metallic_roughness is the roughness rounded to 8 bits.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 import warp as wp
 
 from stainbake.asset.color import srgb_to_linear
+from stainbake.asset.images import data_image, metallic_roughness
 from stainbake.bake import BakedMaps, BakeSettings, LookSettings
 from stainbake.bake import raster
 from stainbake.errors import BakeError
@@ -251,7 +255,8 @@ def device_look(look: LookSettings) -> raster.Look:
 def encode_on_device(arrays: dict, covered: np.ndarray, channels: tuple[str, ...], look: LookSettings,
                      device: str, layers: tuple | None = None) -> tuple[dict[str, object], np.ndarray]:
     """Composite the look per texel (:func:`raster.composite_texels`, reference: :func:`composite`),
-    pad the 8-bit maps on the host (:func:`pad_charts`) and wrap them as PIL images.
+    pad the maps on the host (:func:`pad_charts`) and wrap them as PIL images: the albedo RGB
+    8-bit sRGB, metallic_roughness RGB 8-bit (the glb embeds both), the data maps ``I;16``.
 
     layers: (tints, {channel: extra map name}) of the scene's effects (default: :func:`default_layers`).
     """
@@ -269,33 +274,33 @@ def encode_on_device(arrays: dict, covered: np.ndarray, channels: tuple[str, ...
                                        dtype=np.float32).reshape(-1, 3), dtype=wp.vec3)
         tint_dirt = wp.array(np.array([int(t.dirt) for t in tints], dtype=np.int32).reshape(-1), dtype=wp.int32)
         albedo = wp.zeros(size + (3,), dtype=wp.uint8)
-        rough = wp.zeros(size, dtype=wp.uint8)
-        dirt = wp.zeros(size, dtype=wp.uint8)
-        amounts = wp.zeros(size + (arrays["stain"].shape[2],), dtype=wp.uint8)
+        rough = wp.zeros(size, dtype=wp.uint16)
+        dirt = wp.zeros(size, dtype=wp.uint16)
+        amounts = wp.zeros(size + (arrays["stain"].shape[2],), dtype=wp.uint16)
         launch_rows(raster.composite_texels, size[0], size[1], device, [
             arrays["base"], arrays["stain"], lookup, tint_channel, tint_color, tint_dirt,
             device_look(look), albedo, rough, dirt, amounts])
         albedo, rough, dirt, amounts = pad_charts(covered, albedo.numpy(), rough.numpy(), dirt.numpy(), amounts.numpy())
-    zero = np.zeros(size, dtype=np.uint8)
+    zero = np.zeros(size, dtype=np.uint16)
     maps = {
         "albedo": Image.fromarray(albedo, "RGB"),
-        "roughness": Image.fromarray(rough, "L"),
-        "metallic_roughness": Image.fromarray(np.dstack([zero, rough, zero]), "RGB"),
-        "dirt": Image.fromarray(dirt, "L"),
-        "wetness": Image.fromarray(amounts[..., index["wetness"]] if "wetness" in index else zero, "L"),
-        "flow": Image.fromarray(amounts[..., index["flow"]] if "flow" in index else zero, "L"),
+        "roughness": data_image(rough),
+        "metallic_roughness": metallic_roughness(rough),
+        "dirt": data_image(dirt),
+        "wetness": data_image(amounts[..., index["wetness"]] if "wetness" in index else zero),
+        "flow": data_image(amounts[..., index["flow"]] if "flow" in index else zero),
     }
     if "drip" in index:
-        maps["drip"] = Image.fromarray(np.ascontiguousarray(amounts[..., index["drip"]]), "L")
+        maps["drip"] = data_image(amounts[..., index["drip"]])
     for channel, name in map_names.items():
         if channel in index:
-            maps[name] = Image.fromarray(np.ascontiguousarray(amounts[..., index[channel]]), "L")
+            maps[name] = data_image(amounts[..., index[channel]])
     return maps, covered
 
 
 def bake_maps(model: Model, volume: StainVolume, bake: BakeSettings, look: LookSettings, device: str,
               progress=None, layers: tuple | None = None) -> BakedMaps:
-    """Bake every part (or one shared atlas when ``bake.atlas``) into 8-bit maps.
+    """Bake every part (or one shared atlas when ``bake.atlas``) into maps (:func:`encode_on_device`).
 
     The parts' UVs must be bake-ready (:func:`stainbake.asset.unwrap.unwrap_model`): inside
     [0, 1], not overlapping within one texture.  progress: ``progress(fraction, message)``;

@@ -161,6 +161,12 @@ def to_byte(v: float) -> wp.uint8:
 
 
 @wp.func
+def to_word(v: float) -> wp.uint16:
+    """[0, 1] -> 0..65535, rounded to nearest (the 16-bit data maps)."""
+    return wp.uint16(int(wp.clamp(v, 0.0, 1.0) * 65535.0 + 0.5))
+
+
+@wp.func
 def channel_or_zero(stain: wp.array3d(dtype=wp.float32), y: int, x: int, c: int) -> float:
     if c < 0:
         return 0.0
@@ -189,12 +195,13 @@ def composite_texels(
     tint_dirt: wp.array(dtype=wp.int32),        # (L,) 1: the layer counts as dirt
     look: Look,
     out_albedo: wp.array3d(dtype=wp.uint8),     # (H, W, 3) sRGB
-    out_roughness: wp.array2d(dtype=wp.uint8),  # (H, W) linear
-    out_dirt: wp.array2d(dtype=wp.uint8),       # (H, W) linear: dirt, else the dirt layers' sum
-    out_channels: wp.array3d(dtype=wp.uint8),   # (H, W, C) linear copies of the channels
+    out_roughness: wp.array2d(dtype=wp.uint16), # (H, W) linear, 16-bit
+    out_dirt: wp.array2d(dtype=wp.uint16),      # (H, W) linear, 16-bit: dirt, else the dirt layers' sum
+    out_channels: wp.array3d(dtype=wp.uint16),  # (H, W, C) linear 16-bit copies of the channels
     row0: int,                                  # first row of this launch (launches in row bands)
 ):
-    """The look of :func:`stainbake.bake.maps.composite` (its host reference), per texel, 8-bit."""
+    """The look of :func:`stainbake.bake.maps.composite` (its host reference), per texel: the
+    albedo 8-bit sRGB, the data maps 16-bit linear (:mod:`stainbake.asset.images`)."""
     y, x = wp.tid()
     y = y + row0
     layers = tint_channel.shape[0]
@@ -225,7 +232,7 @@ def composite_texels(
     rough = rough + (look.roughness_wet - rough) * wet
     for k in range(3):
         out_albedo[y, x, k] = to_byte(srgb_encode(c[k]))
-    out_roughness[y, x] = to_byte(rough)
-    out_dirt[y, x] = to_byte(dirt)
+    out_roughness[y, x] = to_word(rough)
+    out_dirt[y, x] = to_word(dirt)
     for k in range(stain.shape[2]):
-        out_channels[y, x, k] = to_byte(stain[y, x, k])
+        out_channels[y, x, k] = to_word(stain[y, x, k])

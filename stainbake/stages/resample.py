@@ -10,7 +10,9 @@ from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from PIL import Image
 
-VERSION = 2   # 2: images cached as raw pixel arrays (no PNG encoding on the hot path)
+# 3: the data maps are 16-bit (I;16 images, uint16 arrays; an 8-bit entry would bake 8-bit PNGs);
+# 2: images cached as raw pixel arrays (no PNG encoding on the hot path)
+VERSION = 3
 
 
 def _params(job) -> dict:
@@ -47,6 +49,7 @@ STAGE = Stage("resample", VERSION, ("unwrap", "accumulate"), _params, _run, _enc
 
 
 def _image(pixels: np.ndarray, mode: str) -> Image.Image:
-    """A PIL image from cached pixels; the mode follows from the array's shape (L, RGB, RGBA)."""
+    """A PIL image from cached pixels; the mode follows from the array's shape and dtype (uint8:
+    L, RGB, RGBA; uint16 (H, W): I;16, the 16-bit data maps)."""
     image = Image.fromarray(np.ascontiguousarray(pixels))
     return image if image.mode == mode else image.convert(mode)
