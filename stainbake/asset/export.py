@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import io
 import os
-import zlib
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -22,12 +21,14 @@ from stainbake.mesh import Model, Part
 #: The maps the GLB embeds, per texture set.
 GLB_MAPS = ("albedo", "metallic_roughness")
 
-#: Pillow PNG options (both lossless).  The data maps are smooth fields that zlib's run-length
-#: strategy packs about as small as the default level 6 (-1 to +11 % on the bunny) in a third of
-#: the time; the albedo can carry the model's own photographic texture, which run-length packs
-#: badly (+40 %): level 4, ~8 % larger than level 6 and about twice as fast.
+#: Pillow PNG options (both lossless).  The albedo can carry the model's own photographic
+#: texture, which zlib's run-length strategy packs badly (+40 %): level 4, ~8 % larger than the
+#: default level 6 and about twice as fast.  The data maps are 16-bit grey: run-length packed
+#: them as small as level 6 while they were 8-bit, but their low bytes are no runs (building
+#: sample, smooth fields at 1024 px, 2026-12-18: dirt 282 KiB run-length, 217 level 4, 212 level
+#: 6; roughness 215 / 136 / 124), so they take level 4 too (30-50 ms a 1024 px map).
 PNG_COLOUR = {"compress_level": 4}
-PNG_DATA = {"compress_type": zlib.Z_RLE}
+PNG_DATA = {"compress_level": 4}
 
 
 def encode_png(image, name: str) -> bytes:
