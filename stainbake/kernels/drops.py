@@ -1,0 +1,585 @@
+"""Surface-drop kernels: water drops that run on a triangle mesh (issue 19, fine streaks).
+
+One thread per drop, no neighbour search.  A drop lives on one face at a time; when a step takes
+it over an edge it moves to the face across (the mesh's adjacency), so it can neither enter a
+closed mesh nor leave a hole-free surface.  :func:`make_drop_kernels` builds the step kernels
+around a caller's ``sink`` (a ``wp.func`` called for every attached drop each step), the way
+:func:`stainbake.kernels.sph.make_kernels` composes the effects' hooks.  Orchestration (mesh
+tables, seeding, the step loop, ledgers): :mod:`stainbake.drops`.
+
+Units SI (m, s, kg, N).  Drop state (one entry per drop, :class:`Drops`):
+
+- ``face`` (int): the face it is on (airborne: the face it left or last touched);
+- ``x`` (vec3, m): attached: a point of that face (on its plane, inside the triangle);
+  airborne: a point in the air outside the surface;
+- ``v`` (vec3, m/s): attached: tangent to the face (``v . n = 0``); airborne: any;
+- ``mass`` (float, kg): water it holds (0 once spent);
+- ``status`` (int): ATTACHED, AIRBORNE, LOST (left the bounding box; keeps its mass for
+  inspection, booked as lost) or SPENT (merged into another drop or dried into the film; mass 0);
+- ``rng`` (uint32): its random stream (the ``wander`` noise);
+- ``wet`` (float, 0..1): the wetness of its face when it arrived there (what earlier drops left;
+  its own deposit on the face it is on does not count, so a drop never follows itself).
+
+Water ledger (float64 kg): seeded = sum(mass of attached + airborne drops) + sum(film) +
+book[BOOK_LOST] + book[BOOK_EVAPORATED] + book[BOOK_ROUNDOFF].  Every transfer books the exact
+float64 difference of the float32 masses, so the ledger closes to float64 round-off; the float32
+round-off of a merge or a film pick-up goes to BOOK_ROUNDOFF.
+"""
+
+import functools
+import itertools
+
+import warp as wp
+
+# drop status
+ATTACHED = wp.constant(0)
+AIRBORNE = wp.constant(1)
+LOST = wp.constant(2)
+SPENT = wp.constant(3)
+
+# slots of the float64 book (kg)
+BOOK_LOST = wp.constant(0)          # airborne drops that left the bounding box (or went non-finite)
+BOOK_EVAPORATED = wp.constant(1)
+BOOK_ROUNDOFF = wp.constant(2)      # float32 round-off of merges and film pick-ups (signed)
+BOOK_SIZE = 3
+
+# event counters
+COUNT_DETACH_UNDERSIDE = wp.constant(0)   # gravity pulled it off the face
+COUNT_DETACH_EDGE = wp.constant(1)        # thrown off a sharp convex edge
+COUNT_DETACH_BOUNDARY = wp.constant(2)    # ran over an open boundary edge
+COUNT_LANDED = wp.constant(3)
+COUNT_LANDED_BACK = wp.constant(4)        # landings on the back of a face (open sheets)
+COUNT_LOST = wp.constant(5)
+COUNT_MERGED = wp.constant(6)
+COUNT_DRIED = wp.constant(7)
+COUNT_CROSSINGS = wp.constant(8)          # edges crossed
+COUNT_STUCK = wp.constant(9)              # steps that used up max_crossings (motion cut short)
+COUNT_NONFINITE = wp.constant(10)
+COUNT_SIZE = 11
+COUNT_NAMES = ("detach_underside", "detach_edge", "detach_boundary", "landed", "landed_back", "lost",
+               "merged", "dried", "crossings", "stuck", "nonfinite")
+
+
+# --- structs ----------------------------------------------------------------------------------
+
+@wp.struct
+class Surface:
+    """The mesh, per face (F faces).  Edge k of a face runs from its vertex k to vertex k+1."""
+
+    mesh: wp.uint64                             # wp.Mesh id (landing ray casts)
+    vertices: wp.array(dtype=wp.vec3)           # (V,) m
+    faces: wp.array(dtype=wp.vec3i)             # (F,) vertex indices, counter-clockwise about n
+    normal: wp.array(dtype=wp.vec3)             # (F,) unit outward normal
+    plane: wp.array(dtype=float)                # (F,) n . x on the face, m
+    edge_normal: wp.array(dtype=wp.mat33)       # (F,) row k: in-plane unit normal of edge k, inward
+    edge_offset: wp.array(dtype=wp.vec3)        # (F,) component k: edge_normal[k] . vertex k, m
+    neighbour: wp.array(dtype=wp.vec3i)         # (F,) face across edge k, -1 on a boundary
+    neighbour_edge: wp.array(dtype=wp.vec3i)    # (F,) that face's index of the shared edge
+    bend: wp.array(dtype=wp.vec3)               # (F,) angle between the normals across edge k, rad:
+                                                #      > 0 convex, < 0 concave
+    film_cap: wp.array(dtype=float)             # (F,) kg: residual film of one face, rho h_f area
+    film: wp.array(dtype=wp.float64)            # (F,) kg: water left on the face
+    lower: wp.vec3                              # bounding box for airborne drops, m
+    upper: wp.vec3
+
+
+@wp.struct
+class Physics:
+    """Constants of the drop model (see :class:`stainbake.drops.DropParams` for their meaning)."""
+
+    gravity: wp.vec3        # m/s^2
+    gamma: float            # surface tension, N/m
+    rho: float              # water density, kg/m^3
+    mu: float               # dynamic viscosity, Pa s
+    c_r: float              # retention coefficient on a dry face (k_w applied), -
+    c_a: float              # adhesion (hold-on) coefficient (k_w applied), -
+    c_d: float              # contact-line drag coefficient, -
+    wet_retention: float    # retention on a fully wetted face / on a dry one, -
+    pull: float             # trail pull coefficient, trail_pull c_r (1 - wet_retention), -
+    film_thickness: float   # residual film thickness h_f, m
+    evaporation: float      # kg / (m^2 s) of contact area
+    edge_angle: float       # convex edges sharper than this can throw drops off, rad
+    detach: int             # 0: adhesion always holds (detachment off, except open boundaries)
+    air_drag: float         # linear air drag of airborne drops, 1/s
+    wander: float           # random tangential acceleration of moving drops, m/s^1.5
+    max_crossings: int      # edges one drop may cross in one step
+    eps: float              # stand-off of a detaching drop from the surface, m
+    min_mass: float         # lighter drops dry into the film, kg
+
+
+@wp.struct
+class Drops:
+    """Per-drop state (N drops); see the module docstring."""
+
+    face: wp.array(dtype=int)
+    x: wp.array(dtype=wp.vec3)
+    v: wp.array(dtype=wp.vec3)
+    mass: wp.array(dtype=float)
+    status: wp.array(dtype=int)
+    rng: wp.array(dtype=wp.uint32)
+    wet: wp.array(dtype=float)
+
+
+@wp.struct
+class Ledger:
+    """Books and counters of a run."""
+
+    book: wp.array(dtype=wp.float64)        # (BOOK_SIZE,) kg
+    counters: wp.array(dtype=int)           # (COUNT_SIZE,)
+    detached: wp.array(dtype=wp.float64)    # (F,) kg of water that left the surface from the face
+    landed: wp.array(dtype=wp.float64)      # (F,) kg of water that landed on the face
+
+
+@wp.struct
+class FaceWater:
+    """State of the default sink :func:`face_water_sink`."""
+
+    wet_time: wp.array(dtype=float)         # (F,) s: drop residence time (sum over drops)
+    water: wp.array(dtype=wp.float64)       # (F,) kg: water passed over the face
+    inv_chord: wp.array(dtype=float)        # (F,) 1/m: perimeter / (pi area), the mean chord's inverse
+
+
+@wp.func
+def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float,
+                    state: FaceWater):
+    """Default sink: per face, drop residence time (s; equals the wet time while the face holds at
+    most one drop) and water passed, sum of m |v| dt / mean chord (kg: a drop crossing the face
+    adds about its mass)."""
+    wp.atomic_add(state.wet_time, face, dt)
+    wp.atomic_add(state.water, face, wp.float64(mass * speed * dt * state.inv_chord[face]))
+
+
+# --- functions --------------------------------------------------------------------------------
+
+@wp.func
+def contact_width(mass: float, rho: float) -> float:
+    """Contact width of a hemispherical cap of the drop's volume V = m / rho: w = 2 (3 V / (2 pi))^(1/3), m."""
+    return 2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * rho), 1.0 / 3.0)
+
+
+@wp.func
+def wetness(surf: Surface, f: int) -> float:
+    """Film on face f over its residual film, clamped to [0, 1] (0 when the film model is off)."""
+    cap = surf.film_cap[f]
+    if cap <= 0.0:
+        return 0.0
+    return wp.clamp(float(surf.film[f]) / cap, 0.0, 1.0)
+
+
+@wp.func
+def closest_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3) -> wp.vec3:
+    """Closest point to p of triangle abc (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return a
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return b
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        return a + (d1 / (d1 - d3)) * ab
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return c
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        return a + (d2 / (d2 - d6)) * ac
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        return b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b)
+    denom = 1.0 / (va + vb + vc)
+    return a + (vb * denom) * ab + (vc * denom) * ac
+
+
+@wp.func
+def settle_on_face(surf: Surface, f: int, p: wp.vec3) -> wp.vec3:
+    """The point of face f closest to p (on its plane, inside the triangle)."""
+    t = surf.faces[f]
+    return closest_on_triangle(p, surf.vertices[t[0]], surf.vertices[t[1]], surf.vertices[t[2]])
+
+
+@wp.func
+def unfold(u: wp.vec3, edge: wp.vec3, out1: wp.vec3, in2: wp.vec3) -> wp.vec3:
+    """A vector tangent to face 1 carried over the shared edge onto face 2 (rotated about the
+    edge by the bend angle; its length is kept): edge, the edge's unit direction; out1, face 1's
+    in-plane normal out through the edge; in2, face 2's in-plane normal into face 2."""
+    return wp.dot(u, edge) * edge + wp.dot(u, out1) * in2
+
+
+@wp.func
+def trail_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, heading: wp.vec3, s: float, w: float,
+                m: float) -> wp.vec3:
+    """Pull toward wetter ground (m/s^2).  Where the drop (contact width w, centre x on face f of
+    wetness s) straddles edge k, the part of its contact line over the neighbour is held
+    differently: F = pull gamma w sum_k (s_k - s) overlap_k u_k, with u_k the in-plane unit
+    normal out through edge k, overlap_k = max(0, 1 - 2 d_k / w) (d_k: distance to the edge) and
+    pull = trail_pull c_r (1 - wet_retention) the dry-to-wet retention step.  Only the component
+    across ``heading`` (the way the drop moves or would move) is kept, and edges behind it are
+    skipped: along its path the hysteresis already tells wet from dry, and a drop's own fresh
+    trail must not steer it."""
+    e = wp.vec3(0.0, 0.0, 0.0)
+    lh = wp.length(heading)
+    if lh > 0.0:
+        e = heading / lh
+    planes = surf.edge_normal[f]
+    offsets = surf.edge_offset[f]
+    nb = surf.neighbour[f]
+    total = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(3):
+        g = nb[k]
+        out = -planes[k]
+        if g >= 0 and wp.dot(out, e) >= 0.0:
+            overlap = 1.0 - 2.0 * wp.max(wp.dot(planes[k], x) - offsets[k], 0.0) / w
+            if overlap > 0.0:
+                total += ((wetness(surf, g) - s) * overlap) * (out - wp.dot(out, e) * e)
+    return (phys.pull * phys.gamma * w / m) * total
+
+
+@wp.func
+def new_velocity(phys: Physics, v: wp.vec3, a: wp.vec3, a_r: float, inv_tau: float, dt: float) -> wp.vec3:
+    """One implicit step of dv/dt = a - a_r v/|v| - v / tau (m/s): the drive a, Coulomb-like
+    retention a_r (static when at rest: the drop stays put while |a| <= a_r) and linear drag.
+    The steady speed (|a| - a_r) tau is exact for any dt."""
+    u = v + dt * a
+    lu = wp.length(u)
+    if lu <= dt * a_r:
+        return wp.vec3(0.0, 0.0, 0.0)
+    return (u - (dt * a_r / lu) * u) / (1.0 + dt * inv_tau)
+
+
+@wp.func
+def book_detach(drops: Drops, led: Ledger, i: int, f: int, x: wp.vec3, v: wp.vec3, m: float, why: int):
+    drops.status[i] = AIRBORNE
+    drops.face[i] = f
+    drops.x[i] = x
+    drops.v[i] = v
+    wp.atomic_add(led.detached, f, wp.float64(m))
+    wp.atomic_add(led.counters, why, 1)
+
+
+@wp.func
+def in_box(surf: Surface, x: wp.vec3) -> bool:
+    return (x[0] >= surf.lower[0] and x[1] >= surf.lower[1] and x[2] >= surf.lower[2]
+            and x[0] <= surf.upper[0] and x[1] <= surf.upper[1] and x[2] <= surf.upper[2])
+
+
+@wp.func
+def exchange_film(surf: Surface, phys: Physics, led: Ledger, f: int, m: float, w: float, speed: float,
+                  dt: float) -> float:
+    """Film exchange of a drop of mass m (kg) moving at ``speed`` over face f; the new mass.
+    The swept area w |v| dt relaxes to the residual film h_f: the drop leaves
+    e = rho h_f w |v| dt (1 - film / film_cap) (kg), or picks up -e where the film is thicker."""
+    cap = surf.film_cap[f]
+    if cap <= 0.0 or speed <= 0.0:
+        return m
+    ratio = float(surf.film[f]) / cap
+    e = phys.rho * phys.film_thickness * w * speed * dt * (1.0 - ratio)
+    if e > 0.0:
+        m_new = wp.max(m - e, 0.0)
+        wp.atomic_add(surf.film, f, wp.float64(m) - wp.float64(m_new))
+        return m_new
+    if e < 0.0:
+        want = wp.float64(-e)
+        old = wp.atomic_add(surf.film, f, -want)
+        taken = wp.min(want, wp.max(old - wp.float64(cap), wp.float64(0.0)))
+        if taken < want:
+            wp.atomic_add(surf.film, f, want - taken)       # give back what was not there
+        m_new = float(wp.float64(m) + taken)
+        wp.atomic_add(led.book, BOOK_ROUNDOFF, taken - (wp.float64(m_new) - wp.float64(m)))
+        return m_new
+    return m
+
+
+# --- kernels that do not depend on the sink ---------------------------------------------------
+
+@wp.kernel(enable_backward=False)
+def init_rng(rng: wp.array(dtype=wp.uint32), seed: int, first: int):
+    """Random streams of drops first.. (keyed by seed and drop index)."""
+    i = wp.tid()
+    rng[first + i] = wp.rand_init(seed, first + i)
+
+
+@wp.kernel(enable_backward=False)
+def closest_faces(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: float,
+                  face: wp.array(dtype=int), closest: wp.array(dtype=wp.vec3)):
+    """The face of the mesh closest to each point (-1 beyond max_dist, m) and the closest point."""
+    i = wp.tid()
+    q = wp.mesh_query_point_no_sign(mesh, points[i], max_dist)
+    if q.result:
+        face[i] = q.face
+        closest[i] = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+    else:
+        face[i] = -1
+        closest[i] = points[i]
+
+
+@wp.kernel(enable_backward=False)
+def settle_points(vertices: wp.array(dtype=wp.vec3), faces: wp.array(dtype=wp.vec3i),
+                  face: wp.array(dtype=int), points: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec3)):
+    """Each point moved to the closest point of its face."""
+    i = wp.tid()
+    t = faces[face[i]]
+    out[i] = closest_on_triangle(points[i], vertices[t[0]], vertices[t[1]], vertices[t[2]])
+
+
+@wp.kernel(enable_backward=False)
+def record(drops: Drops, row: int, x_out: wp.array2d(dtype=wp.vec3), status_out: wp.array2d(dtype=int)):
+    """Row ``row`` of a trajectory: positions and status of every drop."""
+    i = wp.tid()
+    x_out[row, i] = drops.x[i]
+    status_out[row, i] = drops.status[i]
+
+
+@wp.kernel(enable_backward=False)
+def claim_faces(drops: Drops, resident: wp.array(dtype=int)):
+    """Each face with attached drops elects one resident (the highest index)."""
+    i = wp.tid()
+    if drops.status[i] == ATTACHED:
+        wp.atomic_max(resident, drops.face[i], i)
+
+
+@wp.kernel(enable_backward=False)
+def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=int),
+                         gain_m: wp.array(dtype=wp.float64), gain_p: wp.array(dtype=wp.vec3),
+                         led: Ledger):
+    """An attached drop that touches its face's resident (centres closer than the mean of their
+    contact widths) hands it its water and momentum and is spent.  Residents never merge, so no
+    chains; drops on different faces never merge."""
+    i = wp.tid()
+    if drops.status[i] != ATTACHED:
+        return
+    j = resident[drops.face[i]]
+    if j == i or j < 0:
+        return
+    mi = drops.mass[i]
+    reach = 0.5 * (contact_width(mi, phys.rho) + contact_width(drops.mass[j], phys.rho))
+    if wp.length_sq(drops.x[i] - drops.x[j]) >= reach * reach:
+        return
+    wp.atomic_add(gain_m, j, wp.float64(mi))
+    wp.atomic_add(gain_p, j, mi * drops.v[i])
+    drops.status[i] = SPENT
+    drops.mass[i] = 0.0
+    drops.v[i] = wp.vec3(0.0, 0.0, 0.0)
+    wp.atomic_add(led.counters, COUNT_MERGED, 1)
+
+
+@wp.kernel(enable_backward=False)
+def apply_merges(drops: Drops, resident: wp.array(dtype=int), gain_m: wp.array(dtype=wp.float64),
+                 gain_p: wp.array(dtype=wp.vec3), led: Ledger):
+    """Residents take the water and momentum handed to them (the float32 round-off of the new
+    mass is booked); every face's election is cleared for the next step."""
+    i = wp.tid()
+    status = drops.status[i]
+    if status == ATTACHED:
+        resident[drops.face[i]] = -1
+    gm = gain_m[i]
+    if gm <= wp.float64(0.0):
+        return
+    m = drops.mass[i]
+    m_new = float(wp.float64(m) + gm)
+    drops.v[i] = (m * drops.v[i] + gain_p[i]) / m_new
+    drops.mass[i] = m_new
+    wp.atomic_add(led.book, BOOK_ROUNDOFF, wp.float64(m) + gm - wp.float64(m_new))
+    gain_m[i] = wp.float64(0.0)
+    gain_p[i] = wp.vec3(0.0, 0.0, 0.0)
+
+
+# --- the step, composed with the sink ---------------------------------------------------------
+
+_modules = itertools.count()
+
+
+@functools.lru_cache(maxsize=None)
+def make_drop_kernels(sink=None) -> dict:
+    """The drop-step kernel around ``sink`` (default :func:`face_water_sink`), in a Warp module of
+    its own.
+
+    ``sink`` is a ``wp.func`` with the signature ``(x: vec3, n: vec3, face: int, mass: float,
+    speed: float, dt: float, state: S)``, called once per step for every drop attached at the end
+    of the step (position m, face normal, face, mass kg, speed m/s, dt s), where S is a
+    ``wp.struct`` of the caller's (read from the annotation of the sink's last parameter) that
+    carries the arrays it accumulates into.  Returns {"step": kernel, "State": S}.  The step
+    kernel takes (surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, state: S).
+    """
+    sink = face_water_sink if sink is None else sink
+    State = list(sink.input_types.values())[-1]
+    module = f"stainbake_drops_{sink.key}_{next(_modules)}"
+
+    @wp.kernel(enable_backward=False, module=module)
+    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, sink_state: State):
+        """One step of drop i (dt s).
+
+        Attached: gravity along the face, retention F_r = c_r gamma w (lowered on wetted faces),
+        trail pull and drag give the new velocity (:func:`new_velocity`); the drop moves, crossing
+        edges to the neighbouring faces (velocity and the rest of the step rotated about the edge
+        onto each new face, same speed: :func:`unfold`); it detaches (becomes airborne, eps off
+        the surface) where adhesion F_a = c_a gamma w cannot hold it: the pull off the face, m max(0, g . n), or at
+        a convex edge sharper than edge_angle the centripetal need m |v|^2 bend / w plus the pull
+        off the next face; always at an open boundary.  Then it exchanges water with the film,
+        evaporates, dries out below min_mass, and the sink sees it.
+
+        Airborne: ballistic step (gravity, linear air drag); it lands where the step's segment
+        meets the mesh (wp.mesh_query_ray), attached there with its tangential velocity, or is
+        lost outside the bounding box.
+        """
+        i = wp.tid()
+        status = drops.status[i]
+        if status == AIRBORNE:
+            x = drops.x[i]
+            v = (drops.v[i] + dt * phys.gravity) / (1.0 + dt * phys.air_drag)
+            seg = dt * v
+            m = drops.mass[i]
+            if not (wp.isfinite(x + seg)):
+                drops.status[i] = LOST
+                wp.atomic_add(led.book, BOOK_LOST, wp.float64(m))
+                wp.atomic_add(led.counters, COUNT_NONFINITE, 1)
+                return
+            if wp.length_sq(seg) > 0.0:
+                q = wp.mesh_query_ray(surf.mesh, x, seg, 1.0)
+                if q.result:
+                    g = q.face
+                    n2 = surf.normal[g]
+                    if wp.dot(seg, n2) > 0.0:
+                        wp.atomic_add(led.counters, COUNT_LANDED_BACK, 1)
+                    drops.x[i] = settle_on_face(surf, g, x + q.t * seg)
+                    drops.v[i] = v - wp.dot(v, n2) * n2       # the impact takes the normal part
+                    drops.face[i] = g
+                    drops.wet[i] = wetness(surf, g)
+                    drops.status[i] = ATTACHED
+                    wp.atomic_add(led.landed, g, wp.float64(m))
+                    wp.atomic_add(led.counters, COUNT_LANDED, 1)
+                    return
+            x = x + seg
+            drops.x[i] = x
+            drops.v[i] = v
+            if not in_box(surf, x):
+                drops.status[i] = LOST
+                wp.atomic_add(led.book, BOOK_LOST, wp.float64(m))
+                wp.atomic_add(led.counters, COUNT_LOST, 1)
+            return
+        if status != ATTACHED:
+            return
+
+        f = drops.face[i]
+        x = drops.x[i]
+        v = drops.v[i]
+        m = drops.mass[i]
+        n = surf.normal[f]
+        w = contact_width(m, phys.rho)
+        hold = phys.c_a * phys.gamma * w                    # adhesion capacity F_a, N
+        gn = wp.dot(phys.gravity, n)
+        if phys.detach != 0 and m * gn > hold:              # underside: gravity pulls it off
+            book_detach(drops, led, i, f, x + phys.eps * n, v, m, COUNT_DETACH_UNDERSIDE)
+            return
+        g_t = phys.gravity - gn * n
+        s = drops.wet[i]
+        a_r = phys.c_r * (1.0 - (1.0 - phys.wet_retention) * s) * phys.gamma * w / m
+        a = g_t
+        if phys.pull > 0.0:
+            heading = v
+            if wp.length_sq(v) == 0.0:
+                heading = g_t
+            a = a + trail_accel(surf, phys, f, x, heading, s, w, m)
+        if phys.wander > 0.0 and wp.length_sq(v) > 0.0:
+            state = drops.rng[i]
+            e1 = wp.normalize(v)
+            e2 = wp.cross(n, e1)
+            kick = phys.wander / wp.sqrt(dt)                # white noise: dv ~ wander sqrt(dt)
+            a = a + kick * (wp.randn(state) * e1 + wp.randn(state) * e2)
+            drops.rng[i] = state
+        inv_tau = phys.c_d * phys.mu * w / m                # drag F = c_d mu w v: 1/tau, 1/s
+        v = new_velocity(phys, v, a, a_r, inv_tau, dt)
+
+        # move, crossing edges
+        d = dt * v
+        skip = int(-1)
+        done = bool(False)
+        crossed = int(0)
+        for _c in range(phys.max_crossings + 1):
+            t_exit = float(2.0)
+            k = int(-1)
+            planes = surf.edge_normal[f]
+            offsets = surf.edge_offset[f]
+            for e in range(3):
+                if e != skip:
+                    rate = wp.dot(planes[e], d)
+                    if rate < 0.0:
+                        t = wp.max(wp.dot(planes[e], x) - offsets[e], 0.0) / (-rate)
+                        if t < t_exit:
+                            t_exit = t
+                            k = e
+            if k < 0 or t_exit >= 1.0:
+                x = x + d
+                done = True
+                break
+            if _c == phys.max_crossings:
+                break                                       # out of crossings: stop at this edge
+            xe = x + t_exit * d
+            g = surf.neighbour[f][k]
+            if g < 0:                                       # open boundary: it runs off
+                out = wp.normalize(n - planes[k])
+                book_detach(drops, led, i, f, xe + phys.eps * out, v, m, COUNT_DETACH_BOUNDARY)
+                wp.atomic_add(led.counters, COUNT_CROSSINGS, crossed)
+                return
+            n2 = surf.normal[g]
+            bend = surf.bend[f][k]
+            if phys.detach != 0 and bend > phys.edge_angle:
+                need = wp.length_sq(v) * bend / w + wp.max(wp.dot(phys.gravity, n2), 0.0)
+                if m * need > hold:                         # thrown off a sharp convex edge
+                    out = wp.normalize(n + n2 - planes[k])
+                    book_detach(drops, led, i, f, xe + phys.eps * out, v, m, COUNT_DETACH_EDGE)
+                    wp.atomic_add(led.counters, COUNT_CROSSINGS, crossed)
+                    return
+            skip = surf.neighbour_edge[f][k]
+            edge = wp.cross(planes[k], n)
+            in2 = surf.edge_normal[g][skip]
+            v = unfold(v, edge, -planes[k], in2)
+            d = unfold((1.0 - t_exit) * d, edge, -planes[k], in2)
+            f = g
+            n = n2
+            s = wetness(surf, g)
+            x = xe - (wp.dot(n2, xe) - surf.plane[g]) * n2
+            crossed += 1
+        if crossed > 0:
+            wp.atomic_add(led.counters, COUNT_CROSSINGS, crossed)
+        if not done:
+            wp.atomic_add(led.counters, COUNT_STUCK, 1)
+        x = settle_on_face(surf, f, x)
+        v = v - wp.dot(v, n) * n
+        speed = wp.length(v)
+
+        # water: film exchange, evaporation, drying
+        m_new = exchange_film(surf, phys, led, f, m, w, speed, dt)
+        if phys.evaporation > 0.0:
+            r = 0.5 * w
+            m_dry = wp.max(m_new - phys.evaporation * wp.pi * r * r * dt, 0.0)
+            wp.atomic_add(led.book, BOOK_EVAPORATED, wp.float64(m_new) - wp.float64(m_dry))
+            m_new = m_dry
+        if not (wp.isfinite(x) and wp.isfinite(v)):
+            drops.status[i] = LOST
+            wp.atomic_add(led.book, BOOK_LOST, wp.float64(m_new))
+            wp.atomic_add(led.counters, COUNT_NONFINITE, 1)
+            drops.mass[i] = m_new
+            return
+        drops.face[i] = f
+        drops.x[i] = x
+        drops.v[i] = v
+        drops.wet[i] = s
+        if m_new < phys.min_mass:                            # dried: the rest stays on the face
+            wp.atomic_add(surf.film, f, wp.float64(m_new))
+            drops.mass[i] = 0.0
+            drops.status[i] = SPENT
+            wp.atomic_add(led.counters, COUNT_DRIED, 1)
+            return
+        drops.mass[i] = m_new
+        wp.static(sink)(x, n, f, m_new, speed, dt, sink_state)
+
+    return {"step": step, "State": State, "module": module}

@@ -1,0 +1,391 @@
+"""Surface drops (stainbake.drops, issue 19): analytic speeds and pinning on an incline, edge
+crossings, a closed sphere, an overhang, wetted-path memory, the film and the ledger, a custom
+sink, and one CUDA variant.  Expected values are stated in each test."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+from stainbake.drops import (DropMesh, DropParams, DropSim, contact_width, hanging_mass, pinning_mass,
+                             run_drops, steady_speed)
+from stainbake.kernels import drops as K
+
+wp.config.quiet = True
+NO_FILM = dict(film_thickness=0.0, merge=False)     # pure mechanics: no mass loss, no memory
+
+
+# --- meshes -----------------------------------------------------------------------------------
+
+def incline(alpha_deg: float, length: float, width: float, cell: float, drop_z: float = 0.0):
+    """A plane sloping down along +x at alpha_deg, u in [0, length] downhill, y in +-width/2,
+    split into cell x cell squares of two triangles (normal up).  (V, 3), (F, 3)."""
+    a = math.radians(alpha_deg)
+    nu, ny = int(round(length / cell)), int(round(width / cell))
+    u, y = np.meshgrid(np.linspace(0, length, nu + 1), np.linspace(-width / 2, width / 2, ny + 1), indexing="ij")
+    v = np.stack([u * math.cos(a), y, -u * math.sin(a) + drop_z], -1).reshape(-1, 3)
+    idx = np.arange((nu + 1) * (ny + 1)).reshape(nu + 1, ny + 1)
+    a0, a1, b0, b1 = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+    f = np.concatenate([np.stack([a0, a1, b1], -1).reshape(-1, 3), np.stack([a0, b1, b0], -1).reshape(-1, 3)])
+    return v, f
+
+
+def on_incline(alpha_deg: float, u: float, y: float = 0.0) -> np.ndarray:
+    a = math.radians(alpha_deg)
+    return np.array([u * math.cos(a), y, -u * math.sin(a)])
+
+
+def downhill(alpha_deg: float) -> np.ndarray:
+    a = math.radians(alpha_deg)
+    return np.array([math.cos(a), 0.0, -math.sin(a)])
+
+
+def convex_signed_distance(mesh: DropMesh, points: np.ndarray) -> np.ndarray:
+    """Signed distance sign-exact for a convex closed mesh: max over the face planes of n . x - d
+    (equal to the distance inside, <= it outside)."""
+    out = np.full(len(points), -np.inf)
+    for c in range(0, len(mesh.faces), 1024):
+        out = np.maximum(out, (points @ mesh.normals[c:c + 1024].T - mesh.plane[c:c + 1024]).max(axis=1))
+    return out
+
+
+# --- the mesh tables --------------------------------------------------------------------------
+
+def test_mesh_tables_of_a_closed_box():
+    """A trimesh box: every edge has a neighbour (no boundary, consistent winding), each face's
+    neighbour across an edge points back to it, and the box's 12 outer edges are convex 90 deg
+    (seen from both sides: 24 half-edges), its 6 face diagonals flat (12 half-edges)."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(1.0, 2.0, 3.0))
+    m = DropMesh(box.vertices, box.faces)
+    assert m.boundary_edges == 0 and m.inconsistent_edges == 0 and m.nonmanifold_edges == 0
+    f = np.arange(len(m.faces))[:, None].repeat(3, 1)
+    back = m.neighbours[m.neighbours, m.neighbour_edges]
+    assert (back == f).all()
+    bends = np.degrees(m.bend).round(3)
+    assert (bends == 90.0).sum() == 24 and (bends == 0.0).sum() == 12
+    # edge normals point inward: every centroid is inside its own face
+    inside = np.einsum("fkj,fj->fk", m.edge_normals, m.centroids) - m.edge_offsets
+    assert (inside > 0).all()
+
+
+def test_welding_joins_an_unindexed_mesh():
+    """An STL-like mesh (three vertices per face) of an icosphere: welded, it is closed."""
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=1)
+    soup = s.vertices[s.faces].reshape(-1, 3)
+    m = DropMesh(soup, np.arange(len(soup)).reshape(-1, 3))
+    assert m.boundary_edges == 0 and len(m.vertices) == len(s.vertices)
+    assert DropMesh(soup, np.arange(len(soup)).reshape(-1, 3), weld=False).boundary_edges == 3 * len(s.faces)
+
+
+# --- incline: analytic speeds and pinning -----------------------------------------------------
+
+@pytest.fixture(scope="module")
+def incline45():
+    return DropMesh(*incline(45.0, 1.0, 0.2, 0.01))
+
+
+def test_running_drop_reaches_the_analytic_steady_speed(incline45, device):
+    """A 50 uL drop on a 45 deg plane of 4000 triangles: after 2 s (70 drag times tau ~ 0.029 s)
+    its speed is v* = (g sin a - c_r gamma w / m) tau = 0.0808 m/s within 2 %, its velocity points
+    straight downhill, and it crossed many edges."""
+    p = DropParams(**NO_FILM)
+    m = 5.0e-5
+    expected = steady_speed(p, m, 45.0)
+    assert 0.07 < expected < 0.09
+    r = run_drops(incline45, [on_incline(45.0, 0.05, 0.003)], m, params=p, steps=2000, device=device)
+    v = r.state.velocity[0]
+    assert r.state.status[0] == K.ATTACHED
+    assert np.linalg.norm(v) == pytest.approx(expected, rel=0.02)
+    assert np.dot(v, downhill(45.0)) / np.linalg.norm(v) > 0.9999
+    assert r.counters["crossings"] >= 10 and r.counters["stuck"] == 0
+
+
+def test_a_drop_below_the_pinning_size_does_not_move(incline45, device):
+    """At 0.9 of the pinning mass (23 uL on 45 deg) the drop stays exactly where it was seeded, at
+    zero speed; at 1.2 times it moves (so the test can tell)."""
+    p = DropParams(**NO_FILM)
+    m_pin = pinning_mass(p, 45.0)
+    assert 1.5e-5 < m_pin < 3.0e-5
+    start = on_incline(45.0, 0.05, 0.003)
+    sim = DropSim(incline45, p, device)
+    sim.seed([start, start + [0.0, 0.05, 0.0]], [0.9 * m_pin, 1.2 * m_pin])
+    seeded = sim.state().position.copy()
+    sim.run(500)
+    st = sim.state()
+    assert np.array_equal(st.position[0], seeded[0]) and not st.velocity[0].any()
+    assert np.linalg.norm(st.position[1] - seeded[1]) > 1e-3
+
+
+def test_steeper_is_faster_and_both_match_the_closed_form(device):
+    """A 100 uL drop: on a vertical wall it runs faster than on 30 deg (expected 0.208 vs
+    0.076 m/s, each within 2 %)."""
+    p = DropParams(**NO_FILM)
+    m = 1.0e-4
+    speeds = {}
+    for alpha in (30.0, 90.0):
+        mesh = DropMesh(*incline(alpha, 1.0, 0.1, 0.02))
+        r = run_drops(mesh, [on_incline(alpha, 0.05, 0.001)], m, params=p, steps=2500, device=device)
+        speeds[alpha] = float(np.linalg.norm(r.state.velocity[0]))
+        assert speeds[alpha] == pytest.approx(steady_speed(p, m, alpha), rel=0.02), alpha
+    assert speeds[90.0] > 2.0 * speeds[30.0] > 0.1
+
+
+def test_k_w_scales_retention_and_adhesion():
+    """c_r and c_a scale with k_w / 2500; the pinning mass grows as c_r^1.5."""
+    base, sticky = DropParams(), DropParams(k_w=5000.0)
+    assert sticky.c_r == pytest.approx(2 * base.c_r) and sticky.c_a == pytest.approx(2 * base.c_a)
+    assert pinning_mass(sticky, 90.0) == pytest.approx(2 ** 1.5 * pinning_mass(base, 90.0))
+    # nominal critical volumes: ~14 uL on a wall, ~39 uL under a ceiling
+    assert pinning_mass(base, 90.0) == pytest.approx(1.37e-5, rel=0.02)
+    assert hanging_mass(base) == pytest.approx(3.89e-5, rel=0.02)
+    w = contact_width(hanging_mass(base))
+    assert hanging_mass(base) * 9.81 == pytest.approx(base.c_a * base.gamma * w, rel=1e-6)
+
+
+# --- crossing many edges ----------------------------------------------------------------------
+
+def test_crossing_many_edges_keeps_the_drop_on_the_plane(device):
+    """A drop thrown sideways across a 60 deg plane of 2 mm triangles (60 000 faces) crosses
+    over a hundred edges (row, column and diagonal ones); every recorded position is on the plane
+    (< 1e-5 m) and the path is that on the same plane made of two triangles (< 1e-5 m apart), so
+    the speed is continuous across the crossings."""
+    p = DropParams(**NO_FILM)
+    alpha, length, width = 60.0, 0.4, 0.3
+    fine = DropMesh(*incline(alpha, length, width, 0.002))
+    coarse = DropMesh(*incline(alpha, length, width, length))
+    assert len(coarse.faces) == 2
+    start = on_incline(alpha, 0.03, -0.1)
+    v0 = np.array([0.0, 0.25, 0.0])
+    paths = []
+    for mesh in (fine, coarse):
+        r = run_drops(mesh, [start], 6.0e-5, params=p, steps=1200, device=device, record_every=1,
+                      velocities=[v0])
+        assert r.state.status[0] == K.ATTACHED and r.counters["stuck"] == 0
+        paths.append((r.trajectory[:, 0].astype(np.float64), r.counters["crossings"]))
+    (x_fine, crossings), (x_coarse, _) = paths
+    assert crossings > 100
+    n = fine.normals[0]
+    assert np.abs(x_fine @ n - fine.plane[0]).max() < 1e-5
+    assert np.linalg.norm(x_fine - x_coarse, axis=1).max() < 1e-5
+    speed = np.linalg.norm(np.diff(x_fine, axis=0), axis=1) / p.dt
+    speed_coarse = np.linalg.norm(np.diff(x_coarse, axis=0), axis=1) / p.dt
+    assert np.abs(speed - speed_coarse).max() < 1e-3 * speed.max()
+    assert np.linalg.norm(x_fine[-1] - start) > 0.1
+
+
+def test_a_drop_runs_off_an_open_boundary_and_is_lost(device):
+    """A short 60 deg plane with nothing below: the drop detaches at the lower boundary edge,
+    falls and leaves the bounding box; its water is booked lost."""
+    mesh = DropMesh(*incline(60.0, 0.1, 0.05, 0.01))
+    r = run_drops(mesh, [on_incline(60.0, 0.02, 0.001)], 6.0e-5, params=DropParams(), steps=2500, device=device)
+    assert r.counters["detach_boundary"] == 1 and r.counters["lost"] == 1
+    assert r.state.status[0] == K.LOST
+    assert r.ledger["lost"] == pytest.approx(float(r.state.mass[0]), rel=1e-6)
+    assert r.ledger["relative"] < 1e-9
+
+
+# --- closed mesh: a sphere --------------------------------------------------------------------
+
+def sphere_run(device: str, n: int = 48, steps: int = 3000):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    mesh = DropMesh(s.vertices, s.faces)
+    rng = np.random.default_rng(7)
+    theta = np.radians(rng.uniform(25.0, 45.0, n))
+    phi = rng.uniform(0.0, 2.0 * np.pi, n)
+    points = 0.1 * np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
+    params = DropParams(evaporation=2.0e-3)
+    return mesh, points, run_drops(mesh, points, 6.0e-5, params=params, steps=steps, device=device,
+                                   record_every=10)
+
+
+def check_sphere(mesh, points, r):
+    """Drops seeded on the top half run down, never go inside, leave from the underside only,
+    and the ledger closes."""
+    assert mesh.boundary_edges == 0 and mesh.inconsistent_edges == 0
+    x = r.trajectory.reshape(-1, 3).astype(np.float64)
+    sd = convex_signed_distance(mesh, x)
+    assert sd.min() >= -1e-4
+    attached = r.trajectory_status.reshape(-1) == K.ATTACHED
+    assert np.abs(sd[attached]).max() < 1e-5                 # attached: on the surface
+    c = r.counters
+    assert c["detach_underside"] >= len(points) // 2         # 60 uL > 39 uL: they cannot hang
+    assert c["detach_edge"] == 0 and c["detach_boundary"] == 0 and c["stuck"] == 0
+    assert c["landed"] == 0 and c["landed_back"] == 0 and c["nonfinite"] == 0   # nothing below a sphere
+    left = r.faces["detached"] > 0
+    assert left.any() and (mesh.normals[left, 2] < -0.3).all()   # only from the underside
+    # each drop went down: its lowest attached point is well below where it started
+    traj, status = r.trajectory.astype(np.float64), r.trajectory_status
+    z = np.where(status == K.ATTACHED, traj[..., 2], np.inf).min(axis=0)
+    kept = r.state.status != K.SPENT                         # not merged into another drop
+    assert kept.sum() > len(points) // 2 and (z[kept] < points[kept, 2] - 0.05).all()
+    assert r.ledger["relative"] < 1e-6
+    assert r.ledger["film"] > 0 and r.ledger["evaporated"] > 0 and r.ledger["lost"] > 0
+    assert c["lost"] == c["detach_underside"] - c["landed"] - (r.state.status == K.AIRBORNE).sum()
+    return r
+
+
+def test_drops_run_around_a_sphere_and_fall_from_its_underside(device):
+    mesh, points, r = sphere_run(device)
+    check_sphere(mesh, points, r)
+    # the default sink saw water on the faces the drops ran over
+    assert (r.faces["wet_time"] > 0).sum() > 100 and r.faces["water"].sum() > 0
+
+
+@pytest.mark.cuda
+def test_sphere_on_cuda(cuda_device):
+    """The same run on CUDA: the same checks, and the same number of detachments as on the CPU
+    within a few (float round-off and the order of merges differ)."""
+    mesh, points, r = sphere_run(cuda_device)
+    check_sphere(mesh, points, r)
+    _, _, cpu = sphere_run("cpu")
+    assert abs(r.counters["detach_underside"] - cpu.counters["detach_underside"]) <= 4
+
+
+# --- overhang ---------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def overhang():
+    """A closed slab 0.3 x 0.3 x 0.05 m (bottom at z = 0.275) over an open ground plane at z = 0:
+    the mesh, the number of slab faces (they come first) and seed points on the slab's +x side
+    near its top and on its underside."""
+    import trimesh
+
+    slab = trimesh.creation.box(extents=(0.3, 0.3, 0.05))
+    slab.apply_translation((0.0, 0.0, 0.3))
+    gv, gf = incline(0.0, 1.0, 1.0, 0.05)
+    gv = gv - [0.5, 0.0, 0.0]
+    mesh = DropMesh(np.concatenate([slab.vertices, gv]), np.concatenate([slab.faces, gf + len(slab.vertices)]))
+    rng = np.random.default_rng(1)
+    side = np.stack([np.full(12, 0.15), rng.uniform(-0.12, 0.12, 12), np.full(12, 0.32)], -1)
+    under = np.stack([rng.uniform(-0.12, 0.12, 12), rng.uniform(-0.12, 0.12, 12), np.full(12, 0.275)], -1)
+    return mesh, len(slab.faces), np.concatenate([side, under])
+
+
+def test_drops_leave_an_overhang_and_land_on_the_ground(overhang, device):
+    """60 uL drops: those on the underside fall at once, those on the side run down and are
+    thrown off the 90 deg lower edge; they land on the ground below (landed > 0, all on the
+    ground's faces), and with the detachment off or k_w ten times higher fewer (none) leave."""
+    mesh, n_slab, points = overhang
+
+    def run(**kw):
+        return run_drops(mesh, points, 6.0e-5, params=DropParams(**kw), steps=1200, device=device)
+
+    r = run()
+    c = r.counters
+    assert c["detach_underside"] >= 10 and c["detach_edge"] >= 6
+    assert c["landed"] > 0 and c["landed"] == c["detach_underside"] + c["detach_edge"]
+    assert c["landed_back"] == 0
+    landed = r.faces["landed"]
+    assert landed[n_slab:].sum() > 0 and landed[:n_slab].sum() == 0
+    assert (mesh.normals[n_slab:][landed[n_slab:] > 0, 2] > 0.99).all()
+    assert r.ledger["relative"] < 1e-9
+    for kw in ({"detach": False}, {"k_w": 25000.0}):
+        other = run(**kw)
+        left = other.counters["detach_underside"] + other.counters["detach_edge"]
+        assert left < c["detach_underside"] + c["detach_edge"], kw
+        assert other.counters["landed"] == 0, kw
+
+
+# --- wetted-path memory -----------------------------------------------------------------------
+
+def lateral_gap(a: np.ndarray, b: np.ndarray, alpha_deg: float) -> float:
+    """Mean |y_b - y_a| at equal downhill distance, over the stretch both paths cover (m)."""
+    c = math.cos(math.radians(alpha_deg))
+    ua, ub = np.maximum.accumulate(a[:, 0] / c), np.maximum.accumulate(b[:, 0] / c)
+    grid = np.linspace(ua[0] + 0.01, min(ua[-1], ub[-1]), 200)
+    return float(np.abs(np.interp(grid, ua, a[:, 1]) - np.interp(grid, ub, b[:, 1])).mean())
+
+
+def test_a_second_drop_follows_the_first_ones_wet_path(device):
+    """Two 60 uL drops seeded one after the other at the same point of a 45 deg plane of 3 mm
+    triangles, each with its own random wander (0.1 m/s^1.5): with the memory (wetted faces hold
+    drops less and pull straddling drops in) the second stays closer to the first's path than
+    without it (same film, trail_pull 0, wet_retention 1), for every seed, and on average less
+    than half as far (measured: ~0.6 mm against ~2.5 mm)."""
+    mesh = DropMesh(*incline(45.0, 0.6, 0.3, 0.003))
+    start = on_incline(45.0, 0.02, 0.0007)
+    gaps = {True: [], False: []}
+    for seed in range(4):
+        for memory in (True, False):
+            extra = {} if memory else {"trail_pull": 0.0, "wet_retention": 1.0}
+            sim = DropSim(mesh, DropParams(wander=0.1, seed=seed, merge=False, **extra), device)
+            sim.seed([start], 6.0e-5)
+            first = sim.run(1500, record_every=5)[0][:, 0].astype(np.float64)
+            sim.seed([start], 6.0e-5)
+            second = sim.run(1500, record_every=5)[0][:, 1].astype(np.float64)
+            assert np.linalg.norm(first[-1] - start) > 0.1
+            gaps[memory].append(lateral_gap(first, second, 45.0))
+    with_memory, without = np.array(gaps[True]), np.array(gaps[False])
+    assert (with_memory < without).all(), (with_memory, without)
+    assert with_memory.mean() < 0.5 * without.mean(), (with_memory, without)
+    assert without.mean() > 1e-3            # the wander does spread paths apart
+
+
+# --- film, evaporation, drying, merging: the ledger -------------------------------------------
+
+def test_film_pick_up_drying_and_merging_keep_the_ledger(incline45, device):
+    """On a plane whose lower half holds a film 20 times the residual one, a running drop gains
+    water there (its mass grows); a drop that evaporates fast dries into the film (spent); two
+    drops seeded at one point merge into one holding both masses.  The ledger closes to 1e-9."""
+    p = DropParams(evaporation=0.0)
+    sim = DropSim(incline45, p, device)
+    thick = incline45.centroids[:, 0] > on_incline(45.0, 0.1)[0]
+    film = np.where(thick, 20.0 * p.rho * p.film_thickness * incline45.areas, 0.0)
+    sim.add_film(film)
+    start = on_incline(45.0, 0.05, 0.003)
+    sim.seed([start, start + [0.0, -0.05, 0.0], start + [0.0, -0.05, 0.0]], [6.0e-5, 4.0e-5, 3.0e-5])
+    sim.run(2500)
+    st = sim.state()
+    assert st.mass[0] > 6.0e-5                                  # picked up more than it left
+    assert sim.counters()["merged"] == 1 and (st.status == K.SPENT).sum() == 1
+    merged = st.mass[1:].max()
+    assert merged > 6.0e-5                                      # 7e-5 minus its film losses
+    led = sim.ledger()
+    assert led["relative"] < 1e-9 and abs(led["roundoff"]) < 1e-6 * led["seeded"]
+
+    dry = DropSim(incline45, DropParams(evaporation=5.0, min_mass=1.0e-7), device)
+    dry.seed([start], 2.0e-6)                                   # pinned (2 uL), evaporates in ~0.2 s
+    dry.run(500)
+    assert dry.state().status[0] == K.SPENT and dry.counters()["dried"] == 1
+    led = dry.ledger()
+    assert led["evaporated"] > 0.9 * 2.0e-6 and led["film"] > 0 and led["relative"] < 1e-9
+
+
+# --- a custom sink ----------------------------------------------------------------------------
+
+@wp.struct
+class CountSink:
+    calls: wp.array(dtype=int)          # (F,) steps a drop spent on the face
+    distance: wp.array(dtype=float)     # (1,) m run in contact
+
+
+@wp.func
+def count_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float, state: CountSink):
+    wp.atomic_add(state.calls, face, 1)
+    wp.atomic_add(state.distance, 0, speed * dt)
+
+
+def test_a_custom_sink_sees_every_attached_drop_every_step(incline45, device):
+    """One running drop, 800 steps: the sink is called 800 times and the distance it sums is the
+    distance the drop ran (within 1 %)."""
+    state = CountSink()
+    state.calls = wp.zeros(len(incline45.faces), dtype=int, device=device)
+    state.distance = wp.zeros(1, dtype=float, device=device)
+    sim = DropSim(incline45, DropParams(**NO_FILM), device, sink=count_sink, sink_state=state)
+    start = on_incline(45.0, 0.05, 0.003)
+    sim.seed([start], 5.0e-5)
+    sim.run(800)
+    assert state.calls.numpy().sum() == 800
+    ran = np.linalg.norm(sim.state().position[0] - start)
+    assert float(state.distance.numpy()[0]) == pytest.approx(ran, rel=0.01)
+    assert "wet_time" not in sim.face_stats()
+    assert K.make_drop_kernels(count_sink) is sim.kernels           # one module per sink
