@@ -144,6 +144,7 @@ def cmd_bench(argv: list[str]) -> int:
     modules = {"sdf": "benchmarks.bench_sdf", "sim": "benchmarks.bench_sim",
                "effects": "benchmarks.bench_effects", "accuracy": "stainbake.study.accuracy"}
     modules["patterns"] = "benchmarks.bench_patterns"      # stain patterns, measured (docs/patterns.md)
+    modules["drops"] = "benchmarks.bench_drops"            # surface drops (issue 19)
     if which not in modules:
         raise ConfigError(f"unknown benchmark {which!r}; valid: {', '.join(modules)}")
     root = Path(__file__).resolve().parent.parent

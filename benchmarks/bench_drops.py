@@ -1,0 +1,153 @@
+"""Throughput of the surface-drop step (stainbake.drops) on a bunny-sized mesh, CPU and CUDA.
+
+    python benchmarks/bench_drops.py [--sizes 10000 100000 1000000] [--devices cpu cuda:0]
+        [--steps 100] [--cpu-max 100000] [--mesh PATH] [--out benchmarks/results/drops.md]
+    stainbake bench drops ...
+
+The Stanford bunny (z up, 1 m; an icosphere of 1 m diameter when the asset is absent) gets N
+drops of 10..80 uL on its upward-facing faces (area-weighted, random points), the default model
+(film, detachment); merging only with --merge: at these densities most drops merge within a few
+steps, and the rate would then count spent slots.  Per device and size: warm-up steps
+(compilation, first touch), a wp.synchronize, then ``steps`` steps of 1 ms timed up to a final
+wp.synchronize; the rate is drop-steps per second (all N drops each step, whatever their state), measured in the same run
+for every device.  Writes a markdown table (benchmarks/results/drops.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+BUNNY = REPO.parent / "shared" / "assets" / "stanford-bunny" / "stanford-bunny.obj"
+Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+def load_mesh(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """The bunny in the simulation frame (z up, centred, largest extent 1 m), or an icosphere
+    of 1 m diameter (20 480 faces) when the file is absent: (V, 3), (F, 3), a name."""
+    import trimesh
+
+    if path.exists():
+        mesh = trimesh.load(path, force="mesh", process=False)
+        v = np.asarray(mesh.vertices, np.float64) @ Y_UP_TO_Z_UP.T
+        name = path.name
+    else:
+        mesh = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
+        v = np.asarray(mesh.vertices, np.float64)
+        name = "icosphere (bunny not found)"
+    v -= (v.min(axis=0) + v.max(axis=0)) / 2
+    v /= (v.max(axis=0) - v.min(axis=0)).max()
+    return v, np.asarray(mesh.faces, np.int64), name
+
+
+def seed_points(mesh, n: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n random points on upward-facing faces (n_z > 0.2), area-weighted: faces, points, masses (kg)."""
+    up = np.flatnonzero(mesh.normals[:, 2] > 0.2)
+    weights = mesh.areas[up] / mesh.areas[up].sum()
+    faces = up[rng.choice(len(up), size=n, p=weights)]
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    points = np.einsum("nk,nkj->nj", bary, mesh.vertices[mesh.faces[faces]])
+    masses = rng.uniform(1.0e-5, 8.0e-5, n)
+    return faces, points, masses
+
+
+def measure(mesh, device: str, n: int, steps: int, warmup: int, merge: bool) -> dict:
+    import warp as wp
+
+    from stainbake.drops import DropParams, DropSim
+
+    rng = np.random.default_rng(0)
+    faces, points, masses = seed_points(mesh, n, rng)
+    sim = DropSim(mesh, DropParams(merge=merge), device)
+    sim.seed(points, masses, faces)
+    sim.run(warmup)
+    wp.synchronize()
+    before = sim.counters()
+    t0 = time.perf_counter()
+    sim.run(steps)
+    wp.synchronize()
+    seconds = time.perf_counter() - t0
+    after = sim.counters()
+    st = sim.state()
+    return {"device": device, "drops": n, "steps": steps, "seconds": seconds,
+            "rate": n * steps / seconds, "attached": float((st.status == 0).mean()),
+            "crossings": (after["crossings"] - before["crossings"]) / (n * steps),
+            "ledger": sim.ledger()["relative"]}
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Run the benchmark; print and write the markdown table; 0."""
+    p = argparse.ArgumentParser(prog="stainbake bench drops", description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000], help="drop counts")
+    p.add_argument("--devices", nargs="+", default=None, help="warp devices (default: cpu, and cuda:0 if present)")
+    p.add_argument("--steps", type=int, default=100, help="timed steps of 1 ms per size")
+    p.add_argument("--warmup", type=int, default=10, help="untimed steps first (compilation)")
+    p.add_argument("--cpu-max", type=int, default=100_000, help="largest size run on the CPU")
+    p.add_argument("--merge", action="store_true",
+                   help="merge touching drops (at 1e5+ drops on the bunny most merge within steps, so the "
+                        "rate then counts spent slots; off by default: every drop stays live)")
+    p.add_argument("--mesh", default=str(BUNNY), help="mesh file (default: the Stanford bunny)")
+    p.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "drops.md"), help="markdown output ('' for none)")
+    args = p.parse_args(argv)
+
+    import warp as wp
+
+    from stainbake.drops import DropMesh
+
+    wp.config.quiet = True
+    wp.init()
+    devices = args.devices or (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
+    v, f, name = load_mesh(Path(args.mesh))
+    mesh = DropMesh(v, f)
+    rows = []
+    for device in devices:
+        for n in args.sizes:
+            if device == "cpu" and n > args.cpu_max:
+                continue
+            print(f"{device}: {n} drops", file=sys.stderr)
+            rows.append(measure(mesh, device, n, args.steps, args.warmup, args.merge))
+    table = markdown(rows, mesh, name, args)
+    print(table)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(table)
+    return 0
+
+
+def markdown(rows: list[dict], mesh, name: str, args) -> str:
+    import warp as wp
+
+    cpu = {r["drops"]: r["rate"] for r in rows if r["device"] == "cpu"}
+    merging = "on (4 launches a step)" if args.merge else "off (1 launch a step)"
+    lines = [
+        "# Surface-drop step benchmark",
+        "",
+        f"Mesh {name}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces ({mesh.boundary_edges} boundary "
+        f"half-edges), 1 m, z up.  Drops of 10..80 uL seeded on the upward faces; default DropParams (film, "
+        f"detachment), merging {merging}; {args.warmup} warm-up steps, then {args.steps} timed steps of 1 ms between "
+        f"two wp.synchronize.  warp {wp.__version__}, {platform.machine()}, {os.cpu_count()} CPU cores (Warp CPU "
+        f"kernels run on one), load average {os.getloadavg()[0]:.1f} at the end.",
+        "",
+        "| device | drops | seconds | drop-steps/s | ns / drop-step | x CPU | attached at end | crossings / drop-step "
+        "| ledger residual |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ratio = f"{r['rate'] / cpu[r['drops']]:.0f}" if r["device"] != "cpu" and r["drops"] in cpu else "-"
+        lines.append(f"| {r['device']} | {r['drops']:,} | {r['seconds']:.3f} | {r['rate']:.3g} | {1e9 / r['rate']:.0f} | "
+                     f"{ratio} | {r['attached']:.0%} | {r['crossings']:.3f} | {r['ledger']:.1e} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(REPO))
+    run(sys.argv[1:])
