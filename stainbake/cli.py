@@ -155,7 +155,8 @@ def cmd_bench(argv: list[str]) -> int:
     except ModuleNotFoundError as exc:
         raise ConfigError(f"stainbake bench {which} needs the source checkout ({exc.name} not found); "
                           "run it from a clone installed with `make test` or `pip install -e .`") from None
-    return int(module.run(rest) or 0)
+    code = module.run(rest)           # an exit status; some benchmarks return their table
+    return code if isinstance(code, int) else 0
 
 
 def cmd_batch(argv: list[str]) -> int:
