@@ -1,0 +1,184 @@
+"""The fine stain store: stains at texel resolution, only where the surface is.
+
+The stain volume's grid holds what the SPH water resolves (cells of about a particle).  What
+runs finer than that (surface drops and rivulets, :mod:`stainbake.drops`) is kept here: a sparse
+set of surface entries, (fine cell, normal layer), with cells as small as a texel of the bake's
+texture on a model of ``world.object_size`` (1 mm at 1024 px on a 1 m model).  Layout and
+mapping: :mod:`stainbake.kernels.fine`; the entries are made once from the mesh (every cell and
+layer some surface sample falls in, with its surface area), so a read of a uniform amount per
+area is uniform and the two faces of a thin sheet never share an entry.
+
+Why this layout (issue 18): a dense 1024^3 grid is 4 GB a channel; sparse bricks of 8^3 with
+six layers hold mostly empty voxels on a surface (a plane through a brick fills ~1/8 of it);
+a hash of (cell, layer) needs atomics to build on a GPU.  Entries sorted by block, with a dense
+directory of 8^3 blocks (2 M int32 at 1024 px, 16 M at 2048) and a binary search over a
+block's ~100 entries, are built with numpy sorts and read with no atomics; memory is 12 bytes
+an entry plus 4 a channel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Fine cells per block edge and normal layers (see :mod:`stainbake.kernels.fine`).
+BLOCK = 8
+LAYERS = 6
+#: Layer weights below this are not given an entry (they carry < 1 % of a sample's area).
+MIN_WEIGHT = 0.01
+
+
+def layer_weights(normals: np.ndarray) -> np.ndarray:
+    """(P, 6) weights of unit normals (P, 3) for layers +x, -x, +y, -y, +z, -z: max(0,
+    +-n_axis)^2, those below MIN_WEIGHT dropped and the rest renormalised to sum 1."""
+    n = np.asarray(normals, np.float64)
+    w = np.stack([np.maximum(s * n[:, a], 0.0) ** 2 for a in range(3) for s in (1.0, -1.0)], axis=1)
+    w = np.where(w < MIN_WEIGHT, 0.0, w)
+    return w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
+
+
+@dataclass
+class FineStore:
+    """Sparse surface entries on the fine lattice (see the module docstring).
+
+    origin (3,) m: centre of cell 0; cell: edge (m); shape (nx, ny, nz) cells; block_start
+    (blocks + 1,) int32; local (K,) int32 key in its block; area (K,) float32 m^2; channels:
+    {name: (K,) float32 amounts} (an amount per area is channel / area, read by
+    :meth:`read`)."""
+
+    origin: np.ndarray
+    cell: float
+    shape: tuple[int, int, int]
+    block_start: np.ndarray
+    local: np.ndarray
+    area: np.ndarray
+    channels: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def blocks(self) -> tuple[int, int, int]:
+        return tuple(-(-int(s) // BLOCK) for s in self.shape)
+
+    @property
+    def entries(self) -> int:
+        return int(len(self.local))
+
+    def nbytes(self) -> int:
+        return int(self.block_start.nbytes + self.local.nbytes + self.area.nbytes
+                   + sum(v.nbytes for v in self.channels.values()))
+
+    @staticmethod
+    def from_mesh(vertices: np.ndarray, faces: np.ndarray, cell: float, samples_per_cell: float = 6.0,
+                  seed: int = 0) -> "FineStore":
+        """The entries of a mesh (vertices (V, 3) m, faces (F, 3), outward by winding) at cells
+        of edge ``cell`` m: stratified area-weighted samples (about ``samples_per_cell`` per
+        cell of surface, at least one a face), each to its nearest cell and the layers of its
+        face's normal, with the sample's area split by the layer weights."""
+        vertices = np.asarray(vertices, np.float64)
+        tri = vertices[np.asarray(faces)]
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        normals = np.where(area[:, None] > 0, cross / np.maximum(2 * area, 1e-300)[:, None], 0.0)
+        origin = vertices.min(axis=0) - cell
+        shape = tuple(int(v) for v in np.ceil((vertices.max(axis=0) + cell - origin) / cell) + 1)
+        rng = np.random.default_rng(seed)
+        share = area / cell ** 2 * samples_per_cell
+        per_face = np.maximum(np.floor(share).astype(np.int64) + (rng.random(len(area)) < share % 1.0),
+                              (area > 0).astype(np.int64))
+        face = np.repeat(np.arange(len(area)), per_face)
+        r1, r2 = rng.random(len(face)), rng.random(len(face))
+        s = np.sqrt(r1)
+        points = (tri[face, 0] * (1 - s)[:, None] + tri[face, 1] * (s * (1 - r2))[:, None]
+                  + tri[face, 2] * (s * r2)[:, None])
+        weight = area[face] / np.maximum(per_face[face], 1)
+        store = FineStore(origin=origin, cell=float(cell), shape=shape, block_start=np.zeros(1, np.int32),
+                          local=np.zeros(0, np.int32), area=np.zeros(0, np.float32))
+        keys, amounts = store._keys(points, normals[face], weight)
+        unique, inverse = np.unique(keys, return_inverse=True)
+        store.area = np.bincount(inverse, weights=amounts, minlength=len(unique)).astype(np.float32)
+        per_block = BLOCK ** 3 * LAYERS
+        block = unique // per_block
+        store.local = (unique % per_block).astype(np.int32)
+        nblocks = int(np.prod(store.blocks))
+        counts = np.bincount(block, minlength=nblocks)
+        store.block_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        return store
+
+    def _keys(self, points: np.ndarray, normals: np.ndarray, amounts: np.ndarray):
+        """(keys (M,) int64, amounts (M,)) of points' nearest cells and layers, amounts split by
+        the layer weights (:func:`layer_weights`); points outside are dropped."""
+        ijk = np.floor((np.asarray(points, np.float64) - self.origin) / self.cell + 0.5).astype(np.int64)
+        inside = np.all((ijk >= 0) & (ijk < np.asarray(self.shape)), axis=1)
+        ijk, amounts = ijk[inside], np.asarray(amounts, np.float64)[inside]
+        w = layer_weights(np.asarray(normals)[inside])
+        bx, by, bz = self.blocks
+        b = ((ijk[:, 0] // BLOCK) * by + ijk[:, 1] // BLOCK) * bz + ijk[:, 2] // BLOCK
+        c = ((ijk[:, 0] % BLOCK) * BLOCK + ijk[:, 1] % BLOCK) * BLOCK + ijk[:, 2] % BLOCK
+        row, layer = np.nonzero(w > 0)
+        keys = b[row] * (BLOCK ** 3 * LAYERS) + c[row] * LAYERS + layer
+        return keys, amounts[row] * w[row, layer]
+
+    def to_warp(self, device: str):
+        """The store's lattice and entries as a :class:`stainbake.kernels.fine.FineGrid` on ``device``."""
+        import warp as wp
+
+        from stainbake.kernels.fine import FineGrid
+
+        g = FineGrid()
+        g.origin = wp.vec3(*[float(v) for v in self.origin])
+        g.inv_cell = float(1.0 / self.cell)
+        g.nx, g.ny, g.nz = (int(v) for v in self.shape)
+        g.bx, g.by, g.bz = self.blocks
+        g.block_start = wp.array(self.block_start.astype(np.int32), dtype=int, device=device)
+        g.local = wp.array(self.local.astype(np.int32), dtype=int, device=device)
+        g.area = wp.array(self.area.astype(np.float32), dtype=float, device=device)
+        return g
+
+    def splat(self, name: str, points: np.ndarray, normals: np.ndarray, amounts: np.ndarray,
+              device: str = "cpu") -> int:
+        """Add ``amounts`` (P,) at surface points (P, 3) with normals (P, 3) to channel ``name``
+        (created at zero); returns the layer splats that found no entry."""
+        import warp as wp
+
+        from stainbake.kernels.fine import splat_points
+
+        values = wp.array(self.channels.get(name, np.zeros(self.entries, np.float32)), dtype=float, device=device)
+        missed = wp.zeros(1, dtype=int, device=device)
+        wp.launch(splat_points, dim=len(points), device=device, inputs=[
+            self.to_warp(device), values, wp.array(np.asarray(points, np.float32), dtype=wp.vec3, device=device),
+            wp.array(np.asarray(normals, np.float32), dtype=wp.vec3, device=device),
+            wp.array(np.asarray(amounts, np.float32), dtype=float, device=device), missed])
+        self.channels[name] = values.numpy()
+        return int(missed.numpy()[0])
+
+    def read(self, name: str, points: np.ndarray, normals: np.ndarray, device: str = "cpu") -> np.ndarray:
+        """Channel ``name`` per area at surface points (P, 3) with normals (P, 3): (P,) float32."""
+        import warp as wp
+
+        from stainbake.kernels.fine import read_points
+
+        out = wp.zeros(len(points), dtype=float, device=device)
+        wp.launch(read_points, dim=len(points), device=device, inputs=[
+            self.to_warp(device), wp.array(self.channels[name].astype(np.float32), dtype=float, device=device),
+            wp.array(np.asarray(points, np.float32), dtype=wp.vec3, device=device),
+            wp.array(np.asarray(normals, np.float32), dtype=wp.vec3, device=device), out])
+        return out.numpy()
+
+    def to_arrays(self, prefix: str = "fine.") -> dict[str, np.ndarray]:
+        """The store as flat arrays for a stage artifact (see :meth:`from_arrays`)."""
+        out = {f"{prefix}origin": np.asarray(self.origin, np.float64), f"{prefix}cell": np.asarray([self.cell]),
+               f"{prefix}shape": np.asarray(self.shape, np.int64), f"{prefix}block_start": self.block_start,
+               f"{prefix}local": self.local, f"{prefix}area": self.area}
+        out.update({f"{prefix}ch.{k}": v for k, v in self.channels.items()})
+        return out
+
+    @staticmethod
+    def from_arrays(arrays: dict, prefix: str = "fine.") -> "FineStore | None":
+        if f"{prefix}local" not in arrays:
+            return None
+        channels = {k[len(prefix) + 3:]: v for k, v in arrays.items() if k.startswith(f"{prefix}ch.")}
+        return FineStore(origin=np.asarray(arrays[f"{prefix}origin"], np.float64),
+                         cell=float(np.asarray(arrays[f"{prefix}cell"])[0]),
+                         shape=tuple(int(v) for v in arrays[f"{prefix}shape"]),
+                         block_start=arrays[f"{prefix}block_start"], local=arrays[f"{prefix}local"],
+                         area=arrays[f"{prefix}area"], channels=channels)

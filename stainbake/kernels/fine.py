@@ -1,0 +1,164 @@
+"""Warp functions of the fine stain store (:mod:`stainbake.fine`): a sparse set of surface
+entries at texel resolution, keyed by (fine cell, normal layer).
+
+Layout.  Fine cell (i, j, k) of edge ``cell`` m has its centre at ``origin + cell (i, j, k)``;
+cells are grouped in blocks of BLOCK^3; an entry is (cell, layer) with layer l in 0..5 the
+axis directions +x, -x, +y, -y, +z, -z.  Entries are sorted by (block, cell in block, layer);
+``block_start[b] .. block_start[b + 1]`` are block b's entries and ``local[e]`` is entry e's key
+inside its block, ``(cell in block) * 6 + layer``, so a lookup is one directory read and a
+binary search over a block's few entries.
+
+Mapping.  A surface point x with unit normal n belongs to its nearest fine cell and to layer
+l with weight ``layer_weight(n, l)`` = max(0, +-n_axis)^2 (the six weights sum to 1; those
+below 1 % are dropped and the rest renormalised; opposite normals share no layer, so the two
+faces of a thin sheet stay apart).  Amounts are splatted to
+the nearest cell with those weights; a read is the trilinear, area-weighted ratio
+sum w_tri w_l S / sum w_tri w_l A over the 8 corners and the point's layers.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+BLOCK = wp.constant(8)
+LAYERS = wp.constant(6)
+
+
+@wp.struct
+class FineGrid:
+    origin: wp.vec3                      # centre of fine cell 0, m
+    inv_cell: float                      # 1 / cell edge, 1/m
+    nx: int                              # cells per axis
+    ny: int
+    nz: int
+    bx: int                              # blocks per axis
+    by: int
+    bz: int
+    block_start: wp.array(dtype=int)     # (blocks + 1,) first entry of each block
+    local: wp.array(dtype=int)           # (K,) key inside the block: cell_in_block * 6 + layer
+    area: wp.array(dtype=float)          # (K,) surface area of the entry, m^2 (layer-weighted)
+
+
+MIN_WEIGHT = wp.constant(0.01)
+
+
+@wp.func
+def layer_weight(n: wp.vec3, layer: int) -> float:
+    """Weight of layer ``layer`` (0..5: +x, -x, +y, -y, +z, -z) for unit normal n, before
+    normalisation: max(0, +-n_axis)^2, 0 below MIN_WEIGHT (those layers get no entry)."""
+    c = n[layer // 2]
+    if layer % 2 == 1:
+        c = -c
+    w = wp.max(c, 0.0) * wp.max(c, 0.0)
+    return wp.where(w < MIN_WEIGHT, 0.0, w)
+
+
+@wp.func
+def entry_of(g: FineGrid, i: int, j: int, k: int, layer: int) -> int:
+    """Entry index of (cell (i, j, k), layer), -1 when the store has none."""
+    if i < 0 or j < 0 or k < 0 or i >= g.nx or j >= g.ny or k >= g.nz:
+        return -1
+    b = ((i // BLOCK) * g.by + (j // BLOCK)) * g.bz + (k // BLOCK)
+    key = (((i % BLOCK) * BLOCK + (j % BLOCK)) * BLOCK + (k % BLOCK)) * LAYERS + layer
+    lo = g.block_start[b]
+    hi = g.block_start[b + 1]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        v = g.local[mid]
+        if v == key:
+            return mid
+        if v < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return -1
+
+
+@wp.func
+def nearest_cell(g: FineGrid, x: wp.vec3) -> wp.vec3i:
+    q = (x - g.origin) * g.inv_cell
+    return wp.vec3i(int(wp.floor(q[0] + 0.5)), int(wp.floor(q[1] + 0.5)), int(wp.floor(q[2] + 0.5)))
+
+
+@wp.func
+def entry_near(g: FineGrid, c: wp.vec3i, layer: int) -> int:
+    """The entry of (cell c, layer), else of the first of its 26 neighbours that has one (a
+    sliver of surface no mesh sample fell in), else -1."""
+    e = entry_of(g, c[0], c[1], c[2], layer)
+    if e >= 0:
+        return e
+    for o in range(27):
+        if o != 13:
+            e = entry_of(g, c[0] + o // 9 - 1, c[1] + (o // 3) % 3 - 1, c[2] + o % 3 - 1, layer)
+            if e >= 0:
+                return e
+    return -1
+
+
+@wp.func
+def splat(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, amount: float) -> int:
+    """Add ``amount`` at surface point x (normal n) to ``values`` (K,), split over its layers at
+    its nearest cell (:func:`entry_near`); returns how many layers found no entry (0 when all
+    landed: nothing is lost but what falls off the store)."""
+    c = nearest_cell(g, x)
+    total = float(0.0)
+    for layer in range(6):
+        total += layer_weight(n, layer)
+    missed = int(0)
+    for layer in range(6):
+        w = layer_weight(n, layer)
+        if w > 0.0:
+            e = entry_near(g, c, layer)
+            if e >= 0:
+                wp.atomic_add(values, e, amount * w / total)
+            else:
+                missed += 1
+    return missed
+
+
+@wp.func
+def read(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3) -> float:
+    """Amount per area (values' unit / m^2) at surface point x with normal n: the trilinear,
+    layer- and area-weighted ratio of the 8 corners' entries; 0 where none holds surface."""
+    q = (x - g.origin) * g.inv_cell
+    i0 = int(wp.floor(q[0]))
+    j0 = int(wp.floor(q[1]))
+    k0 = int(wp.floor(q[2]))
+    fx = q[0] - float(i0)
+    fy = q[1] - float(j0)
+    fz = q[2] - float(k0)
+    num = float(0.0)
+    den = float(0.0)
+    for corner in range(8):
+        dx = corner & 1
+        dy = (corner >> 1) & 1
+        dz = (corner >> 2) & 1
+        w = wp.where(dx == 1, fx, 1.0 - fx) * wp.where(dy == 1, fy, 1.0 - fy) * wp.where(dz == 1, fz, 1.0 - fz)
+        if w > 0.0:
+            for layer in range(6):
+                wl = layer_weight(n, layer)
+                if wl > 0.0:
+                    e = entry_of(g, i0 + dx, j0 + dy, k0 + dz, layer)
+                    if e >= 0:
+                        num += w * wl * values[e]
+                        den += w * wl * g.area[e]
+    if den > 0.0:
+        return num / den
+    return 0.0
+
+
+@wp.kernel(enable_backward=False)
+def splat_points(g: FineGrid, values: wp.array(dtype=float), points: wp.array(dtype=wp.vec3),
+                 normals: wp.array(dtype=wp.vec3), amounts: wp.array(dtype=float),
+                 missed: wp.array(dtype=int)):
+    i = wp.tid()
+    m = splat(g, values, points[i], normals[i], amounts[i])
+    if m > 0:
+        wp.atomic_add(missed, 0, m)
+
+
+@wp.kernel(enable_backward=False)
+def read_points(g: FineGrid, values: wp.array(dtype=float), points: wp.array(dtype=wp.vec3),
+                normals: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
+    i = wp.tid()
+    out[i] = read(g, values, points[i], normals[i])
