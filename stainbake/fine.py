@@ -182,3 +182,20 @@ class FineStore:
                          shape=tuple(int(v) for v in arrays[f"{prefix}shape"]),
                          block_start=arrays[f"{prefix}block_start"], local=arrays[f"{prefix}local"],
                          area=arrays[f"{prefix}area"], channels=channels)
+
+
+def empty_grid(device: str):
+    """A :class:`stainbake.kernels.fine.FineGrid` with no cells (every lookup misses)."""
+    import warp as wp
+
+    from stainbake.kernels.fine import FineGrid
+
+    g = FineGrid()
+    g.origin = wp.vec3(0.0, 0.0, 0.0)
+    g.inv_cell = 1.0
+    g.nx = g.ny = g.nz = 0
+    g.bx = g.by = g.bz = 0
+    g.block_start = wp.zeros(1, dtype=int, device=device)
+    g.local = wp.zeros(1, dtype=int, device=device)
+    g.area = wp.zeros(1, dtype=float, device=device)
+    return g

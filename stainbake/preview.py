@@ -7,10 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
+from stainbake.effects import REGISTRY
 from stainbake.errors import BakeError, ConfigError, InputError
 
-#: Maps ``--map`` can show (the grey maps a bake writes beside the glb).
-MAPS = ("dirt", "dirt_insoluble", "dirt_soluble", "wetness", "flow", "roughness")
+#: Maps ``--map`` can show (the grey maps a bake writes beside the glb: the core ones and every
+#: effect's own, e.g. moss, streak).
+MAPS = ("dirt", "wetness", "flow", "drip", "roughness") + tuple(
+    name for effect in REGISTRY.values() for name in effect.map_names().values())
 
 VIEWS = {  # camera direction (from the object towards the camera) and up, in a y-up frame
     "front": ((0.0, 0.15, 1.0), (0, 1, 0)),

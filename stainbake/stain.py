@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,6 +46,10 @@ class StainVolume:
     channels: dict[str, np.ndarray]
     area: np.ndarray | None = None
     reference: np.ndarray | None = None
+    #: texel-scale stains (:class:`stainbake.fine.FineStore`, channel ``streak_flow``: the
+    #: surface drops' runoff) and how the look reads them: {"reference": q_ref kg/(m s), "wash"}
+    fine: object = None
+    fine_look: dict = field(default_factory=dict)
 
 
 def surface_geometry(wall, spec: GridSpec, device: str) -> tuple[np.ndarray, np.ndarray]:

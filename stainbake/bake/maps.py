@@ -141,11 +141,16 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
     cache = {} if texture_cache is None else texture_cache
     values, names = volume_array(volume)
     area, reference = volume_weights(volume)
+    fine = volume.fine if volume.fine is not None and "streak_flow" in volume.fine.channels else None
+    if fine is not None:           # the streak channel: read from the fine store in the kernel
+        values = np.concatenate([values, np.zeros(values.shape[:3] + (1,), np.float32)], axis=3)
+        names += ("streak",)
     spec = volume.spec
     with wp.ScopedDevice(device):
         volume_wp = wp.array(values, dtype=wp.float32)
         area_wp = wp.array(area, dtype=wp.float32)
         reference_wp = wp.array(reference, dtype=wp.vec3)
+        fine_args = streak_inputs(fine, volume.fine_look, names, device)
         out = {"base": wp.zeros((size, size), dtype=wp.vec4),
                "stain": wp.zeros((size, size, values.shape[3]), dtype=wp.float32),
                "position": wp.zeros((size, size), dtype=wp.vec3),
@@ -175,8 +180,26 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
                 wp.vec4(*[float(v) for v in part.base_color_factor]),
                 volume_wp, area_wp, reference_wp, wp.vec3(*[float(v) for v in spec.origin]),
                 float(1.0 / spec.voxel_size),
-                int(supersample), out["base"], out["stain"], out["position"], out["count"]])
+                int(supersample), *fine_args, out["base"], out["stain"], out["position"], out["count"]])
     return out, names
+
+
+def streak_inputs(fine, look: dict, names: tuple[str, ...], device: str) -> list:
+    """The resample kernel's streak inputs: the fine store's grid and runoff, (1 / q_ref, wash,
+    flow channel, streak channel) and the dirt-channel mask; an empty store and streak channel
+    -1 when the volume has no fine store."""
+    from stainbake.effects import REGISTRY
+    from stainbake.fine import empty_grid
+
+    dirt = {"dirt"} | {c for e in REGISTRY.values() if e.dirt for c in e.channel_names}
+    mask = wp.array(np.array([int(n in dirt) for n in names] or [0], np.int32), dtype=wp.int32, device=device)
+    if fine is None:
+        return [empty_grid(device), wp.zeros(1, dtype=float, device=device), wp.vec4(0.0, 0.0, -1.0, -1.0), mask]
+    index = {n: i for i, n in enumerate(names)}
+    reference = max(float(look.get("reference", 0.0)), 1e-30)
+    return [fine.to_warp(device), wp.array(fine.channels["streak_flow"].astype(np.float32), dtype=float, device=device),
+            wp.vec4(1.0 / reference, float(look.get("wash", 0.0)), float(index.get("flow", -1)),
+                    float(index["streak"])), mask]
 
 
 def launch_rows(kernel, rows: int, cols: int, device: str, inputs: list) -> None:

@@ -14,6 +14,9 @@ from __future__ import annotations
 
 import warp as wp
 
+from stainbake.kernels.fine import FineGrid
+from stainbake.kernels.fine import read as fine_read
+
 
 @wp.func
 def trilinear_channel(volume: wp.array4d(dtype=wp.float32), origin: wp.vec3, inv_voxel: float,
@@ -145,6 +148,10 @@ def resample_texels(
     origin: wp.vec3,                            # centre of voxel 0, m
     inv_voxel: float,                           # 1 / voxel size, 1/m
     supersample: int,                           # sub-samples per texel per axis
+    fine: FineGrid,                             # texel-scale store (stainbake.fine; empty: nx = 0)
+    fine_flow: wp.array(dtype=float),           # (K,) the surface drops' runoff, kg m/s per entry
+    streak: wp.vec4,                            # (1 / q_ref s m/kg, wash, flow channel, streak channel; < 0: none)
+    dirt_channel: wp.array(dtype=wp.int32),     # (C,) 1 for the channels streaks wash
     out_base: wp.array2d(dtype=wp.vec4),        # (H, W) mean linear base colour
     out_stain: wp.array3d(dtype=wp.float32),    # (H, W, C) mean stain channels
     out_position: wp.array2d(dtype=wp.vec3),    # (H, W) mean surface point, m
@@ -154,12 +161,18 @@ def resample_texels(
     """One thread per texel: average the covered sub-samples' base colour, stains (the area-true
     two-sided read, :func:`add_surface_sample`, with the face's normal) and position.
 
+    With a streak channel: each sub-sample reads the drops' runoff q_f from the fine store; the
+    texel's streak s = mean of 1 - exp(-q_f / q_ref) washes the dirt channels (x (1 - wash s)),
+    raises the flow channel to at least s, and is the streak channel.
+
     Texels no sub-sample of this part covers are left untouched (other parts of an atlas, or
     background for the dilation pass).
     """
     y, x = wp.tid()
     y = y + row0
     channels = volume.shape[3]
+    streak_channel = int(streak[3])
+    streak_sum = float(0.0)
     count = int(0)
     base_sum = wp.vec4(0.0, 0.0, 0.0, 0.0)
     position_sum = wp.vec3(0.0, 0.0, 0.0)
@@ -185,6 +198,9 @@ def resample_texels(
                     for c in range(channels):
                         out_stain[y, x, c] = 0.0
                 add_surface_sample(volume, area, reference, origin, inv_voxel, p, normal, out_stain, y, x)
+                if streak_channel >= 0:
+                    q = fine_read(fine, fine_flow, p, wp.normalize(normal))
+                    streak_sum += 1.0 - wp.exp(-q * streak[0])
                 count += 1
     if count > 0:
         inv = 1.0 / float(count)
@@ -192,6 +208,15 @@ def resample_texels(
         out_position[y, x] = position_sum * inv
         for c in range(channels):
             out_stain[y, x, c] = out_stain[y, x, c] * inv
+        if streak_channel >= 0:
+            s = streak_sum * inv
+            for c in range(channels):
+                if dirt_channel[c] == 1:
+                    out_stain[y, x, c] = out_stain[y, x, c] * (1.0 - streak[1] * s)
+            flow_channel = int(streak[2])
+            if flow_channel >= 0:
+                out_stain[y, x, flow_channel] = wp.max(out_stain[y, x, flow_channel], s)
+            out_stain[y, x, streak_channel] = s
         out_count[y, x] = count
 
 

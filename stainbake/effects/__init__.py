@@ -9,7 +9,7 @@ their parameters enter the cache keys, each in the stage it acts in (docs/archit
 from __future__ import annotations
 
 from stainbake.effects import (adhesion, adhesion_map, evaporation, insoluble_dirt, moss, rain,
-                               soluble_dirt, wind)
+                               rivulets, soluble_dirt, wind)
 from stainbake.effects.base import STAGES, Effect, Tint
 from stainbake.errors import ConfigError
 from stainbake.params import build
@@ -24,6 +24,7 @@ REGISTRY: dict[str, Effect] = {e.name: e for e in (
     evaporation.EFFECT,
     wind.EFFECT,
     moss.EFFECT,
+    rivulets.EFFECT,
 )}
 
 #: effect name -> its Params class

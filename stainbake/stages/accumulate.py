@@ -7,9 +7,9 @@ from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
-from stainbake.stain import StainVolume, WaterScale, build_stain_volume, surface_geometry
+from stainbake.stain import RUNOFF_LENGTH, StainVolume, WaterScale, build_stain_volume, surface_geometry
 
-VERSION = 5   # 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
+VERSION = 6   # 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
@@ -26,8 +26,13 @@ def _run(job, inputs, progress):
     blur_cells = job.preset.accumulate.blur * job.preset.simulate.particle_spacing / sim.spec.voxel_size
     water = WaterScale(window=float(sim.diagnostics.get("window_s", 0.0)), rain_rate=job.scene.effects["rain"].rate)
     fields = dict(sim.fields, **exposure.fields)
-    return build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water,
-                              reference=reference)
+    volume = build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water,
+                                reference=reference)
+    if exposure.fine is not None and "rivulets" in job.scene.effects:
+        volume.fine = exposure.fine
+        volume.fine_look = {"reference": job.scene.effects["rain"].rate * RUNOFF_LENGTH,
+                            "wash": job.scene.effects["rivulets"].wash}
+    return volume
 
 
 def _encode(volume: StainVolume):
@@ -35,12 +40,18 @@ def _encode(volume: StainVolume):
     for name in ("area", "reference"):
         if getattr(volume, name) is not None:
             arrays[name] = getattr(volume, name)
+    if volume.fine is not None:
+        arrays.update(volume.fine.to_arrays())
+        info["fine_look"] = volume.fine_look
     return arrays, info
 
 
 def _decode(arrays, info):
+    from stainbake.fine import FineStore
+
     return StainVolume(GridSpec.from_dict(info["spec"]), decode_channels(arrays),
-                       area=arrays.get("area"), reference=arrays.get("reference"))
+                       area=arrays.get("area"), reference=arrays.get("reference"),
+                       fine=FineStore.from_arrays(arrays), fine_look=info.get("fine_look", {}))
 
 
 STAGE = Stage("accumulate", VERSION, ("simulate", "expose", "voxelize"), _params, _run, _encode, _decode,

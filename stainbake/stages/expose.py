@@ -26,22 +26,41 @@ VERSION = 3   # 3: two-sided slots (a thin feature's faces apart); 2: water stat
 class Exposure:
     """Two-sided fields on ``spec`` ((2, nx, ny, nz) float32, :data:`stainbake.grid.SIDES`):
     ``area`` (m^2 of surface per slot) and each effect's (e.g. ``insoluble``,
-    ``insoluble_initial``, kg per slot); closed ledgers and a report per effect (bake.json)."""
+    ``insoluble_initial``, kg per slot); closed ledgers and a report per effect (bake.json);
+    ``fine``: the fine stain store (:class:`stainbake.fine.FineStore`) when an effect wrote one."""
 
     spec: GridSpec
     fields: dict[str, np.ndarray]
     ledgers: dict[str, dict] = field(default_factory=dict)
     report: dict = field(default_factory=dict)
+    fine: object = None
 
 
 @dataclass
 class Context:
     """What an effect's ``expose`` reads: the steady water, the exposure's length in seconds of
-    the simulation's rain, and its surface inputs on the water's cells."""
+    the simulation's rain, its surface inputs on the water's cells; the mesh in the sim frame
+    (vertices (V, 3) m, faces (F, 3)), the Warp device, the scene's effect parameters, and the
+    fine stain store at ``fine_cell`` m (:meth:`fine_store`, made on first use)."""
 
     water: object
     seconds: float
     inputs: dict
+    mesh: tuple = ()
+    device: str = "cpu"
+    effects: dict = field(default_factory=dict)
+    fine_cell: float = 0.0
+    seed: int = 0
+    fine: object = None
+
+    def fine_store(self):
+        """The fine stain store of this bake's mesh (one for every effect that writes one)."""
+        if self.fine is None:
+            from stainbake.fine import FineStore
+
+            vertices, faces = self.mesh
+            self.fine = FineStore.from_mesh(vertices, faces, self.fine_cell, seed=self.seed)
+        return self.fine
 
     def surface_input(self, name: str, default: float) -> np.ndarray:
         """Surface input ``name`` on the water's cells, (K,) float64 (``default`` if absent)."""
@@ -64,8 +83,15 @@ def statistics_sigma(job) -> float:
     return job.preset.accumulate.blur * job.preset.simulate.particle_spacing
 
 
+def fine_cell(job) -> float:
+    """The fine stain store's cell (m): a texel of the bake's texture on the model as simulated."""
+    return job.scene.world.object_size / job.preset.bake.texture_size
+
+
 def _params(job) -> dict:
+    fine = {"fine_cell": fine_cell(job)} if "rivulets" in job.scene.effects else {}
     return {"effects": {name: as_dict(p) for name, p in sorted(in_stage(job.scene.effects, "expose").items())},
+            **fine,
             "rain_mm": job.scene.world.rain_mm,
             "statistics_sigma": statistics_sigma(job),
             "seed": job.seed,                      # the surface-area samples
@@ -89,7 +115,8 @@ def _run(job, inputs, progress):
     water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up,
                                          resolution=statistics_sigma(job), reference=reference)
     painted = paint_all(surface_sources(job.scene.effects, "expose"), job, model, wall, spec)
-    context = Context(water=water, seconds=exposure_seconds(job), inputs=painted)
+    context = Context(water=water, seconds=exposure_seconds(job), inputs=painted, mesh=(vertices, faces),
+                      device=job.device, effects=job.scene.effects, fine_cell=fine_cell(job), seed=job.seed)
     progress(0.4)
     out = Exposure(spec=spec, fields={"area": area.astype(np.float32)},
                    report={"seconds_of_simulated_rain": context.seconds, "rain_mm": job.scene.world.rain_mm,
@@ -100,20 +127,27 @@ def _run(job, inputs, progress):
         for kind, terms in ([(effect.channel_names[0], result["ledger"])] if "ledger" in result else []):
             out.ledgers[kind] = close(terms)
         out.report[effect.name] = result.get("report", {})
+    out.fine = context.fine
     progress(1.0)
     return out
 
 
 def _encode(exposure: Exposure):
     arrays = {f"field_{k}": np.asarray(v, np.float32) for k, v in exposure.fields.items()}
+    if exposure.fine is not None:
+        arrays.update(exposure.fine.to_arrays())
     return arrays, {"spec": exposure.spec.to_dict(), "ledgers": exposure.ledgers, "report": exposure.report}
 
 
 def _decode(arrays, info):
+    from stainbake.fine import FineStore
+
     fields = {k[len("field_"):]: v for k, v in arrays.items() if k.startswith("field_")}
-    return Exposure(GridSpec.from_dict(info["spec"]), fields, info.get("ledgers", {}), info.get("report", {}))
+    return Exposure(GridSpec.from_dict(info["spec"]), fields, info.get("ledgers", {}), info.get("report", {}),
+                    fine=FineStore.from_arrays(arrays))
 
 
 STAGE = Stage("expose", VERSION, ("simulate", "voxelize", "load"), _params, _run, _encode, _decode,
               reads=("scene.effects", "scene.world.rain_mm", "scene.source", "preset.accumulate.blur",
-                     "preset.simulate.particle_spacing", "seed"))
+                     "preset.simulate.particle_spacing", "seed", "scene.world.object_size",
+                     "preset.bake.texture_size"))

@@ -1,0 +1,78 @@
+"""Effect rivulets: the runoff continued as surface drops draws streaks at texel scale.
+
+Pattern tests with the rain off as the control (the streaks must come from the rain's water).
+Bakes at the draft preset on the shipped vertical plate with a protruding block."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, SAMPLES
+from stainbake import patterns as pt
+
+SCENE = ROOT / "pipelines" / "scenes" / "streaks.toml"
+
+
+def _bake(tmp_path, name, rate):
+    scene = tmp_path / f"{name}.toml"
+    text = SCENE.read_text().replace("rate = 30.0", f"rate = {rate}")
+    scene.write_text(text)
+    out = tmp_path / name
+    proc = subprocess.run([sys.executable, "-m", "stainbake.cli", str(SAMPLES / "plate.obj"), "--scene", str(scene),
+                           "--preset", "draft", "--set", "effects.rivulets.drops=4000", "-o", str(out),
+                           "--cache-dir", str(tmp_path / "cache"), "--quiet"],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def bakes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rivulets")
+    return {rate: _bake(root, f"rate{int(rate)}", rate) for rate in (30.0, 0.0)}
+
+
+def _streak_correlation(out):
+    surface = pt.read_baked(out / "plate.glb")
+    image = pt.read_map(out / "plate_streak.png")
+    grids = pt.vertical_face_grids(surface, (0.0, 1.0, 0.0), spacing=0.004, min_area=0.05)
+    values = [(g.values(surface, image), g.mask) for g in grids]
+    return pt.correlation_lengths(values, 0.004), max(float(v[m].max()) for v, m in values)
+
+
+def test_streaks_run_down_the_wall_and_only_with_rain(bakes):
+    """Expected with rain: the streak map on the plate's vertical faces is non-zero and its
+    vertical correlation length is > 3x its horizontal one (narrow vertical trails, here
+    measured ~4 mm wide against > 2 cm long); with the rain off there is no streak at all."""
+    on, peak = _streak_correlation(bakes[30.0])
+    assert peak > 0.2 and on.ratio > 3.0, (peak, on)
+    assert on.horizontal < 0.012, on          # narrower than one SPH particle spacing (draft: 20 mm)
+    _, peak_off = _streak_correlation(bakes[0.0])
+    assert peak_off == 0.0
+
+
+def test_streaks_wash_the_dirt_they_run_over(bakes):
+    """Where the streak map is strong the dirt map is lighter than where it is zero (expected:
+    > 5 % of the dirt, sign: washed); the drops' water ledger closes."""
+    out = bakes[30.0]
+    streak, dirt = pt.read_map(out / "plate_streak.png"), pt.read_map(out / "plate_dirt.png")
+    covered = dirt > 0
+    strong, none = covered & (streak > 0.5), covered & (streak == 0)
+    assert strong.sum() > 50 and none.sum() > 50
+    assert dirt[strong].mean() < 0.95 * dirt[none].mean(), (dirt[strong].mean(), dirt[none].mean())
+    report = json.loads((out / "bake.json").read_text())["exposure"]["rivulets"]
+    assert report["water_ledger_relative_error"] < 1e-6 and report["drops"] == 4000
+
+
+def test_only_a_scene_with_rivulets_puts_the_texel_size_in_the_exposure_key():
+    from stainbake.config import load_preset, load_scene
+    from stainbake.job import Job
+    from stainbake.stages import expose
+
+    job = Job(model=SAMPLES / "plate.obj", scene=load_scene("default"), preset=load_preset("draft"), device="cpu")
+    assert "fine_cell" not in expose._params(job)          # the texture size does not rerun expose
+    streaks = Job(model=SAMPLES / "plate.obj", scene=load_scene("streaks"), preset=load_preset("draft"), device="cpu")
+    assert expose._params(streaks)["fine_cell"] == pytest.approx(1.0 / 512)
