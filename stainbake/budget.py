@@ -97,7 +97,28 @@ def estimate_memory(preset, effects: dict | None = None) -> list[Part]:
         Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES, cells * cell_bytes),
         Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),
     ]
+    if effects is not None and "rivulets" in effects:
+        parts.append(fine_store_part(bake.texture_size))
     return sorted(parts, key=lambda p: -p.total())
+
+
+#: Fine stain store (effect rivulets): entries per texel^2 of surface (normal layers ~1.5 a cell),
+#: bytes an entry on the host (key, area, two channels, the build's per-chunk keys and amounts
+#: f64/i64) and on the device (key, area, the sink's two channels), and the build's fixed chunk
+#: of mesh samples (stainbake.fine.CHUNK samples x ~100 bytes).
+FINE_LAYERS_PER_CELL = 1.5
+FINE_HOST_BYTES = 4 + 4 + 2 * 4 + 16 + 8
+FINE_DEVICE_BYTES = 4 + 4 + 2 * 4
+FINE_BUILD_BYTES = 2_000_000 * 100
+
+
+def fine_store_part(texture_size: int) -> Part:
+    """The fine store of a model whose surface is SURFACE_AREA_FACTOR x its bounding cube's,
+    at one texel of ``texture_size`` a cell, plus its block directory."""
+    entries = SURFACE_AREA_FACTOR * 6 * texture_size ** 2 * FINE_LAYERS_PER_CELL
+    directory = math.ceil(texture_size / 8) ** 3 * 4
+    return Part(f"effects.rivulets at bake.texture_size={texture_size}",
+                entries * FINE_HOST_BYTES + directory + FINE_BUILD_BYTES, entries * FINE_DEVICE_BYTES + directory)
 
 
 def available_ram() -> float:

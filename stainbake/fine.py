@@ -38,6 +38,16 @@ def layer_weights(normals: np.ndarray) -> np.ndarray:
     return w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
 
 
+#: Mesh samples generated at once while the entries are made (bounds the build's memory).
+CHUNK = 2_000_000
+
+
+def _reduce(keys: np.ndarray, amounts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique keys and the summed amounts of each."""
+    unique, inverse = np.unique(keys, return_inverse=True)
+    return unique, np.bincount(inverse.reshape(-1), weights=amounts, minlength=len(unique))
+
+
 @dataclass
 class FineStore:
     """Sparse surface entries on the fine lattice (see the module docstring).
@@ -85,17 +95,23 @@ class FineStore:
         share = area / cell ** 2 * samples_per_cell
         per_face = np.maximum(np.floor(share).astype(np.int64) + (rng.random(len(area)) < share % 1.0),
                               (area > 0).astype(np.int64))
-        face = np.repeat(np.arange(len(area)), per_face)
-        r1, r2 = rng.random(len(face)), rng.random(len(face))
-        s = np.sqrt(r1)
-        points = (tri[face, 0] * (1 - s)[:, None] + tri[face, 1] * (s * (1 - r2))[:, None]
-                  + tri[face, 2] * (s * r2)[:, None])
-        weight = area[face] / np.maximum(per_face[face], 1)
         store = FineStore(origin=origin, cell=float(cell), shape=shape, block_start=np.zeros(1, np.int32),
                           local=np.zeros(0, np.int32), area=np.zeros(0, np.float32))
-        keys, amounts = store._keys(points, normals[face], weight)
-        unique, inverse = np.unique(keys, return_inverse=True)
-        store.area = np.bincount(inverse, weights=amounts, minlength=len(unique)).astype(np.float32)
+        # in chunks of ~CHUNK samples, each reduced to its entries: memory follows the entries
+        parts = []
+        ends = np.searchsorted(np.cumsum(per_face), np.arange(CHUNK, per_face.sum() + CHUNK, CHUNK)) + 1
+        for lo, hi in zip(np.r_[0, ends[:-1]], ends):
+            face = np.repeat(np.arange(lo, min(hi, len(area))), per_face[lo:hi])
+            if len(face) == 0:
+                continue
+            r1, r2 = rng.random(len(face)), rng.random(len(face))
+            s = np.sqrt(r1)
+            points = (tri[face, 0] * (1 - s)[:, None] + tri[face, 1] * (s * (1 - r2))[:, None]
+                      + tri[face, 2] * (s * r2)[:, None])
+            parts.append(_reduce(*store._keys(points, normals[face], area[face] / np.maximum(per_face[face], 1))))
+        unique, amounts = _reduce(np.concatenate([k for k, _ in parts] or [np.zeros(0, np.int64)]),
+                                  np.concatenate([a for _, a in parts] or [np.zeros(0)]))
+        store.area = amounts.astype(np.float32)
         per_block = BLOCK ** 3 * LAYERS
         block = unique // per_block
         store.local = (unique % per_block).astype(np.int32)

@@ -76,5 +76,8 @@ def test_memory_of_a_texel_fine_store_on_the_bunny_fits_the_budget():
         store.channels[name] = np.zeros(store.entries, np.float32)
     assert 0.5 * bunny.area / (1.0 / 1024) ** 2 < store.entries < 4 * bunny.area / (1.0 / 1024) ** 2
     assert store.nbytes() < 200e6, store.nbytes()
+    from stainbake.budget import fine_store_part
+
+    assert store.nbytes() < fine_store_part(1024).host_bytes < 20 * store.nbytes()   # the budget bounds it
     round_trip = FineStore.from_arrays(store.to_arrays())
     assert round_trip.entries == store.entries and np.array_equal(round_trip.local, store.local)
