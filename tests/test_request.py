@@ -151,9 +151,10 @@ def test_each_stage_key_reads_every_field_it_declares(tmp_path):
     scene = tmp_path / "kw.toml"
     scene.write_text(f'[effects.adhesion]\n[effects.adhesion_map]\ntexture = "{texture.name}"\n')
     textured = job_with(tmp_path, scene=str(scene))
+    streaks = job_with(tmp_path, scene="streaks")          # rivulets: the texel size keys the exposure
     for stage in all_stages():
         seen = set()
-        for j in (job, textured):
+        for j in (job, textured, streaks):
             v = JobView(j, stage.reads)
             stage.params(v)
             seen |= object.__getattribute__(v, "_seen")

@@ -45,7 +45,7 @@ def _source_markers(solver):
 
 def test_registry_names():
     assert set(EFFECTS) == {"rain", "adhesion", "adhesion_map", "insoluble_dirt", "soluble_dirt",
-                            "evaporation", "wind", "moss"}
+                            "evaporation", "wind", "moss", "rivulets"}
 
 
 def test_effects_of_later_stages_leave_nothing_in_the_simulation(scene):
