@@ -76,3 +76,31 @@ def test_only_a_scene_with_rivulets_puts_the_texel_size_in_the_exposure_key():
     assert "fine_cell" not in expose._params(job)          # the texture size does not rerun expose
     streaks = Job(model=SAMPLES / "plate.obj", scene=load_scene("streaks"), preset=load_preset("draft"), device="cpu")
     assert expose._params(streaks)["fine_cell"] == pytest.approx(1.0 / 512)
+
+
+@pytest.mark.parametrize("name", ["thin_plate", "knife_edge", "deep_bowl", "messy_duplicates", "inverted", "scan"])
+def test_drops_stay_finite_and_keep_their_water_on_hard_meshes(name):
+    """The stress meshes (and the messy bunny scan: holes, duplicates, slivers): 2000 drops for
+    400 steps; no drop becomes non-finite and the water ledger closes to 1e-6."""
+    import trimesh
+
+    import stress_meshes as sm
+    from conftest import asset
+    from stainbake.drops import DropMesh, DropSim
+
+    if name == "scan":
+        mesh = trimesh.load(asset("bunny-scan-res2-messy/bun_zipper_res2.ply"), force="mesh")
+        mesh.apply_scale(1.0 / mesh.extents.max())
+    elif name == "inverted":
+        mesh = sm.inverted(sm.ledge_overhang())
+    else:
+        mesh = getattr(sm, name)()
+    rng = np.random.default_rng(5)
+    points, face = trimesh.sample.sample_surface(mesh, 2000, seed=5)
+    sim = DropSim(DropMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)))
+    sim.seed(points, rng.uniform(5e-6, 8e-5, len(points)), faces=face)
+    sim.run(400)
+    state, ledger = sim.state(), sim.ledger()
+    assert np.isfinite(state.position).all() and np.isfinite(state.velocity).all()
+    assert sim.counters()["nonfinite"] == 0
+    assert ledger["relative"] < 1e-6, ledger
