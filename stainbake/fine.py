@@ -42,6 +42,19 @@ def layer_weights(normals: np.ndarray) -> np.ndarray:
 CHUNK = 2_000_000
 
 
+#: The R2 sequence's steps (Roberts 2018): a low-discrepancy sequence on the unit square.
+R2 = (0.7548776662466927, 0.5698402909980532)
+
+
+def _stratified(face: np.ndarray, per_face: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r1, r2) in [0, 1)^2 for each sample of ``face`` (sorted, each face's samples together):
+    the R2 sequence from each face's random ``shift`` (F, 2), so a face's samples cover it evenly
+    and a cell's area is estimated to ~1/n, not 1/sqrt(n)."""
+    first = np.r_[0, np.flatnonzero(np.diff(face)) + 1]
+    k = np.arange(len(face)) - np.repeat(first, np.diff(np.r_[first, len(face)]))
+    return np.mod(shift[face, 0] + k * R2[0], 1.0), np.mod(shift[face, 1] + k * R2[1], 1.0)
+
+
 def _reduce(keys: np.ndarray, amounts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sorted unique keys and the summed amounts of each."""
     unique, inverse = np.unique(keys, return_inverse=True)
@@ -99,12 +112,13 @@ class FineStore:
                           local=np.zeros(0, np.int32), area=np.zeros(0, np.float32))
         # in chunks of ~CHUNK samples, each reduced to its entries: memory follows the entries
         parts = []
+        shift = rng.random((len(area), 2))              # each face's own offset of the sequence
         ends = np.searchsorted(np.cumsum(per_face), np.arange(CHUNK, per_face.sum() + CHUNK, CHUNK)) + 1
         for lo, hi in zip(np.r_[0, ends[:-1]], ends):
             face = np.repeat(np.arange(lo, min(hi, len(area))), per_face[lo:hi])
             if len(face) == 0:
                 continue
-            r1, r2 = rng.random(len(face)), rng.random(len(face))
+            r1, r2 = _stratified(face, per_face, shift)
             s = np.sqrt(r1)
             points = (tri[face, 0] * (1 - s)[:, None] + tri[face, 1] * (s * (1 - r2))[:, None]
                       + tri[face, 2] * (s * r2)[:, None])
@@ -133,6 +147,18 @@ class FineStore:
         row, layer = np.nonzero(w > 0)
         keys = b[row] * (BLOCK ** 3 * LAYERS) + c[row] * LAYERS + layer
         return keys, amounts[row] * w[row, layer]
+
+    def entry_geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each entry's cell centre (K, 3) m and its layer's axis direction (K, 3) (unit)."""
+        block = np.repeat(np.arange(len(self.block_start) - 1), np.diff(self.block_start))
+        bx, by, bz = self.blocks
+        b = np.stack([block // (by * bz), (block // bz) % by, block % bz], axis=1)
+        cell, layer = self.local // LAYERS, self.local % LAYERS
+        c = np.stack([cell // (BLOCK * BLOCK), (cell // BLOCK) % BLOCK, cell % BLOCK], axis=1)
+        centres = self.origin + self.cell * (b * BLOCK + c)
+        axes = np.zeros((len(layer), 3))
+        axes[np.arange(len(layer)), layer // 2] = np.where(layer % 2 == 0, 1.0, -1.0)
+        return centres, axes
 
     def to_warp(self, device: str):
         """The store's lattice and entries as a :class:`stainbake.kernels.fine.FineGrid` on ``device``."""

@@ -47,7 +47,8 @@ class StainVolume:
     area: np.ndarray | None = None
     reference: np.ndarray | None = None
     #: texel-scale stains (:class:`stainbake.fine.FineStore`, channel ``streak_flow``: the
-    #: surface drops' runoff) and how the look reads them: {"reference": q_ref kg/(m s), "wash"}
+    #: surface drops' runoff; ``streak_ratio``: its concentration) and how the look reads them:
+    #: {"reference": q_ref kg/(m s)}
     fine: object = None
     fine_look: dict = field(default_factory=dict)
 

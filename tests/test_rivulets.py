@@ -104,3 +104,29 @@ def test_drops_stay_finite_and_keep_their_water_on_hard_meshes(name):
     assert np.isfinite(state.position).all() and np.isfinite(state.velocity).all()
     assert sim.counters()["nonfinite"] == 0
     assert ledger["relative"] < 1e-6, ledger
+
+
+def test_the_concentration_says_where_runoff_goes_not_how_much():
+    """Drop runoff in 2 mm stripes 10 mm apart on a plate: r > 3 in the stripes, r < 0.3 between,
+    and its area-weighted mean over the plate's middle is 1 within 10 % (r only redistributes);
+    scaling the runoff by 7 leaves r unchanged."""
+    import trimesh
+
+    from stainbake.effects.rivulets import concentration
+    from stainbake.fine import FineStore
+    from stainbake.grid import GridSpec
+
+    plate = trimesh.creation.box(extents=(0.2, 0.2, 0.004))
+    store = FineStore.from_mesh(plate.vertices, plate.faces, cell=0.001)
+    centres, axes = store.entry_geometry()
+    top = axes[:, 2] > 0.5
+    stripe = top & (np.mod(centres[:, 0] + 0.1, 0.01) < 0.002)
+    flow = np.where(stripe, 1.0, 0.0) * store.area
+    spec = GridSpec.around(np.full(3, -0.15), np.full(3, 0.15), 31, 0.0)          # 10 mm cells
+    reference = np.zeros(tuple(spec.shape) + (3,))
+    reference[..., 2] = 1.0                      # the underside is the cells' other side
+    r = concentration(store, flow, spec, reference, sigma=0.02)
+    middle = top & (np.abs(centres[:, 0]) < 0.05) & (np.abs(centres[:, 1]) < 0.05)
+    assert r[stripe & middle].mean() > 3.0 and r[middle & ~stripe].mean() < 0.3
+    assert np.average(r[middle], weights=store.area[middle]) == pytest.approx(1.0, rel=0.1)
+    assert np.allclose(concentration(store, 7.0 * flow, spec, reference, sigma=0.02), r, rtol=1e-5)

@@ -185,21 +185,22 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
 
 
 def streak_inputs(fine, look: dict, names: tuple[str, ...], device: str) -> list:
-    """The resample kernel's streak inputs: the fine store's grid and runoff, (1 / q_ref, wash,
-    flow channel, streak channel) and the dirt-channel mask; an empty store and streak channel
-    -1 when the volume has no fine store."""
-    from stainbake.effects import REGISTRY
+    """The resample kernel's streak inputs: the fine store's grid, the drops' runoff and
+    concentration, and a :class:`raster.StreakLook` (channel indices, 1 / q_ref); an empty store
+    and streak channel -1 when the volume has no fine store."""
     from stainbake.fine import empty_grid
 
-    dirt = {"dirt"} | {c for e in REGISTRY.values() if e.dirt for c in e.channel_names}
-    mask = wp.array(np.array([int(n in dirt) for n in names] or [0], np.int32), dtype=wp.int32, device=device)
-    if fine is None:
-        return [empty_grid(device), wp.zeros(1, dtype=float, device=device), wp.vec4(0.0, 0.0, -1.0, -1.0), mask]
     index = {n: i for i, n in enumerate(names)}
-    reference = max(float(look.get("reference", 0.0)), 1e-30)
-    return [fine.to_warp(device), wp.array(fine.channels["streak_flow"].astype(np.float32), dtype=float, device=device),
-            wp.vec4(1.0 / reference, float(look.get("wash", 0.0)), float(index.get("flow", -1)),
-                    float(index["streak"])), mask]
+    s = raster.StreakLook()
+    s.inv_reference = 1.0 / max(float(look.get("reference", 0.0)), 1e-30)
+    s.streak = index.get("streak", -1) if fine is not None else -1
+    s.flow, s.insoluble, s.kept, s.dirt = (index.get(n, -1) for n in ("flow", "insoluble", "insoluble_kept", "dirt"))
+    if fine is None:
+        empty = wp.zeros(1, dtype=float, device=device)
+        return [empty_grid(device), empty, empty, empty, s]
+    arrays = [wp.array(fine.channels.get(name, fine.area).astype(np.float32), dtype=float, device=device)
+              for name in ("streak_flow", "streak_num", "streak_den")]          # r = 1 without num/den
+    return [fine.to_warp(device), *arrays, s]
 
 
 def launch_rows(kernel, rows: int, cols: int, device: str, inputs: list) -> None:

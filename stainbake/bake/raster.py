@@ -18,6 +18,38 @@ from stainbake.kernels.fine import FineGrid
 from stainbake.kernels.fine import read as fine_read
 
 
+@wp.struct
+class StreakLook:
+    """Channel indices (-1: absent) and the runoff reference of the streaks' look."""
+
+    inv_reference: float        # 1 / q_ref, s m/kg (q_ref = rain rate x 0.1 m)
+    streak: int
+    flow: int
+    insoluble: int
+    kept: int                   # insoluble_kept: the fraction of the pre-deposit the cell kept
+    dirt: int
+
+
+#: The largest concentration a texel takes (f^(r - 1) underflows long before).
+MAX_RATIO = wp.constant(20.0)
+
+
+@wp.func
+def apply_streaks(out: wp.array3d(dtype=wp.float32), y: int, x: int, look: StreakLook, s: float, r: float):
+    """The streaks' look on texel (y, x) (see :func:`resample_texels`)."""
+    out[y, x, look.streak] = s
+    if look.flow >= 0:
+        out[y, x, look.flow] = wp.max(out[y, x, look.flow], s)
+    if look.insoluble >= 0 and look.kept >= 0:
+        a = wp.clamp(out[y, x, look.insoluble], 0.0, 0.999999)
+        f = wp.clamp(out[y, x, look.kept], 1.0e-3, 1.0)
+        rho = -wp.log(1.0 - a) * wp.pow(f, wp.min(r, MAX_RATIO) - 1.0)
+        a_new = 1.0 - wp.exp(-rho)
+        out[y, x, look.insoluble] = a_new
+        if look.dirt >= 0:
+            out[y, x, look.dirt] = wp.clamp(out[y, x, look.dirt] + a_new - a, 0.0, 1.0)
+
+
 @wp.func
 def trilinear_channel(volume: wp.array4d(dtype=wp.float32), origin: wp.vec3, inv_voxel: float,
                       x: wp.vec3, c: int) -> float:
@@ -150,8 +182,9 @@ def resample_texels(
     supersample: int,                           # sub-samples per texel per axis
     fine: FineGrid,                             # texel-scale store (stainbake.fine; empty: nx = 0)
     fine_flow: wp.array(dtype=float),           # (K,) the surface drops' runoff, kg m/s per entry
-    streak: wp.vec4,                            # (1 / q_ref s m/kg, wash, flow channel, streak channel; < 0: none)
-    dirt_channel: wp.array(dtype=wp.int32),     # (C,) 1 for the channels streaks wash
+    fine_num: wp.array(dtype=float),            # (K,) the concentration's numerator and
+    fine_den: wp.array(dtype=float),            # denominator amounts (r = read(num) / read(den))
+    streak: StreakLook,                         # how the look reads them (streak channel -1: no store)
     out_base: wp.array2d(dtype=wp.vec4),        # (H, W) mean linear base colour
     out_stain: wp.array3d(dtype=wp.float32),    # (H, W, C) mean stain channels
     out_position: wp.array2d(dtype=wp.vec3),    # (H, W) mean surface point, m
@@ -161,9 +194,11 @@ def resample_texels(
     """One thread per texel: average the covered sub-samples' base colour, stains (the area-true
     two-sided read, :func:`add_surface_sample`, with the face's normal) and position.
 
-    With a streak channel: each sub-sample reads the drops' runoff q_f from the fine store; the
-    texel's streak s = mean of 1 - exp(-q_f / q_ref) washes the dirt channels (x (1 - wash s)),
-    raises the flow channel to at least s, and is the streak channel.
+    With a fine store (effect rivulets): each sub-sample reads the drops' runoff q_f and its
+    concentration r; the texel's streak s = mean of 1 - exp(-q_f / q_ref) is the streak channel and
+    raises the flow channel to at least s; the insoluble channel a, whose cell kept a fraction f
+    of its pre-deposit, becomes the amount of rho f^(r - 1) with rho = -ln(1 - a) (the texel keeps
+    f^r of its pre-deposit instead of f), and the dirt channel follows it.
 
     Texels no sub-sample of this part covers are left untouched (other parts of an atlas, or
     background for the dilation pass).
@@ -171,8 +206,8 @@ def resample_texels(
     y, x = wp.tid()
     y = y + row0
     channels = volume.shape[3]
-    streak_channel = int(streak[3])
     streak_sum = float(0.0)
+    ratio_sum = float(0.0)
     count = int(0)
     base_sum = wp.vec4(0.0, 0.0, 0.0, 0.0)
     position_sum = wp.vec3(0.0, 0.0, 0.0)
@@ -198,9 +233,12 @@ def resample_texels(
                     for c in range(channels):
                         out_stain[y, x, c] = 0.0
                 add_surface_sample(volume, area, reference, origin, inv_voxel, p, normal, out_stain, y, x)
-                if streak_channel >= 0:
-                    q = fine_read(fine, fine_flow, p, wp.normalize(normal))
-                    streak_sum += 1.0 - wp.exp(-q * streak[0])
+                if streak.streak >= 0:
+                    unit = wp.normalize(normal)
+                    q = fine_read(fine, fine_flow, p, unit)
+                    streak_sum += 1.0 - wp.exp(-q * streak.inv_reference)
+                    den = fine_read(fine, fine_den, p, unit)
+                    ratio_sum += wp.where(den > 0.0, fine_read(fine, fine_num, p, unit) / den, 1.0)
                 count += 1
     if count > 0:
         inv = 1.0 / float(count)
@@ -208,15 +246,8 @@ def resample_texels(
         out_position[y, x] = position_sum * inv
         for c in range(channels):
             out_stain[y, x, c] = out_stain[y, x, c] * inv
-        if streak_channel >= 0:
-            s = streak_sum * inv
-            for c in range(channels):
-                if dirt_channel[c] == 1:
-                    out_stain[y, x, c] = out_stain[y, x, c] * (1.0 - streak[1] * s)
-            flow_channel = int(streak[2])
-            if flow_channel >= 0:
-                out_stain[y, x, flow_channel] = wp.max(out_stain[y, x, flow_channel], s)
-            out_stain[y, x, streak_channel] = s
+        if streak.streak >= 0:
+            apply_streaks(out_stain, y, x, streak, streak_sum * inv, ratio_sum * inv)
         out_count[y, x] = count
 
 

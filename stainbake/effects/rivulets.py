@@ -10,10 +10,13 @@ contact area x time (``streak_wet``) and its water x distance (``streak_flow``),
 drops carry the SPH's arrival rate.  ``streak_flow`` per area is the drops' runoff per width
 q_f (kg/(m s), as the coarse flow channel's q).
 
-The look (resample): the ``streak`` channel is 1 - exp(-q_f / (rain rate x 0.1 m)), the flow
-channel's curve; where streaks run, dirt is washed (each dirt channel x (1 - wash x streak)) and
-the surface reads as flowed over (flow = max(flow, streak)); the ``_streak.png`` map is written.
-**Choice** (v1): the drops wash but do not yet carry dirt to where they stop.
+The drops redistribute the exposure's washing at the texel: with r the drops' runoff over its
+mean at the water's resolution (:func:`concentration`, about 1 on average in a stain cell) and
+f the fraction of insoluble grime the exposure left in the cell (channel ``insoluble_kept``),
+the texel keeps f^r of its pre-deposit instead of f: more in the dry strips between trails (r <
+1), less in the trails (r > 1).  The ``streak`` channel, 1 - exp(-q_f / (rain rate x 0.1 m)) (the
+flow channel's curve), is the ``_streak.png`` map and raises the flow channel where it is
+higher.  **Choice** (v1): the drops do not yet carry the dirt they take to where they stop.
 
 Acts in the expose stage (after the rain; its parameters never rerun the SPH); the fine cell is
 ``world.object_size / bake.texture_size``, so a new texture size reruns it.
@@ -34,7 +37,7 @@ from stainbake.params import param
 
 @dataclass(frozen=True)
 class Params:
-    """How many drops run, how long, their size, and how much their streaks wash."""
+    """How many drops run, for how long, and their size."""
 
     drops: int = param(10000, lo=0, hi=100_000_000, unit="",
                        doc="surface drops seeded (in waves) where the rain reaches the surface")
@@ -42,8 +45,6 @@ class Params:
     duration: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="drop time simulated")
     drop_volume: float = param(30.0, lo=1.0, hi=1000.0, unit="uL",
                                doc="volume of a seeded drop (14 uL just runs on a vertical wall at k_w 2500)")
-    wash: float = param(0.8, lo=0.0, hi=1.0, unit="",
-                        doc="dirt removed under a full streak (the look: dirt x (1 - wash x streak))")
     seed: int = param(0, lo=0, hi=2**31 - 1, unit="", doc="drop seeding stream")
 
 
@@ -57,7 +58,7 @@ class StreakSink:
 
 #: Points a drop's footprint is splatted at, across its contact width (a streak is as wide as
 #: the drops that run it, not one cell).
-FOOTPRINT = wp.constant(5)
+FOOTPRINT = wp.constant(9)
 
 
 @wp.func
@@ -77,10 +78,65 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt
     across = wp.normalize(across)
     share = 1.0 / float(FOOTPRINT)
     for k in range(FOOTPRINT):
-        offset = (float(k) + 0.5) * share - 0.5           # -0.4 .. 0.4 of the width
+        offset = (float(k) + 0.5) * share - 0.5           # across the width, -0.44 .. 0.44 of it
         p = x + (offset * w) * across
         splat(state.grid, state.wet, p, n, share * 0.25 * wp.pi * w * w * dt)
         splat(state.grid, state.flow, p, n, share * mass * speed * dt)
+
+
+#: The prior of :func:`concentration`, as a share of the drops' mean runoff per area.
+PRIOR_SHARE = 0.05
+
+
+def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | None,
+                        sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """The amounts per entry (K,) whose per-area reads give r's numerator and denominator, so a
+    texel reads r as the ratio of two reads with the same weights (the entries' sampled areas
+    cancel): (flow + prior area, (mean + prior) area).
+
+    r: the drops' runoff per area over its mean at the water's resolution.
+
+    The mean: the entries' runoff and area summed into the stain grid's two-sided slots (the slot
+    of the entry's cell centre, the side of its layer against the cell's reference normal),
+    blurred within each side with sigma ``sigma`` m, their ratio read trilinearly at the entry;
+    r = (q + prior) / (mean + prior), the prior PRIOR_SHARE of the drops' mean runoff (r = 1 where
+    no drop ran near).  The area-weighted mean of r over a stain cell is about 1: the drops say
+    where the cell's runoff goes, not how much there is."""
+    from stainbake.grid import SIDES, sided_shape, trilinear
+    from stainbake.stain import _masked_blur
+
+    centres, axes = store.entry_geometry()
+    shape = tuple(spec.shape)
+    ncell = int(np.prod(shape))
+    ijk = np.clip(np.rint((centres - spec.lower) / spec.voxel_size).astype(np.int64), 0, np.asarray(shape) - 1)
+    cell = np.ravel_multi_index(ijk.T, shape)
+    side = (np.zeros(len(cell), np.int64) if reference is None else
+            (np.einsum("ij,ij->i", axes, np.asarray(reference).reshape(-1, 3)[cell]) < 0).astype(np.int64))
+    slot = cell + side * ncell
+    area = store.area.astype(np.float64)
+    slot_flow = np.bincount(slot, weights=flow, minlength=SIDES * ncell).reshape(sided_shape(spec))
+    slot_area = np.bincount(slot, weights=area, minlength=SIDES * ncell).reshape(sided_shape(spec))
+    mask = slot_area > 0
+    cells = sigma / spec.voxel_size
+    blurred_flow = _masked_blur(slot_flow.astype(np.float32), mask, cells)
+    blurred_area = _masked_blur(slot_area.astype(np.float32), mask, cells)
+    q_mean = np.zeros(len(cell))
+    for s_ in range(SIDES):          # read as a ratio of two reads: cells off the surface count in neither
+        on = side == s_
+        den = trilinear(blurred_area[s_], spec, centres[on])
+        q_mean[on] = np.where(den > 0, trilinear(blurred_flow[s_], spec, centres[on]) / np.maximum(den, 1e-30), 0.0)
+    # where few drops ran the sample says little: shrink r toward 1 with a prior of PRIOR_SHARE of
+    # the drops' mean runoff (r -> 1 smoothly where the local mean falls below it, no edge where
+    # the blur's reach ends)
+    wetted = q_mean > 0
+    prior = PRIOR_SHARE * (float(np.average(q_mean[wetted], weights=area[wetted])) if wetted.any() else 0.0)
+    return flow + prior * area, (q_mean + prior) * area
+
+
+def concentration(store, flow: np.ndarray, spec, reference: np.ndarray | None, sigma: float) -> np.ndarray:
+    """r per fine entry (K,) (see :func:`concentration_terms`): numerator over denominator."""
+    num, den = concentration_terms(store, flow, spec, reference, sigma)
+    return num / np.maximum(den, 1e-30)
 
 
 def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
@@ -156,14 +212,26 @@ class Rivulets(Effect):
         seconds = steps * p.waves * params.dt
         # the drops stand for the rain's arrival: scale their water to it, per second of drop time
         scale = total_arrival / max(len(points) * mass / seconds, 1e-30) / seconds
-        store.channels["streak_flow"] = (sink.flow.numpy() * scale).astype(np.float32)
+        flow = sink.flow.numpy().astype(np.float64) * scale
+        store.channels["streak_flow"] = flow.astype(np.float32)
         store.channels["streak_wet"] = (sink.wet.numpy() * scale).astype(np.float32)
+        num, den = concentration_terms(store, flow, spec, context.reference, context.sigma)
+        store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)
         ledger = sim.ledger()
         report.update({"steps": int(steps * p.waves), "seconds": seconds, "drop_mass_kg": mass,
                        "scale": scale, "counters": sim.counters(),
                        "water_ledger_relative_error": ledger["relative"], "water_kg": {
                            k: ledger[k] for k in ("seeded", "attached", "airborne", "film", "lost")}})
         return {"report": report}
+
+    def channels(self, p: Params, smooth, surface, channels):
+        """``insoluble_kept``: the fraction of the insoluble pre-deposit the exposure left (what the
+        streaks redistribute at the texel), where the scene has insoluble dirt."""
+        deposit, initial = smooth.get("insoluble"), smooth.get("insoluble_initial")
+        if deposit is None or initial is None:
+            return {}
+        kept = np.where(initial > 0, deposit / np.maximum(initial, 1e-30), 1.0)
+        return {"insoluble_kept": np.where(surface, np.clip(kept, 0.0, 1.0), 1.0).astype(np.float32)}
 
     def map_names(self):
         return {"streak": "streak"}

@@ -120,6 +120,12 @@ def splat(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, am
 def read(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3) -> float:
     """Amount per area (values' unit / m^2) at surface point x with normal n: the trilinear,
     layer- and area-weighted ratio of the 8 corners' entries; 0 where none holds surface."""
+    return read_or(g, values, x, n, 0.0)
+
+
+@wp.func
+def read_or(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, default: float) -> float:
+    """:func:`read`, with ``default`` where no corner entry holds surface."""
     q = (x - g.origin) * g.inv_cell
     i0 = int(wp.floor(q[0]))
     j0 = int(wp.floor(q[1]))
@@ -144,7 +150,7 @@ def read(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3) -> 
                         den += w * wl * g.area[e]
     if den > 0.0:
         return num / den
-    return 0.0
+    return default
 
 
 @wp.kernel(enable_backward=False)

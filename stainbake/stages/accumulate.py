@@ -9,7 +9,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
 from stainbake.stain import RUNOFF_LENGTH, StainVolume, WaterScale, build_stain_volume, surface_geometry
 
-VERSION = 6   # 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
+VERSION = 7   # 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
@@ -30,8 +30,7 @@ def _run(job, inputs, progress):
                                 reference=reference)
     if exposure.fine is not None and "rivulets" in job.scene.effects:
         volume.fine = exposure.fine
-        volume.fine_look = {"reference": job.scene.effects["rain"].rate * RUNOFF_LENGTH,
-                            "wash": job.scene.effects["rivulets"].wash}
+        volume.fine_look = {"reference": job.scene.effects["rain"].rate * RUNOFF_LENGTH}
     return volume
 
 

@@ -19,7 +19,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.simulate import scene_dir
 from stainbake.surface_maps import texture_digests
 
-VERSION = 3   # 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
+VERSION = 4   # 4: the rivulets write their concentration to the fine store; 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
 
 
 @dataclass
@@ -51,6 +51,8 @@ class Context:
     effects: dict = field(default_factory=dict)
     fine_cell: float = 0.0
     seed: int = 0
+    reference: object = None          # (nx, ny, nz, 3) the stain cells' reference normals
+    sigma: float = 0.0                # m: the water statistics' resolution (statistics_sigma)
     fine: object = None
 
     def fine_store(self):
@@ -116,7 +118,8 @@ def _run(job, inputs, progress):
                                          resolution=statistics_sigma(job), reference=reference)
     painted = paint_all(surface_sources(job.scene.effects, "expose"), job, model, wall, spec)
     context = Context(water=water, seconds=exposure_seconds(job), inputs=painted, mesh=(vertices, faces),
-                      device=job.device, effects=job.scene.effects, fine_cell=fine_cell(job), seed=job.seed)
+                      device=job.device, effects=job.scene.effects, fine_cell=fine_cell(job), seed=job.seed,
+                      reference=reference, sigma=statistics_sigma(job))
     progress(0.4)
     out = Exposure(spec=spec, fields={"area": area.astype(np.float32)},
                    report={"seconds_of_simulated_rain": context.seconds, "rain_mm": job.scene.world.rain_mm,
