@@ -121,6 +121,7 @@ class Case:
     regions: Callable | None = None     # design points (N, 3) -> {"below", "beside"}: (N,) bool
     underside: Callable | None = None   # design points, normals -> (mask, distance to drip edge)
     faces: bool = True                  # has planar front faces for the correlation lengths
+    facing: tuple | None = tuple(FRONT)  # the faces' normal (model frame); None: every vertical face
     contrast_maps: tuple = ("dirt",)    # maps whose below/beside contrast is measured
 
 
@@ -229,53 +230,106 @@ def cell_values(field_: np.ndarray, spec, model, points: np.ndarray) -> np.ndarr
 
 # ------------------------------------------------------------------------------------ metrics
 
-def measure(case: Case, on: dict, off: dict) -> dict:
-    """Every metric of one case from its two bakes (see the module docstring)."""
-    stem = case.model.stem
-    surface = pt.read_baked(on["dir"] / f"{stem}.glb")
-    maps = {(k, tag): pt.read_map(b["dir"] / f"{stem}_{k}.png")
-            for tag, b in (("on", on), ("off", off)) for k in ("dirt", "flow") + case.contrast_maps
-            if (b["dir"] / f"{stem}_{k}.png").exists()}
+@dataclass
+class Layout:
+    """What the metrics read of a baked surface that is the same for every bake of one model
+    (geometry and UVs): the random samples, the front-face grids (empty when the case has none),
+    the contrast regions, the up-facing samples open to the sky and the overhang's underside.
+    Computing it once lets a study score many bakes of one model cheaply (the sky test casts a
+    ray per up-facing sample)."""
+
+    surface: pt.BakedSurface
+    samples: pt.Samples
+    scale: float
+    grids: list
+    below: np.ndarray | None
+    beside: np.ndarray | None
+    exposed: np.ndarray
+    exposed_share: float
+    underside: tuple | None          # (mask (N,), distance to the drip edge (N,)) or None
+
+
+def layout(case: Case, surface: pt.BakedSurface) -> Layout:
+    """The :class:`Layout` of ``case`` on ``surface`` (model coordinates, y up)."""
     s = pt.sample_surface(surface, SAMPLE_COUNT)
-    at = {key: pt.map_at(surface, img, s.face, s.bary) for key, img in maps.items()}
-    row: dict = {"r2_rain_off": pt.r_squared(at["dirt", "on"], at["dirt", "off"])}
     scale = float(np.ptp(surface.vertices, axis=0).max())
-
-    if case.faces:
-        grids = pt.vertical_face_grids(surface, UP, GRID_SPACING * scale, min_area=0.1 * scale**2, facing=FRONT)
-        for key in (("dirt", "on"), ("flow", "on"), ("dirt", "off")):
-            c = pt.correlation_lengths([(g.values(surface, maps[key]), g.mask) for g in grids],
-                                       GRID_SPACING * scale)
-            row[f"ratio_{key[0]}_{key[1]}"] = c.ratio
-            row[f"length_{key[0]}_{key[1]}"] = [c.vertical, c.horizontal, c.vertical_reached, c.horizontal_reached]
-
+    grids = (pt.vertical_face_grids(surface, UP, GRID_SPACING * scale, min_area=0.1 * scale**2,
+                                    facing=case.facing) if case.faces else [])
     p, n = design(s.points), design(s.normals)
+    below = beside = None
     if case.regions is not None:
         regions = case.regions(p)
         front = s.normals @ FRONT > 0.99
         below, beside = regions["below"] & front, regions["beside"] & front
-        row["region_points"] = [int(below.sum()), int(beside.sum())]
-        for k in case.contrast_maps:
-            for tag in ("on", "off"):
-                row[f"contrast_{k}_{tag}"] = pt.contrast(at[k, tag], below, beside, CONTRAST_FLOOR)
-                row[f"mean_{k}_{tag}"] = [float(at[k, tag][below].mean()), float(at[k, tag][beside].mean())]
-
     up_facing = s.normals @ UP > 0.9
     exposed = up_facing.copy()
-    exposed[up_facing] = pt.open_to_sky(surface, s.points[up_facing], s.normals[up_facing], UP)
-    row["exposed_share"] = float(exposed.sum() / max(up_facing.sum(), 1))
-    for tag, b in (("on", on), ("off", off)):
-        f = b["sim"].fields
-        if "insoluble" in f and "insoluble_initial" in f:
-            final = cell_values(f["insoluble"], b["sim"].spec, b["model"], s.points)
-            initial = cell_values(f["insoluble_initial"], b["sim"].spec, b["model"], s.points)
-            row[f"washed_{tag}"] = pt.washed_share(final, initial, exposed)
-        if case.underside is not None:
-            kinds = [k for k in f if f"{k}_initial" in f]        # every dirt kind's deposit, kg
-            deposit = sum(cell_values(f[k], b["sim"].spec, b["model"], s.points) for k in kinds)
-            where, dist = case.underside(p, n)
-            share, area = pt.edge_share(deposit, dist, where, EDGE_WITHIN)
-            row[f"edge_share_{tag}"], row["edge_area_share"] = share, area
+    if up_facing.any():
+        exposed[up_facing] = pt.open_to_sky(surface, s.points[up_facing], s.normals[up_facing], UP)
+    return Layout(surface, s, scale, grids, below, beside, exposed,
+                  float(exposed.sum() / max(up_facing.sum(), 1)),
+                  case.underside(p, n) if case.underside is not None else None)
+
+
+def measure_bake(case: Case, lay: Layout, maps: dict, exposure, model, ratios=("dirt", "flow")) -> dict:
+    """The metrics of one bake: ``ratio_<map>`` and ``length_<map>`` for each of ``ratios`` (when
+    the case has front faces), ``contrast_<map>`` and ``mean_<map>`` for the case's contrast maps
+    (when it has regions), ``washed`` (insoluble deposit on exposed up-facing faces) and
+    ``edge_share`` (overhangs).  maps: name -> (H, W) map in [0, 1] on ``lay.surface``'s UVs
+    (a map not baked is skipped); exposure: the expose artifact (``fields``, ``spec``); model: the
+    bake's model (its ``to_sim``)."""
+    surface, s = lay.surface, lay.samples
+    row: dict = {}
+    for k in ratios:
+        if lay.grids and k in maps:
+            c = pt.correlation_lengths([(g.values(surface, maps[k]), g.mask) for g in lay.grids],
+                                       GRID_SPACING * lay.scale)
+            row[f"ratio_{k}"] = c.ratio
+            row[f"length_{k}"] = [c.vertical, c.horizontal, c.vertical_reached, c.horizontal_reached]
+    if lay.below is not None:
+        for k in case.contrast_maps:
+            if k in maps:
+                at = pt.map_at(surface, maps[k], s.face, s.bary)
+                row[f"contrast_{k}"] = pt.contrast(at, lay.below, lay.beside, CONTRAST_FLOOR)
+                row[f"mean_{k}"] = [float(at[lay.below].mean()), float(at[lay.beside].mean())]
+    f = exposure.fields
+    if "insoluble" in f and "insoluble_initial" in f:
+        final = cell_values(f["insoluble"], exposure.spec, model, s.points)
+        initial = cell_values(f["insoluble_initial"], exposure.spec, model, s.points)
+        row["washed"] = pt.washed_share(final, initial, lay.exposed)
+    if lay.underside is not None:
+        kinds = [k for k in f if f"{k}_initial" in f]        # every dirt kind's deposit, kg
+        deposit = sum(cell_values(f[k], exposure.spec, model, s.points) for k in kinds)
+        where, dist = lay.underside
+        row["edge_share"], row["edge_area_share"] = pt.edge_share(deposit, dist, where, EDGE_WITHIN)
+    return row
+
+
+def measure(case: Case, on: dict, off: dict) -> dict:
+    """Every metric of one case from its two bakes (see the module docstring)."""
+    stem = case.model.stem
+    lay = layout(case, pt.read_baked(on["dir"] / f"{stem}.glb"))
+    maps = {tag: {k: pt.read_map(b["dir"] / f"{stem}_{k}.png") for k in ("dirt", "flow") + case.contrast_maps
+                  if (b["dir"] / f"{stem}_{k}.png").exists()}
+            for tag, b in (("on", on), ("off", off))}
+    dirt = {tag: pt.map_at(lay.surface, maps[tag]["dirt"], lay.samples.face, lay.samples.bary) for tag in maps}
+    row: dict = {"r2_rain_off": pt.r_squared(dirt["on"], dirt["off"])}
+    per = {"on": measure_bake(case, lay, maps["on"], on["sim"], on["model"], ("dirt", "flow")),
+           "off": measure_bake(case, lay, maps["off"], off["sim"], off["model"], ("dirt",))}
+    for k, tag in (("dirt", "on"), ("flow", "on"), ("dirt", "off")):
+        for m in ("ratio", "length"):
+            if f"{m}_{k}" in per[tag]:
+                row[f"{m}_{k}_{tag}"] = per[tag][f"{m}_{k}"]
+    if lay.below is not None:
+        row["region_points"] = [int(lay.below.sum()), int(lay.beside.sum())]
+        for k in case.contrast_maps:
+            for tag in ("on", "off"):
+                row[f"contrast_{k}_{tag}"], row[f"mean_{k}_{tag}"] = per[tag][f"contrast_{k}"], per[tag][f"mean_{k}"]
+    row["exposed_share"] = lay.exposed_share
+    for tag in ("on", "off"):
+        if "washed" in per[tag]:
+            row[f"washed_{tag}"] = per[tag]["washed"]
+        if "edge_share" in per[tag]:
+            row[f"edge_share_{tag}"], row["edge_area_share"] = per[tag]["edge_share"], per[tag]["edge_area_share"]
     return row
 
 

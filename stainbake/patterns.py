@@ -12,9 +12,10 @@ Definitions (docs/patterns.md has the same with the sign conventions and caveats
 * :func:`r_squared`: R^2 of the least-squares line y ~ a + b x.
 
 The metrics are pure numpy/scipy on arrays.  The readers at the bottom get those arrays from a
-bake: :func:`read_baked` (geometry and UVs of the .glb, model coordinates), :func:`read_map` (a
-map PNG), :func:`sample_surface` (random points by area) and :func:`vertical_face_grids`
-(regular grids on the planar vertical faces).
+bake: :func:`read_baked` (geometry and UVs of the .glb, model coordinates; or
+:func:`surface_of_model`, the same from an unwrapped Model), :func:`read_map` (a map PNG),
+:func:`sample_surface` (random points by area) and :func:`vertical_face_grids` (regular grids on
+the planar vertical faces).
 """
 
 from __future__ import annotations
@@ -208,6 +209,23 @@ def read_baked(glb: Path) -> BakedSurface:
         faces.append(np.asarray(geom.faces) + base)
         uvs.append(np.asarray(uv, dtype=np.float64))
         base += len(geom.vertices)
+    return BakedSurface(np.concatenate(verts), np.concatenate(faces), np.concatenate(uvs))
+
+
+def surface_of_model(model, parts=None) -> BakedSurface:
+    """The UV-carrying parts of a :class:`stainbake.mesh.Model` (an unwrapped one, e.g. the
+    ``unwrap`` stage's artifact) as one surface in model coordinates, as :func:`read_baked`
+    reads the same parts from the baked .glb.  parts: indices of the parts to take (default
+    all); the parts must share one texture."""
+    verts, faces, uvs, base = [], [], [], 0
+    for i in range(len(model.parts)) if parts is None else parts:
+        part = model.parts[i]
+        if part.uv is None or len(part.uv) != len(part.vertices):
+            raise ValueError(f"part {part.name!r} has no UVs")
+        verts.append(part.world_vertices())
+        faces.append(np.asarray(part.faces, dtype=np.int64) + base)
+        uvs.append(np.asarray(part.uv, dtype=np.float64))
+        base += len(part.vertices)
     return BakedSurface(np.concatenate(verts), np.concatenate(faces), np.concatenate(uvs))
 
 
