@@ -13,7 +13,8 @@ from PIL import Image
 from conftest import ledge_tower
 from stainbake.config import load_preset
 from stainbake.errors import ConfigError
-from stainbake.study import accuracy, factors
+from stainbake.study import accuracy, factors, pattern_error, report
+from stainbake.study.compare import TextureSet, map_errors
 from stainbake.study.plot import Chart, draw, figure
 
 TINY_BASE = ["--set", "simulate.duration=0.4", "--set", "bake.texture_size=128", "--set", "voxelize.resolution=32",
@@ -109,11 +110,25 @@ def test_study_on_a_tiny_mesh(tmp_path):
     assert [p["name"] for p in study["proposals"]] == ["draft", "standard", "final"]
     md = (out / "accuracy.md").read_text()
     assert "| sdf | 16 |" in md and "Proposed presets" in md and "cores" in md
+    # the pattern term: the tower is no pattern case, so it gets the generic metrics (washed share,
+    # ratio on its planar vertical faces, R2 against the rain-off bake); every level's row has
+    # them, and its error is the map and pattern errors in quadrature
+    assert study["patterns"]["metrics"] == ["ratio_dirt", "washed", "r2_rain_off"], study["patterns"]
+    assert set(report.CSV_COLUMNS) <= set(rows[0]) and {"pattern_washed", "pattern_washed_dev"} <= set(rows[0])
+    for r in rows:
+        for m in study["patterns"]["metrics"]:
+            assert math.isfinite(float(r[f"pattern_{m}"])) and float(r[f"pattern_{m}_dev"]) >= 0, (m, r)
+        assert float(r["error"]) == pytest.approx(math.hypot(float(r["map_error"]), float(r["pattern_error"])),
+                                                  rel=1e-4, abs=1e-6)
+    assert 0.0 < study["patterns"]["base"]["washed"] <= 1.0
+    # texture size changes no deposit: the washed share (from the expose stage) is the reference's
+    assert all(float(r["pattern_washed_dev"]) == 0.0 for r in rows if r["factor"] == "texture")
+    assert "## Pattern metrics" in md and "| factor | value | ratio_dirt | washed | r2_rain_off | patterns | maps |" in md
     # every bake is on the engine's cache: a rerun bakes nothing again (no child process at all)
     # and finds the same errors from the cached maps
     bakes = out / "work" / study["code_digest"] / "bakes"
     folders = sorted(p.name for p in bakes.iterdir())
-    assert len(folders) == 6            # base, 2 sdf + 2 texture levels, 1 other seed
+    assert len(folders) == 7            # base, 2 sdf + 2 texture levels, 1 other seed, base with the rain off
     assert accuracy.run([str(mesh), "--out", str(out), "--quick", "--factors", "sdf,texture", "--levels", "3",
                          "--seeds", "2", "--compare-size", "128", "--blur", "0.06", "--no-presets",
                          "--quiet", *TINY_BASE]) == 0
@@ -121,3 +136,123 @@ def test_study_on_a_tiny_mesh(tmp_path):
     again = list(csv.DictReader(open(out / "accuracy.csv")))
     assert [r["error"] for r in again] == [r["error"] for r in rows]
     assert [r["cold_s"] for r in again] == [r["cold_s"] for r in rows]
+
+
+# --- the pattern term of the error (stainbake/study/pattern_error.py) ---
+
+def test_a_pattern_that_differs_from_the_reference_costs_error_even_with_identical_maps(rng):
+    """Two levels with the same maps as their reference: the one whose pattern metrics match the
+    reference's has the maps' error (0 here), the one whose washed share and sill contrast moved
+    gets sqrt(maps^2 + RMS(relative deviation)^2), the deviations of a metric near 0 measured
+    against the floor, not against ~0."""
+    maps = {name: rng.random((32, 32)) for name in ("dirt", "wetness", "flow")}
+    sets = [TextureSet(np.ones((32, 32), bool), 32.0, 1.0)]
+    identical = map_errors([maps], [dict(maps)], sets, 32, 0.0)
+    assert identical["error"] == 0.0
+    reference = {"washed": 0.60, "contrast_dirt": 0.02, "ratio_dirt": 3.0}
+    same = pattern_error.score(identical, dict(reference), reference)
+    moved = pattern_error.score(identical, {"washed": 0.45, "contrast_dirt": 0.0, "ratio_dirt": 3.0}, reference)
+    assert same["error"] == same["pattern_error"] == 0.0
+    assert moved["error"] > same["error"]
+    devs = {"washed": 0.15 / 0.60, "contrast_dirt": 0.02 / pattern_error.FLOOR, "ratio_dirt": 0.0}
+    for name, d in devs.items():
+        assert moved[f"pattern_{name}_dev"] == pytest.approx(d)
+        assert moved[f"pattern_{name}"] == {"washed": 0.45, "contrast_dirt": 0.0, "ratio_dirt": 3.0}[name]
+    assert moved["pattern_error"] == pytest.approx(math.sqrt(sum(d * d for d in devs.values()) / 3))
+    assert moved["map_error"] == 0.0 and moved["error"] == pytest.approx(moved["pattern_error"])
+    # with a map error the two add in quadrature; a metric either side lacks does not count
+    row = pattern_error.score({"error": 0.1}, {"washed": 0.45, "r2_rain_off": 0.2}, {"washed": 0.6})
+    assert math.isnan(row["pattern_r2_rain_off_dev"]) and row["pattern_error"] == pytest.approx(0.25)
+    assert row["error"] == pytest.approx(math.hypot(0.1, 0.25))
+    # no pattern metric at all: the error is the map error, the pattern columns are absent
+    plain = pattern_error.score({"error": 0.1}, {}, {})
+    assert plain["error"] == 0.1 and math.isnan(plain["pattern_error"]) and "pattern_washed" not in plain
+
+
+def _facade_maps(surface, size: int, below_dirt: float, bench) -> dict:
+    """Maps of the facade: dirt 0.2, ``below_dirt`` in the bands under its sills (texels
+    rasterised from the UV triangles and located on the model in the design frame)."""
+    from stainbake import patterns as pt
+
+    ij = np.stack(np.meshgrid(np.arange(size), np.arange(size), indexing="ij"), -1).reshape(-1, 2)
+    uv = np.c_[(ij[:, 1] + 0.5) / size, 1.0 - (ij[:, 0] + 0.5) / size]
+    face, bary = pt._locate(uv, surface.uv[surface.faces])
+    inside = face >= 0
+    points = np.einsum("nk,nkc->nc", bary[inside], surface.triangles[face[inside]])
+    dirt = np.zeros(size * size)
+    dirt[inside] = np.where(bench.facade_regions(bench.design(points))["below"], below_dirt, 0.2)
+    return {"dirt": dirt.reshape(size, size), "flow": np.zeros((size, size))}
+
+
+def test_the_facade_gets_its_sill_contrast_ratio_and_washed_share():
+    """The study recognises the sample facade as bench_patterns' facade case (its sill regions and
+    front face) and measures it from a bake's artifacts: a dark band under the sills gives a
+    positive contrast, a fainter one less, and the level with the fainter band gets the larger
+    pattern error; the washed share comes from the expose fields (kg)."""
+    from conftest import ROOT, SAMPLES
+    from stainbake.asset.load import load_model
+    from stainbake.asset.unwrap import unwrap_model
+    from stainbake.grid import GridSpec
+    from stainbake.stages.expose import Exposure
+
+    facade = SAMPLES / "facade.obj"
+    unwrapped = unwrap_model(load_model(facade), texture_size=256, padding_px=2)
+    probe = pattern_error.probe(ROOT, facade, unwrapped, 1)
+    assert probe.case.name == "facade" and probe.case.regions is not None
+    assert probe.applicable() == ["ratio_dirt", "contrast_dirt", "washed"]
+    assert pattern_error.case_for(probe.bench, SAMPLES / "overhang.obj").name == "overhang"
+    generic = pattern_error.case_for(probe.bench, SAMPLES / "box_on_plinth.obj")
+    assert generic.regions is None and generic.facing is None and generic.faces
+
+    vertices, _, _ = unwrapped.sim_mesh()
+    spec = GridSpec.around(vertices.min(axis=0), vertices.max(axis=0), 40, 0.1)
+    initial = np.ones(spec.shape, np.float32)
+    exposure = Exposure(spec, {"insoluble_initial": initial, "insoluble": 0.25 * initial})
+    reference = probe.measure(_facade_maps(probe.layout.surface, 256, 0.8, probe.bench), exposure)
+    fainter = probe.measure(_facade_maps(probe.layout.surface, 256, 0.4, probe.bench), exposure)
+    assert reference["washed"] == pytest.approx(0.75) and fainter["washed"] == pytest.approx(0.75)
+    assert reference["contrast_dirt"] > fainter["contrast_dirt"] > 0.1, (reference, fainter)
+    assert math.isfinite(reference["ratio_dirt"])
+    maps_error = {"error": 0.0}
+    assert pattern_error.score(maps_error, fainter, reference)["pattern_error"] > \
+        pattern_error.score(maps_error, reference, reference)["pattern_error"] == 0.0
+
+
+def _study(rows: list[dict], metrics: list[str]) -> dict:
+    """A study.json-like dict (what report.markdown reads) around ``rows``."""
+    return {"model": "m.obj", "machine": {"nproc": 2, "cpu": "cpu", "date_utc": "today"}, "device": "cpu",
+            "preset": "draft", "base_overrides": {}, "scene": "default", "study_seconds": 1.0, "compare_size": 64,
+            "blur_m": 0.02, "clock": "cpu", "rows": rows, "orders": {"sdf": {"p": None, "note": ""}},
+            "factors": ["sdf"], "proposals": [], "failures": [], "plot": "p.png",
+            "noise": {"samples": 1, "mean": 0.1, "se": math.nan, "high": 0.1, "map_mean": 0.08, "pattern_mean": 0.06},
+            "patterns": {"case": "facade", "metrics": metrics, "floor": 0.05, "rain_off": "x",
+                         "noise": {m: {"mean": 0.01, "se": math.nan} for m in metrics}}}
+
+
+def test_the_study_tables_carry_the_pattern_columns(tmp_path):
+    metrics = ["ratio_dirt", "contrast_dirt", "washed"]
+    base = {f"cold_{s}_s": 1.0 for s in report.STAGES}
+    base.update({f"{m}_{k}": 0.0 for m in ("dirt", "wetness", "flow") for k in ("rel_l1", "rel_l2", "psnr_db",
+                                                                                  "ssim", "iou")})
+    base.update(factor="sdf", seed=0, noisy=True, within_noise=False, cold_s=2.0, bake_s=1.0, peak_rss_mib=100.0,
+                cache_hits="", soluble_mass_rel=0.0, washed_mass_rel=0.0, replica=False)
+    rows = [pattern_error.score({**base, "value": 32, "reference": False, "error": 0.03},
+                                {"ratio_dirt": 2.0, "contrast_dirt": 0.123, "washed": 0.5},
+                                {"ratio_dirt": 2.5, "contrast_dirt": 0.2, "washed": 0.5}),
+            pattern_error.score({**base, "value": 64, "reference": True, "error": 0.0},
+                                {"ratio_dirt": 2.5, "contrast_dirt": 0.2, "washed": 0.5},
+                                {"ratio_dirt": 2.5, "contrast_dirt": 0.2, "washed": 0.5})]
+    report.write_csv(rows, tmp_path / "a.csv")
+    written = list(csv.DictReader(open(tmp_path / "a.csv")))
+    for m in pattern_error.METRICS:
+        assert f"pattern_{m}" in written[0] and f"pattern_{m}_dev" in written[0]
+    assert float(written[0]["pattern_contrast_dirt"]) == 0.123
+    assert float(written[0]["pattern_contrast_dirt_dev"]) == pytest.approx(0.077 / 0.2, rel=1e-5)
+    assert float(written[0]["map_error"]) == 0.03 and float(written[0]["error"]) > 0.03
+    assert written[0]["pattern_r2_rain_off"] == ""           # not a metric of this model
+    md = report.markdown(_study(rows, metrics))
+    assert "| factor | value | ratio_dirt | contrast_dirt | washed | patterns | maps |" in md
+    assert "| sdf | 32 | 2 (0.2) | 0.123 (0.39) | 0.5 (0) |" in md
+    assert "RMS over the stain-pattern metrics (ratio_dirt, contrast_dirt, washed)" in md
+    none = report.markdown(_study(rows[1:], []))
+    assert "None for this model" in none

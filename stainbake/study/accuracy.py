@@ -4,8 +4,11 @@ Starting from a *base* (a preset plus ``--set`` overrides), every factor (:mod:`
 ``--levels`` values ending one refinement above the base (two for ``dt``); the other settings stay
 at the base, and the settings tied to a factor follow it (:func:`.factors.coupled_overrides`).  The
 finest level of a factor is its *reference*; every level's dirt, wetness and flow maps are compared
-with the reference's (:mod:`.compare`, :mod:`.metrics`).  The *headline error* of a level is the
-mean relative L1 of the three maps.
+with the reference's (:mod:`.compare`, :mod:`.metrics`), and so are its stain-pattern metrics
+(:mod:`.pattern_error`: the washed share on exposed faces, the dirt correlation-length ratio on
+vertical faces, a sill's contrast, R² against a rain-off bake of the base, as the model has them).
+The *headline error* of a level is sqrt(map error² + pattern error²): the mean relative L1 of the
+three maps, and the RMS of the pattern metrics' relative deviations from the reference's.
 
 Monte Carlo noise: the base is baked again with ``--seeds`` - 1 other seeds; the errors of those
 replicas against the seed-0 base estimate what a change of the random rain alone costs (mean and
@@ -14,7 +17,8 @@ standard error).  A level whose error is below mean + 2 SE is reported as within
 Every bake runs in a child process on the study's stage cache (:mod:`.bakes`); the *cold time* of
 a level adds, for every stage, the seconds that stage took when it was first computed.  Outputs in
 ``--out``: ``accuracy.csv``, ``accuracy.md``, ``accuracy.png``, ``study.json`` (:mod:`.report`);
-bakes and cache in ``--work`` (default ``OUT/work``); a rerun reuses finished bakes.
+bakes and cache in ``--work`` (default ``OUT/work``); a rerun reuses finished bakes.  With the
+pattern metrics the study bakes the base once more with the rain off (for R²).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import time
 from pathlib import Path
 
 from stainbake.errors import BakeError, ConfigError
-from stainbake.study import metrics, report
+from stainbake.study import metrics, pattern_error, report
 from stainbake.study.bakes import ROOT, Bake, Baker, snapshot_sources
 from stainbake.study.compare import map_errors, mass_differences, texture_sets
 from stainbake.study.factors import DEFAULT_FACTORS, FACTORS, coupled_overrides, factor_levels, merge
@@ -72,6 +76,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--compare-size", type=int, help="texels per side the maps are compared at (default 512; 256 with --quick)")
     p.add_argument("--blur", type=float, metavar="M", help="comparison blur sigma in m (default: the base particle spacing)")
     p.add_argument("--no-presets", action="store_true", help="propose presets without baking them to time them")
+    p.add_argument("--no-patterns", action="store_true",
+                   help="error from the maps only: no stain-pattern metrics and no rain-off bake")
     p.add_argument("--clock", choices=("cpu", "wall"),
                    help="stage times in CPU seconds (default on cpu: robust on a shared machine) or wall seconds "
                         "(default on cuda, where CPU time misses the GPU's work)")
@@ -123,7 +129,8 @@ def run(argv: list[str]) -> int:
     log(f"accuracy study of {model.name}: factors {','.join(factors)}, {levels} levels, {seeds} seeds, "
         f"base {preset}, device {device}")
     baker = Baker(model, scene_file, preset_file, device, sources, args.timeout, clock, log)
-    object_size = load_scene(scene_file).world.object_size
+    scene = load_scene(scene_file)
+    object_size = scene.world.object_size
 
     def couple(overrides: dict) -> dict:
         return coupled_overrides(preset_file, overrides, base, object_size)
@@ -131,8 +138,11 @@ def run(argv: list[str]) -> int:
     def level(factor: str, value, overrides: dict = base_overrides) -> dict:
         return merge(overrides, {FACTORS[factor].table: {FACTORS[factor].key: value}})
 
-    # 1. bake the base, every factor's levels and the base with the other seeds
+    # 1. bake the base, every factor's levels, the base with the other seeds and with the rain off
     base_bake = baker.bake("base", couple(base_overrides))
+    unwrapped = baker.artifact(base_bake, "unwrap")
+    sets = texture_sets(unwrapped, baker.artifact(base_bake, "resample"), size)
+    probe = None if args.no_patterns else pattern_error.probe(ROOT, model, unwrapped, len(sets), log)
     plan: dict[str, list[tuple[float, Bake]]] = {}
     ladder: dict[str, list] = {}
     for name in factors:
@@ -145,16 +155,35 @@ def run(argv: list[str]) -> int:
             del plan[name]
     replicas = [b for b in (baker.try_bake(f"base seed={s}", base_bake.overrides, seed=s) for s in range(1, seeds))
                 if b is not None]
+    rain_off = "no pattern metrics" if probe is None else "the scene has no rain"
+    if probe is not None and scene.effects["rain"].rate > 0:
+        # the scene with the rain off, next to the scene (its texture paths stay valid)
+        off_scene = probe.bench.rain_off_scene(scene_file, Path(scene_file).parent)
+        off_baker = Baker(model, str(off_scene), preset_file, device, sources, args.timeout, clock, log)
+        off_baker.warm = baker.warm
+        off_bake = off_baker.try_bake("base rain off", base_bake.overrides)
+        rain_off = "the rain-off bake failed" if off_bake is None else off_bake.folder
+        if off_bake is not None:
+            probe.rain_off_dirt = probe.dirt_at_samples(off_baker.maps(off_bake, ("dirt",))[0])
     factors = [f for f in factors if f in plan]
     if not factors:
         raise BakeError("no factor has two levels that baked; see the failures above")
 
     # 2. compare: the replicas with the base (the noise floor), each level with its factor's finest
     base_maps = baker.maps(base_bake)
-    sets = texture_sets(baker.artifact(base_bake, "unwrap"), baker.artifact(base_bake, "resample"), size)
+    patterns: dict[str, dict] = {}
+
+    def patterns_of(bake: Bake) -> dict:
+        """The pattern metrics of ``bake`` ({} without a probe), measured once per bake."""
+        if probe is None:
+            return {}
+        if bake.key not in patterns:
+            patterns[bake.key] = probe.measure(baker.maps(bake, probe.map_names())[0], baker.artifact(bake, "expose"))
+        return patterns[bake.key]
 
     def compare(test: Bake, test_maps: list, reference: Bake, reference_maps: list) -> dict:
-        return {**map_errors(test_maps, reference_maps, sets, size, blur_m), **mass_differences(test, reference)}
+        row = {**map_errors(test_maps, reference_maps, sets, size, blur_m), **mass_differences(test, reference)}
+        return pattern_error.score(row, patterns_of(test), patterns_of(reference))
 
     noise_rows = []
     for replica in replicas:
@@ -164,6 +193,10 @@ def run(argv: list[str]) -> int:
         noise_rows.append(row)
     noise_samples = [r["error"] for r in noise_rows]
     noise_mean, noise_se = metrics.standard_error(noise_samples)
+    applicable = probe.applicable() if probe is not None else []
+    pattern_noise = {m: dict(zip(("mean", "se"), metrics.standard_error(
+        [r[f"pattern_{m}_dev"] for r in noise_rows if math.isfinite(r.get(f"pattern_{m}_dev", math.nan))])))
+        for m in applicable}
     noise_high = noise_mean + 2 * noise_se if math.isfinite(noise_se) else noise_mean
 
     rows, stage_seconds, orders = [], {}, {}
@@ -200,7 +233,13 @@ def run(argv: list[str]) -> int:
              "seeds": seeds, "compare_size": size, "blur_m": blur_m, "machine": report.machine(),
              "rows": rows + noise_rows, "orders": orders,
              "noise": {"samples": len(noise_samples), "values": noise_samples, "mean": noise_mean, "se": noise_se,
-                       "high": noise_high},
+                       "high": noise_high,
+                       "map_mean": metrics.standard_error([r["map_error"] for r in noise_rows])[0],
+                       "pattern_mean": metrics.standard_error([r["pattern_error"] for r in noise_rows
+                                                               if math.isfinite(r["pattern_error"])])[0]},
+             "patterns": {"case": probe.case.name if probe is not None else None, "metrics": applicable,
+                          "floor": pattern_error.FLOOR, "rain_off": rain_off, "noise": pattern_noise,
+                          "base": patterns_of(base_bake)},
              "proposals": [dataclasses.asdict(p) for p in proposals], "failures": baker.failures,
              "plot": str(out / "accuracy.png"),
              "model_seconds": float(sum(v for k, v in base_stage.items()

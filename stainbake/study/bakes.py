@@ -218,8 +218,10 @@ class Baker:
                             f"({lookup.reason}); delete {bake.folder} and rerun the study")
         return step.decode(lookup.arrays, lookup.info)
 
-    def maps(self, bake: Bake) -> list[dict[str, np.ndarray]]:
-        """The compared maps of ``bake``, per texture set: name -> (H, W) float64 in [0, 1]."""
+    def maps(self, bake: Bake, names: tuple = MAPS) -> list[dict[str, np.ndarray]]:
+        """Maps ``names`` of ``bake`` (default the compared ones; a name it did not bake is left
+        out), per texture set: name -> (H, W) float64 in [0, 1]."""
         baked = self.artifact(bake, "resample")
-        return [{name: np.asarray(images[name].convert("L"), dtype=np.float64) / 255.0 for name in MAPS}
+        return [{name: np.asarray(images[name].convert("L"), dtype=np.float64) / 255.0
+                 for name in names if name in images}
                 for images in baked.images]
