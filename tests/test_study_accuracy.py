@@ -143,8 +143,8 @@ def test_study_on_a_tiny_mesh(tmp_path):
 def test_a_pattern_that_differs_from_the_reference_costs_error_even_with_identical_maps(rng):
     """Two levels with the same maps as their reference: the one whose pattern metrics match the
     reference's has the maps' error (0 here), the one whose washed share and sill contrast moved
-    gets sqrt(maps^2 + RMS(relative deviation)^2), the deviations of a metric near 0 measured
-    against the floor, not against ~0."""
+    gets sqrt(maps^2 + RMS(deviation)^2); a deviation is relative to max(|reference|, 1): the
+    absolute difference of a share or contrast, relative for a ratio above 1."""
     maps = {name: rng.random((32, 32)) for name in ("dirt", "wetness", "flow")}
     sets = [TextureSet(np.ones((32, 32), bool), 32.0, 1.0)]
     identical = map_errors([maps], [dict(maps)], sets, 32, 0.0)
@@ -154,7 +154,7 @@ def test_a_pattern_that_differs_from_the_reference_costs_error_even_with_identic
     moved = pattern_error.score(identical, {"washed": 0.45, "contrast_dirt": 0.0, "ratio_dirt": 3.0}, reference)
     assert same["error"] == same["pattern_error"] == 0.0
     assert moved["error"] > same["error"]
-    devs = {"washed": 0.15 / 0.60, "contrast_dirt": 0.02 / pattern_error.FLOOR, "ratio_dirt": 0.0}
+    devs = {"washed": 0.15, "contrast_dirt": 0.02, "ratio_dirt": 0.0}
     for name, d in devs.items():
         assert moved[f"pattern_{name}_dev"] == pytest.approx(d)
         assert moved[f"pattern_{name}"] == {"washed": 0.45, "contrast_dirt": 0.0, "ratio_dirt": 3.0}[name]
@@ -162,8 +162,13 @@ def test_a_pattern_that_differs_from_the_reference_costs_error_even_with_identic
     assert moved["map_error"] == 0.0 and moved["error"] == pytest.approx(moved["pattern_error"])
     # with a map error the two add in quadrature; a metric either side lacks does not count
     row = pattern_error.score({"error": 0.1}, {"washed": 0.45, "r2_rain_off": 0.2}, {"washed": 0.6})
-    assert math.isnan(row["pattern_r2_rain_off_dev"]) and row["pattern_error"] == pytest.approx(0.25)
-    assert row["error"] == pytest.approx(math.hypot(0.1, 0.25))
+    assert math.isnan(row["pattern_r2_rain_off_dev"]) and row["pattern_error"] == pytest.approx(0.15)
+    assert row["error"] == pytest.approx(math.hypot(0.1, 0.15))
+    # the ratio: relative above 1, absolute below; R2 near 0 is not blown up by a relative measure
+    assert pattern_error.deviation(3.0, 2.0) == pytest.approx(0.5)
+    assert pattern_error.deviation(0.3, 0.5) == pytest.approx(0.2)
+    assert pattern_error.deviation(0.09, 0.04) == pytest.approx(0.05)
+    assert math.isnan(pattern_error.deviation(math.nan, 0.5))
     # no pattern metric at all: the error is the map error, the pattern columns are absent
     plain = pattern_error.score({"error": 0.1}, {}, {})
     assert plain["error"] == 0.1 and math.isnan(plain["pattern_error"]) and "pattern_washed" not in plain
@@ -225,7 +230,7 @@ def _study(rows: list[dict], metrics: list[str]) -> dict:
             "blur_m": 0.02, "clock": "cpu", "rows": rows, "orders": {"sdf": {"p": None, "note": ""}},
             "factors": ["sdf"], "proposals": [], "failures": [], "plot": "p.png",
             "noise": {"samples": 1, "mean": 0.1, "se": math.nan, "high": 0.1, "map_mean": 0.08, "pattern_mean": 0.06},
-            "patterns": {"case": "facade", "metrics": metrics, "floor": 0.05, "rain_off": "x",
+            "patterns": {"case": "facade", "metrics": metrics, "floor": 1.0, "rain_off": "x",
                          "noise": {m: {"mean": 0.01, "se": math.nan} for m in metrics}}}
 
 
@@ -247,12 +252,13 @@ def test_the_study_tables_carry_the_pattern_columns(tmp_path):
     for m in pattern_error.METRICS:
         assert f"pattern_{m}" in written[0] and f"pattern_{m}_dev" in written[0]
     assert float(written[0]["pattern_contrast_dirt"]) == 0.123
-    assert float(written[0]["pattern_contrast_dirt_dev"]) == pytest.approx(0.077 / 0.2, rel=1e-5)
+    assert float(written[0]["pattern_contrast_dirt_dev"]) == pytest.approx(0.077, rel=1e-5)
     assert float(written[0]["map_error"]) == 0.03 and float(written[0]["error"]) > 0.03
     assert written[0]["pattern_r2_rain_off"] == ""           # not a metric of this model
     md = report.markdown(_study(rows, metrics))
     assert "| factor | value | ratio_dirt | contrast_dirt | washed | patterns | maps |" in md
-    assert "| sdf | 32 | 2 (0.2) | 0.123 (0.39) | 0.5 (0) |" in md
+    assert "| sdf | 32 | 2 (0.2) | 0.123 (0.077) | 0.5 (0) |" in md
     assert "RMS over the stain-pattern metrics (ratio_dirt, contrast_dirt, washed)" in md
+    assert "max(|m_ref|, 1)" in md
     none = report.markdown(_study(rows[1:], []))
     assert "None for this model" in none

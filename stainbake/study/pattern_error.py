@@ -28,12 +28,14 @@ and the ratio over every planar vertical face of at least 0.1 (model size)² if 
 bunny, curved, has none).
 
 **The error** (:func:`score`).  For each metric m that is finite at the level and at its
-reference, the deviation d_m = |m - m_ref| / max(|m_ref|, FLOOR) (relative, with a floor of
-0.05 so that a metric near 0 - a contrast, a share - does not turn a tiny absolute change into a
-huge relative one).  The *pattern error* is the RMS of the d_m; the level's error is
-sqrt(map error² + pattern error²), map error being the mean relative L1 of the maps as before.
-The noise floor is measured the same way (seed replicas against the seed-0 base), so each
-metric's seed noise enters the noise floor, and is reported per metric.
+reference, the deviation d_m = |m - m_ref| / max(|m_ref|, 1): relative with a floor of 1.  The
+shares, contrasts and R² live in [-1, 1], so theirs is the absolute difference, a fraction of the
+metric's range as the maps' relative L1 is a fraction of the stain (a relative deviation would
+blow up near 0: R² 0.04 against 0.09 is no visible change); the correlation-length ratio is
+unbounded, and its deviation relative once it is above 1 (streaks).  The *pattern error* is the
+RMS of the d_m; the level's error is sqrt(map error² + pattern error²), map error being the mean
+relative L1 of the maps as before.  The noise floor is measured the same way (seed replicas
+against the seed-0 base), so each metric's seed noise enters it; it is reported per metric.
 """
 
 from __future__ import annotations
@@ -57,8 +59,9 @@ METRICS = {
     "edge_share": "share of an underside's deposit near its drip edge",
     "r2_rain_off": "R2 of the dirt map against the base bake with the rain off",
 }
-#: Smallest denominator of a relative deviation (metrics near 0: contrasts, shares, R2).
-FLOOR = 0.05
+#: Smallest denominator of a relative deviation: 1, so that the metrics bounded by 1 (shares,
+#: contrasts, R2) deviate by their absolute difference and the ratio relatively above 1.
+FLOOR = 1.0
 
 
 def deviation(value: float, reference: float, floor: float = FLOOR) -> float:

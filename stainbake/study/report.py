@@ -85,7 +85,7 @@ def markdown(study: dict) -> str:
              "Error: sqrt(maps^2 + patterns^2) against the factor's finest level.  Maps: mean relative L1 of "
              f"the dirt, wetness and flow maps (compared at {study['compare_size']} px, blurred at "
              f"{study['blur_m']:g} m, normalised to unit mass).  Patterns: RMS over the stain-pattern metrics "
-             f"({', '.join(used) or 'none for this model'}) of |m - m_ref| / max(|m_ref|, {pat.get('floor', 0.05):g}).  "
+             f"({', '.join(used) or 'none for this model'}) of |m - m_ref| / max(|m_ref|, {pat.get('floor', 1.0):g}).  "
              f"Cold s: {study['clock']} seconds of every stage computed from scratch (its first computation in "
              "this study; summed, so a background stage's overlap is not subtracted); hits: stages this bake "
              "read from the cache; bake s: cold s without load and unwrap (which depend on the model only); "
