@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from stainbake.kernels.field import trilinear_weight
+
 from stainbake.kernels.fine import FineGrid
 from stainbake.kernels.fine import read as fine_read
 
@@ -73,7 +75,7 @@ def trilinear_channel(volume: wp.array4d(dtype=wp.float32), origin: wp.vec3, inv
         dx = corner & 1
         dy = (corner >> 1) & 1
         dz = (corner >> 2) & 1
-        w = wp.where(dx == 1, fx, 1.0 - fx) * wp.where(dy == 1, fy, 1.0 - fy) * wp.where(dz == 1, fz, 1.0 - fz)
+        w = trilinear_weight(fx, fy, fz, corner)
         value += w * volume[i + dx, j + dy, k + dz, c]
     return value
 
@@ -98,10 +100,7 @@ def surface_corner(volume: wp.array4d(dtype=wp.float32), reference: wp.array3d(d
     dx = corner & 1
     dy = (corner >> 1) & 1
     dz = (corner >> 2) & 1
-    fx = q[0] - float(i)
-    fy = q[1] - float(j)
-    fz = q[2] - float(k)
-    w = wp.where(dx == 1, fx, 1.0 - fx) * wp.where(dy == 1, fy, 1.0 - fy) * wp.where(dz == 1, fz, 1.0 - fz)
+    w = trilinear_weight(q[0] - float(i), q[1] - float(j), q[2] - float(k), corner)
     ci = i + dx
     cj = j + dy
     ck = k + dz

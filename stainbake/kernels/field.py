@@ -34,6 +34,15 @@ class WallField:
 
 
 @wp.func
+def trilinear_weight(fx: float, fy: float, fz: float, corner: int) -> float:
+    """Weight of corner ``corner`` (0..7: bits x, y, z) of a voxel at fractional offset (fx, fy, fz)."""
+    dx = corner & 1
+    dy = (corner >> 1) & 1
+    dz = (corner >> 2) & 1
+    return wp.where(dx == 1, fx, 1.0 - fx) * wp.where(dy == 1, fy, 1.0 - fy) * wp.where(dz == 1, fz, 1.0 - fz)
+
+
+@wp.func
 def brick_offset(i: int, j: int, k: int) -> int:
     """Index of voxel (i, j, k) inside its brick, in [0, BRICK³)."""
     return ((i % BRICK) * BRICK + (j % BRICK)) * BRICK + (k % BRICK)

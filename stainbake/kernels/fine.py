@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from stainbake.kernels.field import trilinear_weight
+
 BLOCK = wp.constant(8)
 LAYERS = wp.constant(6)
 
@@ -139,7 +141,7 @@ def read_or(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, 
         dx = corner & 1
         dy = (corner >> 1) & 1
         dz = (corner >> 2) & 1
-        w = wp.where(dx == 1, fx, 1.0 - fx) * wp.where(dy == 1, fy, 1.0 - fy) * wp.where(dz == 1, fz, 1.0 - fz)
+        w = trilinear_weight(fx, fy, fz, corner)
         if w > 0.0:
             for layer in range(6):
                 wl = layer_weight(n, layer)
