@@ -67,7 +67,9 @@ def thin_slab_runs():
 
     wall_spec = GridSpec.around(np.full(3, -0.5), np.full(3, 0.5), 201, 0.0)          # 5 mm SDF
     wall = sdf_grid(box((-0.25, -0.25, -0.006), (0.25, 0.25, 0.006)), wall_spec, band=8)
-    surface = GridSpec((-0.5, -0.5, -0.498), 0.05, (21, 21, 20))     # cell centres at z = 0.002 + 0.05 k
+    # cell centres at z = -0.004 + 0.05 k: the slab's cells have their centre below its mid-plane,
+    # so their reference normal (the wall normal there) points down and the wet top is side 1
+    surface = GridSpec((-0.5, -0.5, -0.504), 0.05, (21, 21, 21))
     out = {}
     for rate in (60.0, 0.0):
         effects = parse_effects({"rain": {"rate": rate}, "adhesion": {}}, "effects")
@@ -78,13 +80,15 @@ def thin_slab_runs():
 
 def test_a_thin_slab_keeps_its_wet_top_apart_from_its_dry_underside(thin_slab_runs):
     """Both faces of the slab lie in the same cells; their water goes to the cells' two sides.
-    Expected: in the slab's middle the top side holds > 80 % of the cells' wet time, the
-    underside < 5 % of the top's; with the rain off there is none (the control fails it)."""
+    Expected: in the slab's middle the top's side (side 1: the top's normal opposes the cells'
+    reference, which points down) holds > 80 % of the cells' wet time, the underside's side 0 <
+    5 % of it; with the rain off there is none (the control fails it), and with one side only
+    (everything in slot c) the top's water would be in side 0 and it fails too."""
     spec, out = thin_slab_runs
     c = spec.centres()
     middle = (np.abs(c[..., 0]) < 0.15) & (np.abs(c[..., 1]) < 0.15) & (np.abs(c[..., 2]) < 0.03)
     for rate, run in out.items():
         wet = run.fields["wet_time"]
-        top, under = wet[0][middle].sum(), wet[1][middle].sum()
+        under, top = wet[0][middle].sum(), wet[1][middle].sum()
         holds = top > 0.8 * wet[:, middle].sum() > 0 and under < 0.05 * top
         assert holds == (rate > 0), (rate, top, under)

@@ -73,3 +73,23 @@ def test_thin_slab_keeps_its_two_faces_apart():
     one_sided = build_stain_volume({k: v.sum(axis=0) for k, v in fields.items()}, spec, distance, 0.8, effects)
     mixed = read_surface(one_sided, points - [0, 0, 0.003], down)["insoluble"]
     assert mixed.mean() > 0.3 * on_top.mean()
+
+
+def test_a_cell_the_surface_barely_touches_does_not_pull_the_read():
+    """Two layers of cells around a surface: the one holding its surface (area 1e-4 m^2 a cell,
+    value 0.8) and one it only grazes (1e-8 m^2, value 0).  A point 30 % of the way toward the
+    grazed layer reads 0.8 within 0.1 % (area-weighted); the plain trilinear read (no areas) gives
+    0.56 there: the rings of a read that ignores how much surface a cell holds."""
+    from stainbake.stain import StainVolume
+
+    spec = GridSpec((0.0, 0.0, 0.0), 0.01, (4, 4, 4))
+    dirt = np.zeros((2, 4, 4, 4), np.float32)
+    area = np.zeros((2, 4, 4, 4), np.float32)
+    dirt[0, :, :, 1], area[0, :, :, 1] = 0.8, 1e-4
+    dirt[0, :, :, 2], area[0, :, :, 2] = 0.0, 1e-8
+    point = np.array([[0.015, 0.015, 0.013]])
+    up = np.array([[0.0, 0.0, 1.0]])
+    weighted = read_surface(StainVolume(spec, {"dirt": dirt}, area=area), point, up)["dirt"]
+    plain = read_surface(StainVolume(spec, {"dirt": dirt}), point, up)["dirt"]
+    assert weighted[0] == pytest.approx(0.8, rel=1e-3)
+    assert plain[0] == pytest.approx(0.56, rel=1e-3)
