@@ -52,10 +52,9 @@ def seed_points(mesh, n: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     up = np.flatnonzero(mesh.normals[:, 2] > 0.2)
     weights = mesh.areas[up] / mesh.areas[up].sum()
     faces = up[rng.choice(len(up), size=n, p=weights)]
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    points = np.einsum("nk,nkj->nj", bary, mesh.vertices[mesh.faces[faces]])
+    from stainbake.mesh import points_on_faces
+
+    points = points_on_faces(mesh.vertices[mesh.faces], faces, rng.random(n), rng.random(n))
     masses = rng.uniform(1.0e-5, 8.0e-5, n)
     return faces, points, masses
 

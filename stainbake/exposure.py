@@ -30,6 +30,7 @@ from scipy import sparse
 from scipy.sparse.linalg import splu
 
 from stainbake.grid import SIDES, GridSpec, as_sided, side_of, sided_shape
+from stainbake.mesh import face_geometry, points_on_faces
 
 #: Offsets of the 26 neighbours of a cell, (26, 3) int, and their unit directions.
 OFFSETS = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)
@@ -48,15 +49,12 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, refere
     ((nx, ny, nz, 3), the wall normal at the centre; None: all on side 0).  The same mapping as
     a particle's contact slot: the cell holding its closest surface point, the side of its wall
     normal (:func:`stainbake.kernels.sph.stat_slot`)."""
-    tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = 0.5 * np.linalg.norm(cross, axis=1)
+    tri, area, normals = face_geometry(vertices, faces)
     total = float(area.sum())
     shape = tuple(spec.shape)
     sided = sided_shape(spec)
     if total <= 0:
         return np.zeros(sided), np.zeros(sided)
-    normals = np.where(area[:, None] > 0, cross / np.maximum(2 * area, 1e-300)[:, None], 0.0)
     normal_z = normals[:, 2]
     count = int(np.clip(samples_per_cell * total / spec.voxel_size ** 2, 1e4, 2e7))
     rng = np.random.default_rng(seed)
@@ -65,9 +63,7 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, refere
     per_face = np.floor(share).astype(np.int64) + (rng.random(len(area)) < share % 1.0)
     face = np.repeat(np.arange(len(area)), per_face)
     r1, r2 = rng.random(len(face)), rng.random(len(face))
-    s = np.sqrt(r1)
-    points = (tri[face, 0] * (1 - s)[:, None] + tri[face, 1] * (s * (1 - r2))[:, None]
-              + tri[face, 2] * (s * r2)[:, None])
+    points = points_on_faces(tri, face, r1, r2)
     weight = area[face] / np.maximum(per_face[face], 1)          # m^2 each sample stands for
     ijk = np.floor((points - spec.origin) / spec.voxel_size + 0.5).astype(np.int64)
     inside = np.all((ijk >= 0) & (ijk < np.asarray(shape)), axis=1)

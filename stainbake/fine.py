@@ -97,11 +97,10 @@ class FineStore:
         of edge ``cell`` m: stratified area-weighted samples (about ``samples_per_cell`` per
         cell of surface, at least one a face), each to its nearest cell and the layers of its
         face's normal, with the sample's area split by the layer weights."""
+        from stainbake.mesh import face_geometry, points_on_faces
+
         vertices = np.asarray(vertices, np.float64)
-        tri = vertices[np.asarray(faces)]
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        area = 0.5 * np.linalg.norm(cross, axis=1)
-        normals = np.where(area[:, None] > 0, cross / np.maximum(2 * area, 1e-300)[:, None], 0.0)
+        tri, area, normals = face_geometry(vertices, faces)
         origin = vertices.min(axis=0) - cell
         shape = tuple(int(v) for v in np.ceil((vertices.max(axis=0) + cell - origin) / cell) + 1)
         rng = np.random.default_rng(seed)
@@ -118,10 +117,7 @@ class FineStore:
             face = np.repeat(np.arange(lo, min(hi, len(area))), per_face[lo:hi])
             if len(face) == 0:
                 continue
-            r1, r2 = _stratified(face, per_face, shift)
-            s = np.sqrt(r1)
-            points = (tri[face, 0] * (1 - s)[:, None] + tri[face, 1] * (s * (1 - r2))[:, None]
-                      + tri[face, 2] * (s * r2)[:, None])
+            points = points_on_faces(tri, face, *_stratified(face, per_face, shift))
             parts.append(_reduce(*store._keys(points, normals[face], area[face] / np.maximum(per_face[face], 1))))
         unique, amounts = _reduce(np.concatenate([k for k, _ in parts] or [np.zeros(0, np.int64)]),
                                   np.concatenate([a for _, a in parts] or [np.zeros(0)]))

@@ -102,3 +102,23 @@ class Model:
             owner.append(np.full(len(part.faces), i, dtype=np.int32))
             base += len(part.vertices)
         return np.concatenate(verts), np.concatenate(faces), np.concatenate(owner)
+
+
+def face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangles (F, 3, 3), areas (F,) and unit normals by winding (F, 3; 0 for degenerate faces)."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    normals = np.where(area[:, None] > 0, cross / np.maximum(2 * area, 1e-300)[:, None], 0.0)
+    return tri, area, normals
+
+
+def uniform_barycentric(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Barycentric weights (P, 3) of points uniform by area on a triangle, from two uniforms in [0, 1)."""
+    s = np.sqrt(r1)
+    return np.stack([1.0 - s, s * (1.0 - r2), s * r2], axis=1)
+
+
+def points_on_faces(tri: np.ndarray, face: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Points (P, 3) on triangles ``tri[face]`` (tri: (F, 3, 3)) from two uniforms each (uniform by area)."""
+    return np.einsum("pk,pkc->pc", uniform_barycentric(r1, r2), tri[face])

@@ -264,9 +264,9 @@ def sample_surface(surface: BakedSurface, count: int, seed: int = 7) -> Samples:
     rng = np.random.default_rng(seed)
     normals, areas = surface.normals_areas()
     face = rng.choice(len(areas), size=count, p=areas / areas.sum())
-    r1, r2 = rng.random(count), rng.random(count)
-    s = np.sqrt(r1)
-    bary = np.c_[1.0 - s, s * (1.0 - r2), s * r2]
+    from stainbake.mesh import uniform_barycentric
+
+    bary = uniform_barycentric(rng.random(count), rng.random(count))
     points = np.einsum("nk,nkc->nc", bary, surface.triangles[face])
     return Samples(points, normals[face], face, bary)
 

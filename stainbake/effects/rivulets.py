@@ -143,16 +143,14 @@ def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """``count`` points on the mesh drawn in proportion to area x ``weight_at(points)`` (P,) ->
     (points (count, 3), faces (count,)); (0-size arrays when the weight is zero everywhere)."""
-    tri = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    from stainbake.mesh import face_geometry, points_on_faces
+
+    tri, area, _ = face_geometry(vertices, faces)
     if count <= 0 or area.sum() <= 0:
         return np.zeros((0, 3)), np.zeros(0, np.int64)
     candidates = 4 * count
     face = rng.choice(len(area), size=candidates, p=area / area.sum())
-    r1, r2 = rng.random(candidates), rng.random(candidates)
-    s = np.sqrt(r1)
-    points = (tri[face, 0] * (1 - s)[:, None] + tri[face, 1] * (s * (1 - r2))[:, None]
-              + tri[face, 2] * (s * r2)[:, None])
+    points = points_on_faces(tri, face, rng.random(candidates), rng.random(candidates))
     w = np.maximum(np.asarray(weight_at(points), np.float64), 0.0)
     if w.sum() <= 0:
         return np.zeros((0, 3)), np.zeros(0, np.int64)
