@@ -3,7 +3,7 @@
     stainbake MODEL [options]          bake rain stains into a textured glTF (the default)
     stainbake preview FILE.glb         render a preview image (before/after with --compare)
     stainbake batch DIR                bake every model in a folder
-    stainbake bench sdf|sim|effects|accuracy
+    stainbake bench sdf|sim|effects|accuracy|patterns|drops
     stainbake cache info|clear|verify
 
 Exit codes: 0 ok, 1 the bake failed, 2 bad input or configuration, 130 interrupted (Ctrl-C),
@@ -135,16 +135,16 @@ def cmd_scenes(argv: list[str]) -> int:
 
 
 def cmd_bench(argv: list[str]) -> int:
+    modules = {"sdf": "benchmarks.bench_sdf", "sim": "benchmarks.bench_sim",
+               "effects": "benchmarks.bench_effects", "accuracy": "stainbake.study.accuracy",
+               "patterns": "benchmarks.bench_patterns",    # stain patterns, measured (docs/patterns.md)
+               "drops": "benchmarks.bench_drops"}          # surface drops (docs/physics.md 5.5)
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: stainbake bench sdf|sim|effects|accuracy [options]  (each has --help)")
+        print(f"usage: stainbake bench {'|'.join(modules)} [options]  (each has --help)")
         return 0 if argv else 2
     which, rest = argv[0], argv[1:]
     import importlib
 
-    modules = {"sdf": "benchmarks.bench_sdf", "sim": "benchmarks.bench_sim",
-               "effects": "benchmarks.bench_effects", "accuracy": "stainbake.study.accuracy"}
-    modules["patterns"] = "benchmarks.bench_patterns"      # stain patterns, measured (docs/patterns.md)
-    modules["drops"] = "benchmarks.bench_drops"            # surface drops (issue 19)
     if which not in modules:
         raise ConfigError(f"unknown benchmark {which!r}; valid: {', '.join(modules)}")
     root = Path(__file__).resolve().parent.parent
