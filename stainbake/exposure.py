@@ -224,12 +224,15 @@ class DirtRates:
 def expose(water: SurfaceWater, initial: np.ndarray, rates: DirtRates, seconds: float,
            epochs: int | None = None) -> dict:
     """Integrate one dirt kind over ``seconds`` of the simulation's rain from ``initial`` kg per
-    cell (K,).  Returns {"deposit" (K,) kg, "lost", "rain_borne", "picked_up", "settled" (kg),
-    "epochs"}; deposit + lost = initial + rain_borne to round-off."""
+    cell (K,).  Returns {"deposit" (K,) kg, "survived" (K,) the fraction of each cell's initial
+    deposit never picked up (so deposit - survived x initial is what settled there and stays),
+    "lost", "rain_borne", "picked_up", "settled" (kg), "epochs"}; deposit + lost = initial +
+    rain_borne to round-off."""
     u = np.asarray(initial, np.float64).copy()
     K = len(u)
     if seconds <= 0 or K == 0:
-        return {"deposit": u, "lost": 0.0, "rain_borne": 0.0, "picked_up": 0.0, "settled": 0.0, "epochs": 0}
+        return {"deposit": u, "survived": np.ones(K), "lost": 0.0, "rain_borne": 0.0, "picked_up": 0.0,
+                "settled": 0.0, "epochs": 0}
     settle = rates.settle * rates.settle_speed / (rates.settle_speed + water.speed) * water.water   # kg/s
     stay = settle + water.loss                                                # dirt stays: settles, dries
     out = np.asarray(water.transfer.sum(axis=1)).reshape(-1) + water.runoff + stay
@@ -254,5 +257,6 @@ def expose(water: SurfaceWater, initial: np.ndarray, rates: DirtRates, seconds: 
         settled += float(landed.sum())
         lost += float(gone.sum())
         rain_borne += float(dt * rain.sum())
-    return {"deposit": np.maximum(u, 0.0), "lost": lost, "rain_borne": rain_borne,
+    survived = (1.0 + dt * pick) ** -float(epochs)             # the same implicit steps, untouched grime
+    return {"deposit": np.maximum(u, 0.0), "survived": survived, "lost": lost, "rain_borne": rain_borne,
             "picked_up": picked, "settled": settled, "epochs": epochs}

@@ -122,3 +122,56 @@ def uniform_barycentric(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
 def points_on_faces(tri: np.ndarray, face: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     """Points (P, 3) on triangles ``tri[face]`` (tri: (F, 3, 3)) from two uniforms each (uniform by area)."""
     return np.einsum("pk,pkc->pc", uniform_barycentric(r1, r2), tri[face])
+
+
+#: Faces meeting at a vertex at more than this angle (degrees) keep their own normals there: a
+#: crease (a box's edge) stays sharp, a curved surface's facets blend.
+CREASE_ANGLE = 30.0
+#: A vertex shared by more faces than this (a fan's hub) blends all of them that are within the
+#: crease angle of its mean normal, instead of pair by pair (bounded cost on any mesh).
+PAIRWISE_VALENCE = 64
+
+
+def corner_normals(vertices: np.ndarray, faces: np.ndarray, crease_deg: float = CREASE_ANGLE) -> np.ndarray:
+    """Unit normals of the smooth surface the facets stand for, at each face corner: (F, 3, 3)
+    float64, corner k of face f at [f, k].
+
+    The normal at corner (f, v) is the area-weighted mean of the normals of the faces that share
+    v's position (vertices split at UV seams count as one) and lie within ``crease_deg`` of face
+    f's normal; so it is continuous across smooth edges and seams and sharp at creases, and a flat
+    face keeps its own normal exactly.  Degenerate faces get 0.
+    """
+    _, area, normals = face_geometry(vertices, faces)
+    faces = np.asarray(faces, np.int64)
+    _, weld = np.unique(np.asarray(vertices, np.float64), axis=0, return_inverse=True)
+    corner_vertex = weld.reshape(-1)[faces.reshape(-1)]              # (3F,) welded vertex of each corner
+    corner_face = np.repeat(np.arange(len(faces)), 3)
+    cos_limit = np.cos(np.radians(crease_deg))
+    weighted = normals * area[:, None]
+    out = np.zeros((len(corner_face), 3))
+    order = np.argsort(corner_vertex, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(corner_vertex[order]) != 0])
+    sizes = np.diff(np.r_[starts, len(order)])
+    # each corner sums over the corners of its vertex group (pairs), for groups up to PAIRWISE_VALENCE
+    small = np.repeat(sizes <= PAIRWISE_VALENCE, sizes)
+    group_start = np.repeat(starts, sizes)[small]
+    group_size = np.repeat(sizes, sizes)[small]
+    mine = order[small]
+    a = np.repeat(mine, group_size)
+    offset = np.arange(len(a)) - np.repeat(np.cumsum(group_size) - group_size, group_size)
+    b = order[np.repeat(group_start, group_size) + offset]
+    fa, fb = corner_face[a], corner_face[b]
+    close = np.einsum("ij,ij->i", normals[fa], normals[fb]) >= cos_limit
+    for axis in range(3):
+        out[:, axis] = np.bincount(a[close], weights=weighted[fb[close], axis], minlength=len(out))
+    # hubs: the faces within the limit of the hub's mean normal
+    for start, size in zip(starts[sizes > PAIRWISE_VALENCE], sizes[sizes > PAIRWISE_VALENCE]):
+        group = order[start:start + size]
+        mean = weighted[corner_face[group]].sum(axis=0)
+        mean /= max(np.linalg.norm(mean), 1e-300)
+        near = normals[corner_face[group]] @ mean >= cos_limit
+        blended = weighted[corner_face[group[near]]].sum(axis=0)
+        out[group] = np.where(near[:, None], blended, weighted[corner_face[group]])
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    out = np.where(length > 0, out / np.maximum(length, 1e-300), 0.0)
+    return out.reshape(len(faces), 3, 3)

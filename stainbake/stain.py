@@ -51,6 +51,9 @@ class StainVolume:
     #: {"reference": q_ref kg/(m s)}
     fine: object = None
     fine_look: dict = field(default_factory=dict)
+    #: pre-deposits the texels evaluate at their own normal
+    #: (:class:`stainbake.effects.base.TexelDeposit`)
+    texel_deposits: list = field(default_factory=list)
 
 
 def surface_geometry(wall, spec: GridSpec, device: str) -> tuple[np.ndarray, np.ndarray]:
@@ -166,9 +169,10 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     for effect, params in effects:
         added = effect.channels(params, smooth, surface, channels)
         channels.update(added)
-        if effect.dirt:
-            for values in added.values():
-                dirt = dirt + values
+        if effect.dirt:                   # its own channels (not the helpers it adds for the read)
+            for name in effect.channel_names:
+                if name in added:
+                    dirt = dirt + added[name]
     channels["dirt"] = np.clip(dirt, 0, 1)
     # Extend surface values outward (within each side) so reads near the surface see surface values.
     for side in range(SIDES):

@@ -151,6 +151,7 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
         area_wp = wp.array(area, dtype=wp.float32)
         reference_wp = wp.array(reference, dtype=wp.vec3)
         fine_args = streak_inputs(fine, volume.fine_look, names, device)
+        deposit = deposit_look(volume.texel_deposits, names)
         out = {"base": wp.zeros((size, size), dtype=wp.vec4),
                "stain": wp.zeros((size, size, values.shape[3]), dtype=wp.float32),
                "position": wp.zeros((size, size), dtype=wp.vec3),
@@ -175,12 +176,13 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
             launch_rows(raster.resample_texels, size, size, device, [
                 mesh.id, wp.array(faces32, dtype=wp.int32),
                 wp.array(model.sim_vertices(part).astype(np.float32), dtype=wp.vec3),
+                wp.array(texel_normals(model, part, deposit), dtype=wp.vec3),
                 wp.array(np.asarray(base_uv, dtype=np.float32), dtype=wp.vec2),
                 cache[key][1],
                 wp.vec4(*[float(v) for v in part.base_color_factor]),
                 volume_wp, area_wp, reference_wp, wp.vec3(*[float(v) for v in spec.origin]),
                 float(1.0 / spec.voxel_size),
-                int(supersample), *fine_args, out["base"], out["stain"], out["position"], out["count"]])
+                int(supersample), *fine_args, deposit, out["base"], out["stain"], out["position"], out["count"]])
     return out, names
 
 
@@ -201,6 +203,32 @@ def streak_inputs(fine, look: dict, names: tuple[str, ...], device: str) -> list
     arrays = [wp.array(fine.channels.get(name, fine.area).astype(np.float32), dtype=float, device=device)
               for name in ("streak_flow", "streak_num", "streak_den")]          # r = 1 without num/den
     return [fine.to_warp(device), *arrays, s]
+
+
+def deposit_look(deposits: list, names: tuple[str, ...]) -> raster.DepositLook:
+    """The resample kernel's :class:`raster.DepositLook` for the volume's texel deposit (one: the
+    first whose channels the volume has); channel -1 when there is none."""
+    index = {n: i for i, n in enumerate(names)}
+    s = raster.DepositLook()
+    s.channel, s.survived, s.settled, s.dirt, s.density, s.gain = -1, -1, -1, index.get("dirt", -1), 0.0, 0.0
+    for d in deposits:
+        wanted = (d.channel, f"{d.channel}_survived", f"{d.channel}_settled")
+        if all(n in index for n in wanted):
+            s.channel, s.survived, s.settled = (index[n] for n in wanted)
+            s.density, s.gain = float(d.density), float(d.gain)
+            break
+    return s
+
+
+def texel_normals(model: Model, part, deposit: raster.DepositLook) -> np.ndarray:
+    """(3 M,) float32 smooth normals at the part's face corners in the sim frame
+    (:func:`stainbake.mesh.corner_normals`); one zero normal when no texel deposit needs them."""
+    if deposit.channel < 0:
+        return np.zeros((1, 3), np.float32)
+    from stainbake.mesh import corner_normals
+
+    normals = corner_normals(model.sim_vertices(part), part.faces)
+    return np.ascontiguousarray(normals.reshape(-1, 3), dtype=np.float32)
 
 
 def launch_rows(kernel, rows: int, cols: int, device: str, inputs: list) -> None:

@@ -32,6 +32,33 @@ class StreakLook:
     dirt: int
 
 
+@wp.struct
+class DepositLook:
+    """A pre-deposit evaluated at the texel's normal (:class:`stainbake.effects.base.TexelDeposit`):
+    channel indices (channel -1: none) and its closed form's constants."""
+
+    channel: int
+    survived: int
+    settled: int
+    dirt: int
+    density: float              # pre-deposit on a vertical face over the look's density
+    gain: float                 # x (1 + gain max(n_z, 0))
+
+
+@wp.func
+def apply_deposit(out: wp.array3d(dtype=wp.float32), y: int, x: int, look: DepositLook, n: wp.vec3):
+    """Texel (y, x)'s amount of the pre-deposit's channel from its smooth normal n (see
+    :func:`resample_texels`); the dirt channel follows it."""
+    x0 = look.density * (1.0 + look.gain * wp.max(n[2], 0.0))
+    s = wp.clamp(out[y, x, look.survived], 0.0, 1.0)
+    d = wp.clamp(out[y, x, look.settled], 0.0, 1.0)
+    a = 1.0 - wp.exp(-x0 * s) * (1.0 - d)
+    old = out[y, x, look.channel]
+    out[y, x, look.channel] = a
+    if look.dirt >= 0:
+        out[y, x, look.dirt] = wp.clamp(out[y, x, look.dirt] + a - old, 0.0, 1.0)
+
+
 #: The largest concentration a texel takes (f^(r - 1) underflows long before).
 MAX_RATIO = wp.constant(20.0)
 
@@ -170,6 +197,7 @@ def resample_texels(
     uv_mesh: wp.uint64,                         # UV triangles in texel space (z = 0)
     faces: wp.array2d(dtype=wp.int32),          # (M, 3) vertex indices
     sim_points: wp.array(dtype=wp.vec3),        # (N,) vertices in the sim frame, m
+    corner_normals: wp.array(dtype=wp.vec3),    # (3 M,) smooth unit normals at the face corners (sim frame)
     base_uv: wp.array(dtype=wp.vec2),           # (N,) UVs into base_image
     base_image: wp.array2d(dtype=wp.vec4),      # (Hb, Wb) linear RGBA base colour
     base_factor: wp.vec4,                       # linear RGBA multiplier
@@ -184,6 +212,7 @@ def resample_texels(
     fine_num: wp.array(dtype=float),            # (K,) the concentration's numerator and
     fine_den: wp.array(dtype=float),            # denominator amounts (r = read(num) / read(den))
     streak: StreakLook,                         # how the look reads them (streak channel -1: no store)
+    deposit: DepositLook,                       # the pre-deposit read at the texel's normal (channel -1: none)
     out_base: wp.array2d(dtype=wp.vec4),        # (H, W) mean linear base colour
     out_stain: wp.array3d(dtype=wp.float32),    # (H, W, C) mean stain channels
     out_position: wp.array2d(dtype=wp.vec3),    # (H, W) mean surface point, m
@@ -192,6 +221,10 @@ def resample_texels(
 ):
     """One thread per texel: average the covered sub-samples' base colour, stains (the area-true
     two-sided read, :func:`add_surface_sample`, with the face's normal) and position.
+
+    With a texel deposit (:class:`DepositLook`): its channel becomes 1 - exp(-x0 s) (1 - d) at
+    the texel's mean smooth normal n, x0 = density (1 + gain max(n_z, 0)), s and d the read
+    survived and settled channels; the dirt channel follows it (before the streaks).
 
     With a fine store (effect rivulets): each sub-sample reads the drops' runoff q_f and its
     concentration r; the texel's streak s = mean of 1 - exp(-q_f / q_ref) is the streak channel and
@@ -210,6 +243,7 @@ def resample_texels(
     count = int(0)
     base_sum = wp.vec4(0.0, 0.0, 0.0, 0.0)
     position_sum = wp.vec3(0.0, 0.0, 0.0)
+    normal_sum = wp.vec3(0.0, 0.0, 0.0)
     step = 1.0 / float(supersample)
     for sy in range(supersample):
         for sx in range(supersample):
@@ -228,6 +262,10 @@ def resample_texels(
                 t = b0 * base_uv[i0] + b1 * base_uv[i1] + b2 * base_uv[i2]
                 base_sum += wp.cw_mul(bilinear_repeat(base_image, t), base_factor)
                 position_sum += p
+                if deposit.channel >= 0:
+                    f3 = 3 * hit.face
+                    normal_sum += (b0 * corner_normals[f3] + b1 * corner_normals[f3 + 1]
+                                   + b2 * corner_normals[f3 + 2])
                 if count == 0:
                     for c in range(channels):
                         out_stain[y, x, c] = 0.0
@@ -245,6 +283,8 @@ def resample_texels(
         out_position[y, x] = position_sum * inv
         for c in range(channels):
             out_stain[y, x, c] = out_stain[y, x, c] * inv
+        if deposit.channel >= 0:
+            apply_deposit(out_stain, y, x, deposit, wp.normalize(normal_sum))
         if streak.streak >= 0:
             apply_streaks(out_stain, y, x, streak, streak_sum * inv, ratio_sum * inv)
         out_count[y, x] = count

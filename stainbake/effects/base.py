@@ -59,6 +59,22 @@ class Tint:
     dirt: bool = True
 
 
+@dataclass(frozen=True)
+class TexelDeposit:
+    """A pre-deposit known in closed form, evaluated at each texel instead of per stain cell.
+
+    The texel's amount of ``channel`` is 1 - exp(-x0 s) (1 - d): x0 = ``density`` (1 + ``gain``
+    max(n_z, 0)) the pre-deposit over the look's density at the texel's smooth normal n (sim
+    frame, z up; :func:`stainbake.mesh.corner_normals`), s = channel ``<channel>_survived`` (the
+    fraction of it the water never picked up, from the cell) and d = channel ``<channel>_settled``
+    (the visible amount of what the water left there, from the cell).  With the rain off
+    (s = 1, d = 0) the map is exactly the closed form of the normal: no voxel shows."""
+
+    channel: str
+    density: float
+    gain: float
+
+
 class Effect:
     """Base class: an effect that adds nothing.  Subclasses set ``name`` and ``Params``."""
 
@@ -130,6 +146,11 @@ class Effect:
         channels already made (``channels``: wetness, flow, earlier effects'); ``surface``: the
         mask of surface cells."""
         return {}
+
+    def texel_deposit(self, params) -> "TexelDeposit | None":
+        """How this effect's pre-deposit reads at a texel's own normal (:class:`TexelDeposit`),
+        or None: the texel reads its channel from the stain volume as it is."""
+        return None
 
     # --- resample -------------------------------------------------------------------------
     def tints(self, params, look) -> list[Tint]:

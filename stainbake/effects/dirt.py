@@ -16,14 +16,22 @@ from stainbake.exposure import DirtRates, expose
 
 def run(kind: str, initial: np.ndarray, rates: DirtRates, context) -> dict:
     """Expose dirt ``kind`` with ``initial`` kg per surface cell (K,) at ``rates``.  Returns
-    {"fields": {kind, kind_initial: grid-shaped kg per cell}, "ledger": terms, "report": ...}."""
+    {"fields": {kind, kind_initial, kind_survived, kind_settled: grid-shaped kg per cell},
+    "ledger": terms, "report": ...}: ``kind_survived`` is the part of the initial deposit the water
+    never picked up, ``kind_settled`` the rest of the deposit (what the water brought and left);
+    both only where there is an initial deposit."""
     water = context.water
     result = expose(water, initial, rates, context.seconds)
     ledger = {"initial": float(np.sum(initial)), "rain_borne": result["rain_borne"],
               "surface": float(result["deposit"].sum()), "particles": 0.0, "lost": result["lost"]}
     report = {"picked_up_kg": result["picked_up"], "settled_kg": result["settled"],
               "epochs": result["epochs"]}
-    return {"fields": {kind: water.to_grid(result["deposit"]), f"{kind}_initial": water.to_grid(initial)},
+    fields = {kind: water.to_grid(result["deposit"]), f"{kind}_initial": water.to_grid(initial)}
+    if np.any(initial > 0):
+        survived = np.asarray(initial, np.float64) * result["survived"]
+        fields[f"{kind}_survived"] = water.to_grid(survived)
+        fields[f"{kind}_settled"] = water.to_grid(np.maximum(result["deposit"] - survived, 0.0))
+    return {"fields": fields,
             "ledger": ledger, "report": report}
 
 

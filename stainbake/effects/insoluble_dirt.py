@@ -7,7 +7,9 @@ from dataclasses import dataclass
 
 
 from stainbake.effects import dirt
-from stainbake.effects.base import Effect, Tint
+import numpy as np
+
+from stainbake.effects.base import Effect, TexelDeposit, Tint
 from stainbake.exposure import DirtRates
 from stainbake.params import param
 
@@ -49,7 +51,20 @@ class InsolubleDirt(Effect):
         return dirt.run(KIND, initial, rates, context)
 
     def channels(self, p: Params, smooth, surface, channels):
-        return {KIND: dirt.density_channel(smooth, KIND, surface, p.look_density)}
+        """``insoluble`` (the cell's visible grime) and what a texel needs to evaluate the
+        pre-deposit at its own normal (:meth:`texel_deposit`): ``insoluble_survived``, the
+        fraction of the cell's pre-deposit left untouched, and ``insoluble_settled``, the
+        visible amount of what the water left."""
+        out = {KIND: dirt.density_channel(smooth, KIND, surface, p.look_density)}
+        initial, survived = smooth.get(f"{KIND}_initial"), smooth.get(f"{KIND}_survived")
+        if initial is not None and survived is not None:
+            fraction = np.where(initial > 0, survived / np.maximum(initial, 1e-30), 1.0)
+            out[f"{KIND}_survived"] = np.where(surface, np.clip(fraction, 0.0, 1.0), 1.0).astype(np.float32)
+            out[f"{KIND}_settled"] = dirt.density_channel(smooth, f"{KIND}_settled", surface, p.look_density)
+        return out
+
+    def texel_deposit(self, p: Params):
+        return TexelDeposit(KIND, p.initial_density / p.look_density, p.upward_gain)
 
     def tints(self, p, look):
         return [Tint(KIND, tuple(look.insoluble_color))]

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 from stainbake.effects import enabled, in_stage
+from stainbake.effects.base import TexelDeposit
 from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
 from stainbake.stain import RUNOFF_LENGTH, StainVolume, WaterScale, build_stain_volume, surface_geometry
 
-VERSION = 7   # 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
+VERSION = 8   # 8: the insoluble pre-deposit evaluated at the texel (survived / settled channels); 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
@@ -28,6 +31,8 @@ def _run(job, inputs, progress):
     fields = dict(sim.fields, **exposure.fields)
     volume = build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water,
                                 reference=reference)
+    volume.texel_deposits = [d for d in (effect.texel_deposit(p) for effect, p in enabled(job.scene.effects))
+                             if d is not None]
     if exposure.fine is not None and "rivulets" in job.scene.effects:
         volume.fine = exposure.fine
         volume.fine_look = {"reference": job.scene.effects["rain"].rate * RUNOFF_LENGTH}
@@ -42,6 +47,7 @@ def _encode(volume: StainVolume):
     if volume.fine is not None:
         arrays.update(volume.fine.to_arrays())
         info["fine_look"] = volume.fine_look
+    info["texel_deposits"] = [asdict(d) for d in volume.texel_deposits]
     return arrays, info
 
 
@@ -50,7 +56,8 @@ def _decode(arrays, info):
 
     return StainVolume(GridSpec.from_dict(info["spec"]), decode_channels(arrays),
                        area=arrays.get("area"), reference=arrays.get("reference"),
-                       fine=FineStore.from_arrays(arrays), fine_look=info.get("fine_look", {}))
+                       fine=FineStore.from_arrays(arrays), fine_look=info.get("fine_look", {}),
+                       texel_deposits=[TexelDeposit(**d) for d in info.get("texel_deposits", [])])
 
 
 STAGE = Stage("accumulate", VERSION, ("simulate", "expose", "voxelize"), _params, _run, _encode, _decode,
