@@ -7,7 +7,7 @@ is slow: it moves over hundreds of rain events.  :class:`SurfaceWater` turns the
 rates on a graph of surface cells, and :func:`expose` integrates a dirt kind over the exposure:
 
 * a cell's grime U_k (kg) is picked up by its water at ``k_pick * phi_k * U_k`` (phi_k: the
-  fraction of time the cell is wet);
+  mean fraction of its surface under water, :func:`coverage`);
 * the water's load (concentration c_k, kg dirt per kg water) is in steady state on the time
   scale of dirt (seconds against hours): it flows along the water's paths (flow routed to the
   neighbouring surface cells along the flow vector, drips to where they land), settles where
@@ -81,10 +81,11 @@ def surface_area(vertices: np.ndarray, faces: np.ndarray, spec: GridSpec, refere
 SMOOTHED = ("wetness", "flow", "flow_x", "flow_y", "flow_z", "wet_time", "arrival", "water_loss")
 
 
-def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cells: float) -> dict:
-    """``fields`` with :data:`SMOOTHED` blurred over ``mask`` (normalised convolution, sigma in
-    cells; sums over the mask are kept up to the blur's edge losses); others unchanged.  Two-sided
-    fields (2, nx, ny, nz) are blurred within each side: the sides never mix."""
+def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cells: float,
+                      names: tuple[str, ...] = SMOOTHED) -> dict:
+    """``fields`` with ``names`` (default :data:`SMOOTHED`) blurred over ``mask`` (normalised
+    convolution, sigma in cells; sums over the mask are kept up to the blur's edge losses); others
+    unchanged.  Two-sided fields (2, nx, ny, nz) are blurred within each side: the sides never mix."""
     from scipy.ndimage import gaussian_filter
 
     if sigma_cells <= 0:
@@ -93,12 +94,32 @@ def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cel
     sigma_cells = (0.0,) * (m.ndim - 3) + (sigma_cells,) * 3
     weight = gaussian_filter(m, sigma_cells, mode="constant")
     out = dict(fields)
-    for name in SMOOTHED:
+    for name in names:
         if name in fields:
             values = np.asarray(fields[name], np.float64) * m
             out[name] = np.where(mask, gaussian_filter(values, sigma_cells, mode="constant")
                                  / np.maximum(weight, 1e-12), 0.0)
     return out
+
+
+def particle_film(particle_mass: float) -> float:
+    """rho_water l0 (kg/m^2): the water per area of one layer of particles of ``particle_mass``
+    kg (= rho_water l0^3)."""
+    from stainbake.sim.tables import RHO_WATER
+
+    return float(RHO_WATER ** (2.0 / 3.0) * max(float(particle_mass), 0.0) ** (1.0 / 3.0))
+
+
+def coverage(wetness: np.ndarray, area: np.ndarray, window: float, film: float) -> np.ndarray:
+    """The mean fraction of a slot's surface under water, in [0, 1]: its water per area over
+    one particle layer, wetness / (window area film), film = rho_water l0 (kg/m^2: a particle of
+    mass rho_water l0^3 covers l0^2).  Per area, so it does not depend on how much of a cell the
+    surface cuts (the time *some* water touches a cell does: a corner the surface barely crosses
+    is touched rarely, a cell it crosses through the middle often, and that drew rings).
+    wetness: kg s per slot; area: m^2 per slot (both blurred the same way); 0 where area is 0."""
+    wetness, area = np.asarray(wetness, np.float64), np.asarray(area, np.float64)
+    per_area = np.where(area > 0, wetness / np.maximum(window * area * film, 1e-300), 0.0)
+    return np.clip(per_area, 0.0, 1.0)
 
 
 @dataclass
@@ -107,7 +128,8 @@ class SurfaceWater:
     surface or water (``cells``: flat indices into the two-sided grid (2, nx, ny, nz); the cell
     is ``cells % ncell``), as rates per simulated second.
 
-    area (K,) m^2; up (K,) mean max(n_z, 0); wet (K,) fraction of time wet; water (K,) kg
+    area (K,) m^2; up (K,) mean max(n_z, 0); wet (K,) the mean fraction of the surface under
+    water (:func:`coverage`); water (K,) kg
     present on average; speed (K,) m/s mean speed of that water; loss (K,) kg/s water lost in
     contact; arrival (K,) kg/s water arriving from the air; transfer: (K, K) sparse, kg/s of
     water from cell i (row) to cell j (column) along the flow and by drips; runoff (K,) kg/s
@@ -128,7 +150,7 @@ class SurfaceWater:
 
     @staticmethod
     def from_statistics(fields: dict[str, np.ndarray], drips: dict[str, np.ndarray], spec: GridSpec,
-                        window: float, area: np.ndarray, up: np.ndarray,
+                        window: float, area: np.ndarray, up: np.ndarray, film: float,
                         resolution: float = 0.0, reference: np.ndarray | None = None) -> "SurfaceWater":
         """Rates from the window's statistics (``SimResult.fields``/``drips``, ``window`` s) and
         the cells' surface ``area`` and ``up`` (two-sided grid-shaped (2, nx, ny, nz),
@@ -136,6 +158,7 @@ class SurfaceWater:
         neighbouring cells' slot on the same face: the same side where the two cells' reference
         normals ((nx, ny, nz, 3), None: one side) agree, the other where they oppose.
 
+        film: rho_water l0 (kg/m^2), the water per area of one particle layer (:func:`coverage`).
         resolution: the water's own resolution (m, a fraction of the particle spacing): the
         statistics are averaged over the surface with a Gaussian of this sigma, since a cell
         smaller than a particle sees a particle's passage as noise, not as a path."""
@@ -144,8 +167,11 @@ class SurfaceWater:
         fields = {k: as_sided(v, spec) for k, v in fields.items()}
         area, up = as_sided(area, spec), as_sided(up, spec)
         mask = (area > 0) | (np.asarray(fields.get("wetness", np.zeros(shape))) > 0)
-        fields = smooth_statistics(fields, mask, resolution / spec.voxel_size)
+        fields = smooth_statistics(dict(fields, area=area), mask, resolution / spec.voxel_size,
+                                   SMOOTHED + ("area",))
+        smooth_area = fields.pop("area")
         flat = {k: np.asarray(v, np.float64).reshape(-1) for k, v in fields.items()}
+        wet = coverage(flat.get("wetness", np.zeros(smooth_area.size)), smooth_area.reshape(-1), window, film)
         zeros = np.zeros(int(np.prod(shape)))
         wetness = flat.get("wetness", zeros)
         keep = mask.reshape(-1)
@@ -196,7 +222,7 @@ class SurfaceWater:
         transfer = sparse.csr_matrix((np.concatenate(rates), (np.concatenate(rows), np.concatenate(cols))),
                                      shape=(len(cells), len(cells)))
         return SurfaceWater(spec=spec, cells=cells, area=area.reshape(-1)[cells], up=up.reshape(-1)[cells],
-                            wet=np.clip(flat.get("wet_time", zeros)[cells] / window, 0.0, 1.0), water=water,
+                            wet=wet[cells], water=water,
                             speed=speed, loss=flat.get("water_loss", zeros)[cells] / window,
                             arrival=flat.get("arrival", zeros)[cells] / window, transfer=transfer,
                             runoff=runoff)

@@ -9,8 +9,8 @@ import numpy as np
 from stainbake.grid import SIDES, GridSpec, as_sided, sided_shape
 
 #: Channels every stain volume carries, each (nx, ny, nz) float32 in [0, 1]: ``dirt``: visible
-#: grime (the sum of the dirt effects' channels); ``wetness``: the fraction of the rain's time
-#: the surface is wet; ``flow``: how much water runs past, 1 - exp(-q / q_ref); ``drip``: where
+#: grime (the sum of the dirt effects' channels); ``wetness``: the mean fraction of the surface
+#: under water; ``flow``: how much water runs past, 1 - exp(-q / q_ref); ``drip``: where
 #: water drips from, 1 - exp(-drip flux / rain rate).  Effects add their own (``insoluble``,
 #: ``soluble``, ``moss``, ...; :attr:`stainbake.effects.base.Effect.channel_names`).
 CORE_CHANNELS = ("dirt", "wetness", "flow", "drip")
@@ -22,11 +22,13 @@ RUNOFF_LENGTH = 0.1
 
 @dataclass(frozen=True)
 class WaterScale:
-    """What makes the water channels absolute: the averaging window (s) and the simulated rain
-    rate (kg/(m^2 s))."""
+    """What makes the water channels absolute: the averaging window (s), the simulated rain
+    rate (kg/(m^2 s)) and the water per area of one particle layer, rho_water l0 (kg/m^2;
+    :func:`stainbake.exposure.particle_film`; 0: unknown, wetness from the wet time)."""
 
     window: float
     rain_rate: float
+    film: float = 0.0
 
 
 @dataclass
@@ -107,7 +109,9 @@ def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: Gri
                    scale: WaterScale | None) -> dict[str, np.ndarray]:
     """``wetness``, ``flow`` and ``drip`` in [0, 1] from the blurred water statistics.
 
-    With ``scale`` (and the statistics present): wetness = wet_time / window; flow = 1 -
+    With ``scale`` (and the statistics present): wetness = the mean fraction of the surface
+    under water (:func:`stainbake.exposure.coverage`: water per area over one particle layer;
+    wet_time / window without ``scale.film``); flow = 1 -
     exp(-q / q_ref), q = |flow vector| / (window area) the runoff per width (kg/(m s): water per
     area times its speed), q_ref = rain_rate RUNOFF_LENGTH; drip = 1 - exp(-d / rain_rate), d =
     drip / (window area) (kg/(m^2 s)); area: the slot's surface area (voxel^2 without it).
@@ -119,9 +123,14 @@ def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: Gri
                 "flow": np.sqrt(scale_to_unit(smooth.get("flow", zeros), surface, None, 99)),
                 "drip": zeros}
     rate = max(scale.rain_rate, 1e-12)
-    wet = np.clip(smooth["wet_time"] / scale.window, 0.0, 1.0)
-    vec = np.sqrt(sum(smooth.get(f"flow_{a}", zeros).astype(np.float64) ** 2 for a in "xyz"))
     area = smooth.get("area")
+    if scale.film > 0 and area is not None and "wetness" in smooth:
+        from stainbake.exposure import coverage
+
+        wet = coverage(smooth["wetness"].astype(np.float64), area, scale.window, scale.film)
+    else:
+        wet = np.clip(smooth["wet_time"] / scale.window, 0.0, 1.0)
+    vec = np.sqrt(sum(smooth.get(f"flow_{a}", zeros).astype(np.float64) ** 2 for a in "xyz"))
     per_area = (np.where(area > 0, 1.0 / (scale.window * np.maximum(area, 1e-30)), 0.0) if area is not None
                 else np.full(surface.shape, 1.0 / (scale.window * spec.voxel_size ** 2)))
     flow = 1.0 - np.exp(-vec * per_area / (rate * RUNOFF_LENGTH))

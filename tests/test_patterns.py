@@ -287,14 +287,15 @@ def test_bench_runs_a_case_end_to_end_and_its_control_is_clean(tmp_path, bench):
 @pytest.mark.slow
 def test_facade_dirt_streaks_vertically_only_with_rain(tmp_path, bench):
     """Facade with sills, standard preset.  Expected: the dirt map's vertical/horizontal
-    correlation-length ratio > 2 with the rain, < 1 with the rain off (the control: a
-    pre-deposit by face normal has no vertical structure), and below/beside contrast above
+    correlation-length ratio > 2 with the rain, < 1 or undefined with the rain off (the control:
+    a pre-deposit by face normal has no vertical structure; evaluated at the texel, a vertical
+    wall is exactly uniform), and below/beside contrast above
     its rain-off value (which is ~0)."""
     case = bench.cases()["facade"]
     row = bench.measure(case, *bench.bake_pair(case, tmp_path, bench.Settings("standard", device="cpu",
                                                                               cache_dir=str(tmp_path / "cache"))))
     assert row["ratio_dirt_on"] > 2.0, row
-    assert row["ratio_dirt_off"] < 1.0, row
+    assert not row["ratio_dirt_off"] >= 1.0, row      # < 1, or nan: the rain-off wall is uniform
     assert abs(row["contrast_dirt_off"]) < 0.05 and row["contrast_dirt_on"] > row["contrast_dirt_off"] + 0.05, row
 
 

@@ -26,7 +26,7 @@ class Params:
                                doc="more on up-facing surfaces: x (1 + gain * max(n_z, 0))")
     pickup_rate: float = param(0.3, lo=0.0, hi=1000.0, unit="1/s",
                                doc="k_pick: fraction of a wet surface's grime its water takes per "
-                                   "second of (simulated) rain, times the fraction of time it is wet")
+                                   "second of (simulated) rain, times the fraction of its surface under water")
     deposit_rate: float = param(1.0, lo=0.0, hi=1000.0, unit="1/s",
                                 doc="k_dep: the water's load settles at this rate at rest, "
                                     "slowed by v_s / (v_s + speed)")

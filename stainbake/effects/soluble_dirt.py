@@ -26,7 +26,7 @@ class Params:
                                   doc="soluble deposit on the sources (surface input soluble_source = 1)")
     dissolve_rate: float = param(1.0, lo=0.0, hi=1000.0, unit="1/s",
                                  doc="k_sol: fraction of a wet source's deposit its water dissolves per "
-                                     "second of (simulated) rain, times the fraction of time it is wet")
+                                     "second of (simulated) rain, times the fraction of its surface under water")
     deposit_rate: float = param(0.5, lo=0.0, hi=1000.0, unit="1/s",
                                 doc="k_ad: the load settles at this rate at rest, slowed by v_s / (v_s + speed)")
     settle_speed: float = param(0.5, lo=1e-4, hi=100.0, unit="m/s",

@@ -6,13 +6,14 @@ from dataclasses import asdict
 
 from stainbake.effects import enabled, in_stage
 from stainbake.effects.base import TexelDeposit
+from stainbake.exposure import particle_film
 from stainbake.grid import GridSpec
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
 from stainbake.stain import RUNOFF_LENGTH, StainVolume, WaterScale, build_stain_volume, surface_geometry
 
-VERSION = 8   # 8: the insoluble pre-deposit evaluated at the texel (survived / settled channels); 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
+VERSION = 9   # 9: wetness as coverage per area; 8: the insoluble pre-deposit evaluated at the texel (survived / settled channels); 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
@@ -27,7 +28,8 @@ def _run(job, inputs, progress):
     distance, reference = surface_geometry(wall, sim.spec, job.device)
     progress(0.3)
     blur_cells = job.preset.accumulate.blur * job.preset.simulate.particle_spacing / sim.spec.voxel_size
-    water = WaterScale(window=float(sim.diagnostics.get("window_s", 0.0)), rain_rate=job.scene.effects["rain"].rate)
+    water = WaterScale(window=float(sim.diagnostics.get("window_s", 0.0)), rain_rate=job.scene.effects["rain"].rate,
+                       film=particle_film(sim.diagnostics.get("particle_mass", 0.0)))
     fields = dict(sim.fields, **exposure.fields)
     volume = build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water,
                                 reference=reference)

@@ -19,7 +19,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.simulate import scene_dir
 from stainbake.surface_maps import texture_digests
 
-VERSION = 5   # 5: the dirt's survived / settled parts (the texel's pre-deposit); 4: the rivulets write their concentration to the fine store; 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
+VERSION = 6   # 6: pick-up by the water's coverage per area (was: time some water touched the cell); 5: the dirt's survived / settled parts (the texel's pre-deposit); 4: the rivulets write their concentration to the fine store; 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
 
 
 @dataclass
@@ -101,7 +101,7 @@ def _params(job) -> dict:
 
 
 def _run(job, inputs, progress):
-    from stainbake.exposure import SurfaceWater, surface_area
+    from stainbake.exposure import SurfaceWater, particle_film, surface_area
     from stainbake.sim.diagnostics import close
     from stainbake.surface_maps import paint_all
 
@@ -114,7 +114,8 @@ def _run(job, inputs, progress):
     area, up = surface_area(vertices, faces, spec, reference, seed=job.seed)
     progress(0.2)
     window = float(sim.diagnostics.get("window_s", 0.0))
-    water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up,
+    film = particle_film(sim.diagnostics.get("particle_mass", 0.0))
+    water = SurfaceWater.from_statistics(sim.fields, sim.drips, spec, window, area, up, film,
                                          resolution=statistics_sigma(job), reference=reference)
     painted = paint_all(surface_sources(job.scene.effects, "expose"), job, model, wall, spec)
     context = Context(water=water, seconds=exposure_seconds(job), inputs=painted, mesh=(vertices, faces),
