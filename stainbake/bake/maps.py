@@ -92,9 +92,9 @@ def volume_weights(volume: StainVolume) -> tuple[np.ndarray, np.ndarray]:
 
 def read_surface(volume: StainVolume, points: np.ndarray, normals: np.ndarray,
                  device: str = "cpu") -> dict[str, np.ndarray]:
-    """The stain channels a texel at each surface point would read (the resample stage's
-    area-true two-sided read): points (P, 3) m and outward normals (P, 3) in the sim frame ->
-    {channel: (P,) float32}."""
+    """The stain channels a texel at each surface point reads from the cells (the resample
+    stage's area-true two-sided read, before the texel's own pre-deposit and streaks): points
+    (P, 3) m and outward normals (P, 3) in the sim frame -> {channel: (P,) float32}."""
     values, names = volume_array(volume)
     area, reference = volume_weights(volume)
     with wp.ScopedDevice(device):
