@@ -64,6 +64,8 @@ class DropParams:
     film_thickness: float = 2.0e-6       # residual film h_f, m (0: no film, no path memory)
     evaporation: float = 0.0             # kg / (m^2 s) of contact area (pi w^2 / 4)
     edge_angle: float = 30.0             # convex edges sharper than this can throw drops off, deg
+    corner_capture: float = 1.0          # concave corners hold drops with corner_capture c_a gamma w (0: off), -
+    corner_angle: float = 30.0           # concave edges sharper than this are corners, deg
     detach: bool = True                  # False: adhesion always holds (open boundaries still shed)
     air_drag: float = 0.0                # linear air drag of airborne drops, 1/s
     wander: float = 0.0                  # random tangential acceleration of moving drops
@@ -94,6 +96,8 @@ class DropParams:
         p.c_r, p.c_a, p.c_d = self.c_r, self.c_a, self.drag
         p.wet_retention = self.wet_retention
         p.pull = self.trail_pull * self.c_r * (1.0 - self.wet_retention)
+        p.corner = self.corner_capture * self.c_a
+        p.corner_angle = math.radians(self.corner_angle)
         p.film_thickness = self.film_thickness
         p.evaporation = self.evaporation
         p.edge_angle = math.radians(self.edge_angle)
@@ -315,7 +319,7 @@ class DropSim:
     runs.  The step loop launches kernels only (no host reads)."""
 
     def __init__(self, mesh: DropMesh, params: DropParams | None = None, device="cpu", sink=None,
-                 sink_state=None):
+                 sink_state=None, dirt=None):
         self.mesh = mesh
         self.params = params or DropParams()
         self.device = wp.get_device(device)
@@ -351,6 +355,8 @@ class DropSim:
             sink_state.inv_chord = wp.array(np.where(chord > 0, 1.0 / np.maximum(chord, 1e-300), 0.0)
                                             .astype(np.float32), dtype=float, device=self.device)
         self.sink_state = sink_state
+        self.dirt = dirt if dirt is not None else no_dirt(self.device)
+        self.dirt_initial = float(self.dirt.ground.numpy().sum()) if self.dirt.on else 0.0
         self.resident = wp.full(n_faces, -1, dtype=int, device=self.device)
         self.seeded = 0.0            # kg (float64 sum of the float32 masses)
         self.steps_done = 0
@@ -366,7 +372,9 @@ class DropSim:
         d.status = wp.zeros(n, dtype=int, device=dev)
         d.rng = wp.zeros(n, dtype=wp.uint32, device=dev)
         d.wet = wp.zeros(n, dtype=float, device=dev)
+        d.load = wp.zeros(n, dtype=wp.float64, device=dev)
         self.drops = d
+        self.gain_l = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_m = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_p = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._launches = None
@@ -404,6 +412,7 @@ class DropSim:
         old = self.state() if self.n else None
         old_rng = self.drops.rng.numpy() if self.n else None
         old_wet = self.drops.wet.numpy() if self.n else None
+        old_load = self.drops.load.numpy() if self.n else None
         first = self.n
         self._allocate(first + count)
         d = self.drops
@@ -420,6 +429,7 @@ class DropSim:
         cap = self.surface.film_cap.numpy()[faces]
         wet = np.clip(self.surface.film.numpy()[faces] / np.maximum(cap, 1e-30), 0.0, 1.0) * (cap > 0)
         put(d.wet, wet.astype(np.float32), None if old_wet is None else old_wet, float)
+        put(d.load, np.zeros(count), None if old_load is None else old_load, wp.float64)
         if old is not None:
             d.rng.assign(wp.array(np.concatenate([old_rng, np.zeros(count, np.uint32)]),
                                   dtype=wp.uint32, device=self.device))
@@ -431,15 +441,15 @@ class DropSim:
         """The kernels of one step, recorded once (replayed without re-packing arguments)."""
         dev, n, d, led = self.device, self.n, self.drops, self.ledger_arrays
         launches = [wp.launch(self.kernels["step"], dim=n,
-                              inputs=[self.surface, self.phys, d, led, float(dt), self.sink_state],
+                              inputs=[self.surface, self.phys, d, led, float(dt), self.sink_state, self.dirt],
                               device=dev, record_cmd=True)]
         if self.params.merge:
             launches += [
                 wp.launch(K.claim_faces, dim=n, inputs=[d, self.resident], device=dev, record_cmd=True),
                 wp.launch(K.merge_into_residents, dim=n,
-                          inputs=[self.phys, d, self.resident, self.gain_m, self.gain_p, led],
+                          inputs=[self.phys, d, self.resident, self.gain_m, self.gain_p, led, self.gain_l],
                           device=dev, record_cmd=True),
-                wp.launch(K.apply_merges, dim=n, inputs=[d, self.resident, self.gain_m, self.gain_p, led],
+                wp.launch(K.apply_merges, dim=n, inputs=[d, self.resident, self.gain_m, self.gain_p, led, self.gain_l],
                           device=dev, record_cmd=True)]
         return launches
 
@@ -494,6 +504,24 @@ class DropSim:
         out["relative"] = abs(out["residual"]) / max(out["seeded"], 1e-300)
         return out
 
+    def dirt_ledger(self) -> dict:
+        """Dirt ledger (kg): initial ground = ground + carried (attached and airborne drops) +
+        lost + residual; ``picked`` and ``laid`` are the gross exchanges; ``relative`` =
+        |residual| / initial."""
+        if not self.dirt.on:
+            return {"initial": 0.0, "ground": 0.0, "carried": 0.0, "lost": 0.0, "picked": 0.0, "laid": 0.0,
+                    "residual": 0.0, "relative": 0.0}
+        st = self.state()
+        load = self.drops.load.numpy()
+        book = self.dirt.book.numpy()
+        out = {"initial": self.dirt_initial, "ground": float(self.dirt.ground.numpy().sum()),
+               "carried": float(load[(st.status == 0) | (st.status == 1)].sum()),
+               "lost": float(book[K.DIRT_LOST]), "picked": float(book[K.DIRT_PICKED]),
+               "laid": float(book[K.DIRT_LAID])}
+        out["residual"] = out["initial"] - out["ground"] - out["carried"] - out["lost"]
+        out["relative"] = abs(out["residual"]) / max(out["initial"], 1e-300)
+        return out
+
     def counters(self) -> dict:
         return dict(zip(K.COUNT_NAMES, (int(c) for c in self.ledger_arrays.counters.numpy())))
 
@@ -506,6 +534,33 @@ class DropSim:
             out["wet_time"] = self.sink_state.wet_time.numpy()
             out["water"] = self.sink_state.water.numpy()
         return out
+
+
+def make_dirt(store, ground, pickup: float, device) -> K.Dirt:
+    """The ground the drops wash: a :class:`stainbake.fine.FineStore` ``store`` and its dirt per
+    entry ``ground`` (K,) kg; ``pickup`` (1/s) the rate at which a drop takes up the dirt under
+    it, per contact area and per area of dirt (already multiplied by the water the drop stands
+    for, see :mod:`stainbake.effects.rivulets`)."""
+    d = K.Dirt()
+    d.on = 1
+    d.grid = store.to_warp(device)
+    d.ground = wp.array(np.asarray(ground, np.float64), dtype=wp.float64, device=device)
+    d.pickup = float(pickup)
+    d.book = wp.zeros(K.DIRT_BOOK_SIZE, dtype=wp.float64, device=device)
+    return d
+
+
+def no_dirt(device) -> K.Dirt:
+    """A :class:`~stainbake.kernels.drops.Dirt` that is off (drops carry nothing)."""
+    from stainbake.fine import empty_grid
+
+    d = K.Dirt()
+    d.on = 0
+    d.grid = empty_grid(str(device))
+    d.ground = wp.zeros(1, dtype=wp.float64, device=device)
+    d.pickup = 0.0
+    d.book = wp.zeros(K.DIRT_BOOK_SIZE, dtype=wp.float64, device=device)
+    return d
 
 
 def run_drops(mesh: DropMesh, positions, masses, faces=None, params: DropParams | None = None,

@@ -32,7 +32,7 @@ class StreakLook:
     dirt: int
 
 
-#: The largest concentration a texel takes (f^(r - 1) underflows long before).
+#: The largest ratio of a texel's deposit to its cell's it takes.
 MAX_RATIO = wp.constant(20.0)
 
 
@@ -42,10 +42,11 @@ def apply_streaks(out: wp.array3d(dtype=wp.float32), y: int, x: int, look: Strea
     out[y, x, look.streak] = s
     if look.flow >= 0:
         out[y, x, look.flow] = wp.max(out[y, x, look.flow], s)
-    if look.insoluble >= 0 and look.kept >= 0:
+    if look.insoluble >= 0:
+        # r: the dirt the drops left at this texel over its mean at the water's resolution (the
+        # drops carry the dirt, effect rivulets): the texel's deposit is its cell's times r
         a = wp.clamp(out[y, x, look.insoluble], 0.0, 0.999999)
-        f = wp.clamp(out[y, x, look.kept], 1.0e-3, 1.0)
-        rho = -wp.log(1.0 - a) * wp.pow(f, wp.min(r, MAX_RATIO) - 1.0)
+        rho = -wp.log(1.0 - a) * wp.clamp(r, 0.0, MAX_RATIO)
         a_new = 1.0 - wp.exp(-rho)
         out[y, x, look.insoluble] = a_new
         if look.dirt >= 0:
@@ -194,10 +195,10 @@ def resample_texels(
     two-sided read, :func:`add_surface_sample`, with the face's normal) and position.
 
     With a fine store (effect rivulets): each sub-sample reads the drops' runoff q_f and its
-    concentration r; the texel's streak s = mean of 1 - exp(-q_f / q_ref) is the streak channel and
-    raises the flow channel to at least s; the insoluble channel a, whose cell kept a fraction f
-    of its pre-deposit, becomes the amount of rho f^(r - 1) with rho = -ln(1 - a) (the texel keeps
-    f^r of its pre-deposit instead of f), and the dirt channel follows it.
+    ratio r (the dirt the drops left at the texel over its mean at the water's resolution); the
+    texel's streak s = mean of 1 - exp(-q_f / q_ref) is the streak channel and raises the flow
+    channel to at least s; the insoluble channel a becomes the amount of rho r with rho =
+    -ln(1 - a) (r = 1 where the drops carried no dirt), and the dirt channel follows it.
 
     Texels no sub-sample of this part covers are left untouched (other parts of an atlas, or
     background for the dilation pass).

@@ -42,7 +42,9 @@ class Params:
     drops: int = param(10000, lo=0, hi=100_000_000, unit="",
                        doc="surface drops seeded (in waves) where the rain reaches the surface")
     waves: int = param(10, lo=1, hi=1000, unit="", doc="seeding waves: later drops follow earlier drops' film")
-    duration: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="drop time simulated")
+    duration: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="drop time over which the waves are seeded")
+    lifetime: float = param(30.0, lo=0.0, hi=600.0, unit="s",
+                            doc="after the last wave the drops run on until none moves, at most this long")
     drop_volume: float = param(30.0, lo=1.0, hi=1000.0, unit="uL",
                                doc="volume of a seeded drop (14 uL just runs on a vertical wall at k_w 2500)")
     seed: int = param(0, lo=0, hi=2**31 - 1, unit="", doc="drop seeding stream")
@@ -89,7 +91,7 @@ PRIOR_SHARE = 0.05
 
 
 def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | None,
-                        sigma: float) -> tuple[np.ndarray, np.ndarray]:
+                        sigma: float, base: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The amounts per entry (K,) whose per-area reads give r's numerator and denominator, so a
     texel reads r as the ratio of two reads with the same weights (the entries' sampled areas
     cancel): (flow + prior area, (mean + prior) area).
@@ -113,7 +115,7 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     side = (np.zeros(len(cell), np.int64) if reference is None else
             (np.einsum("ij,ij->i", axes, np.asarray(reference).reshape(-1, 3)[cell]) < 0).astype(np.int64))
     slot = cell + side * ncell
-    area = store.area.astype(np.float64)
+    area = store.area.astype(np.float64) if base is None else np.asarray(base, np.float64)
     slot_flow = np.bincount(slot, weights=flow, minlength=SIDES * ncell).reshape(sided_shape(spec))
     slot_area = np.bincount(slot, weights=area, minlength=SIDES * ncell).reshape(sided_shape(spec))
     mask = slot_area > 0
@@ -133,10 +135,19 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     return flow + prior * area, (q_mean + prior) * area
 
 
-def concentration(store, flow: np.ndarray, spec, reference: np.ndarray | None, sigma: float) -> np.ndarray:
+def concentration(store, flow: np.ndarray, spec, reference: np.ndarray | None, sigma: float,
+                  base: np.ndarray | None = None) -> np.ndarray:
     """r per fine entry (K,) (see :func:`concentration_terms`): numerator over denominator."""
-    num, den = concentration_terms(store, flow, spec, reference, sigma)
+    num, den = concentration_terms(store, flow, spec, reference, sigma, base)
     return num / np.maximum(den, 1e-30)
+
+
+def pre_deposit(store, density: float, upward_gain: float) -> np.ndarray:
+    """The insoluble pre-deposit per fine entry (K,) kg, as the exposure's per stain cell:
+    density x area x (1 + upward_gain max(n_z, 0)), n_z of the entry's layer axis (the +z
+    layer holds the up-facing share of the surface's area)."""
+    _, axes = store.entry_geometry()
+    return density * store.area.astype(np.float64) * (1.0 + upward_gain * np.maximum(axes[:, 2], 0.0))
 
 
 def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
@@ -156,6 +167,18 @@ def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
         return np.zeros((0, 3)), np.zeros(0, np.int64)
     pick = rng.choice(candidates, size=count, p=w / w.sum())
     return points[pick], face[pick]
+
+
+#: Steps between the checks of whether any drop still moves once every wave is seeded.
+SETTLE_CHUNK = 250
+
+
+def moving(sim) -> int:
+    """Drops still on their way: airborne, or attached with a non-zero speed (a pinned drop's
+    speed is exactly 0, :func:`stainbake.kernels.drops.new_velocity`)."""
+    st = sim.state()
+    speed = np.linalg.norm(st.velocity, axis=1)
+    return int(((st.status == 1) | ((st.status == 0) & (speed > 0))).sum())
 
 
 class Rivulets(Effect):
@@ -200,23 +223,47 @@ class Rivulets(Effect):
         sink.wet = wp.zeros(store.entries, dtype=float, device=device)
         sink.flow = wp.zeros(store.entries, dtype=float, device=device)
         sink.rho = params.rho
-        sim = DropSim(mesh, params, device=device, sink=streak_sink, sink_state=sink)
         mass = p.drop_volume * 1e-9 * params.rho
+        # the water a simulated drop stands for over the exposure: the rain's arrival x the
+        # exposure's seconds over the drops' water
+        represents = total_arrival * context.seconds / max(len(points) * mass, 1e-30)
+        dirt_params = context.effects.get("insoluble_dirt")
+        initial = None
+        dirt = None
+        if dirt_params is not None and represents > 0:
+            from stainbake.drops import make_dirt
+
+            initial = pre_deposit(store, dirt_params.initial_density, dirt_params.upward_gain)
+            dirt = make_dirt(store, initial, dirt_params.pickup_rate * represents, device)
+        sim = DropSim(mesh, params, device=device, sink=streak_sink, sink_state=sink, dirt=dirt)
         steps = max(int(math.ceil(p.duration / params.dt / p.waves)), 1)
         for wave in np.array_split(np.arange(len(points)), p.waves):
             if len(wave):
                 sim.seed(points[wave], np.full(len(wave), mass), faces=face[wave])
             sim.run(steps)
-        seconds = steps * p.waves * params.dt
+        # a trail ends where its drop stops (pinned, dried, fallen off), not where the clock does
+        settle = 0
+        while settle * params.dt < p.lifetime and moving(sim) > 0:
+            sim.run(SETTLE_CHUNK)
+            settle += SETTLE_CHUNK
+        seconds = (steps * p.waves + settle) * params.dt
         # the drops stand for the rain's arrival: scale their water to it, per second of drop time
         scale = total_arrival / max(len(points) * mass / seconds, 1e-30) / seconds
         flow = sink.flow.numpy().astype(np.float64) * scale
         store.channels["streak_flow"] = flow.astype(np.float32)
         store.channels["streak_wet"] = (sink.wet.numpy() * scale).astype(np.float32)
-        num, den = concentration_terms(store, flow, spec, context.reference, context.sigma)
-        store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)
+        dirt_ledger = sim.dirt_ledger()
+        if dirt is not None:
+            final = dirt.ground.numpy()
+            store.channels["streak_dirt"] = final.astype(np.float32)
+            store.channels["streak_dirt_initial"] = initial.astype(np.float32)
+            num, den = concentration_terms(store, final, spec, context.reference, context.sigma, base=initial)
+            store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)
+            report["dirt_kg"] = dirt_ledger
+            report["dirt_ledger_relative_error"] = dirt_ledger["relative"]
         ledger = sim.ledger()
-        report.update({"steps": int(steps * p.waves), "seconds": seconds, "drop_mass_kg": mass,
+        report.update({"steps": int(steps * p.waves + settle), "seconds": seconds,
+                       "still_moving": moving(sim), "drop_mass_kg": mass,
                        "scale": scale, "counters": sim.counters(),
                        "water_ledger_relative_error": ledger["relative"], "water_kg": {
                            k: ledger[k] for k in ("seeded", "attached", "airborne", "film", "lost")}})

@@ -31,6 +31,8 @@ import itertools
 
 import warp as wp
 
+from stainbake.kernels.fine import FineGrid, entry_near, layer_weight, nearest_cell
+
 # drop status
 ATTACHED = wp.constant(0)
 AIRBORNE = wp.constant(1)
@@ -96,6 +98,8 @@ class Physics:
     c_d: float              # contact-line drag coefficient, -
     wet_retention: float    # retention on a fully wetted face / on a dry one, -
     pull: float             # trail pull coefficient, trail_pull c_r (1 - wet_retention), -
+    corner: float           # concave-corner capture coefficient, corner_capture c_a, -
+    corner_angle: float     # concave edges sharper than this capture drops, rad
     film_thickness: float   # residual film thickness h_f, m
     evaporation: float      # kg / (m^2 s) of contact area
     edge_angle: float       # convex edges sharper than this can throw drops off, rad
@@ -118,6 +122,7 @@ class Drops:
     status: wp.array(dtype=int)
     rng: wp.array(dtype=wp.uint32)
     wet: wp.array(dtype=float)
+    load: wp.array(dtype=wp.float64)     # kg of dirt carried (0 without a Dirt ground)
 
 
 @wp.struct
@@ -128,6 +133,25 @@ class Ledger:
     counters: wp.array(dtype=int)           # (COUNT_SIZE,)
     detached: wp.array(dtype=wp.float64)    # (F,) kg of water that left the surface from the face
     landed: wp.array(dtype=wp.float64)      # (F,) kg of water that landed on the face
+
+
+# slots of the dirt book (float64 kg)
+DIRT_LOST = wp.constant(0)          # carried off by drops that left the bounding box
+DIRT_PICKED = wp.constant(1)        # taken from the ground (gross)
+DIRT_LAID = wp.constant(2)          # laid back on the ground (gross)
+DIRT_BOOK_SIZE = 3
+
+
+@wp.struct
+class Dirt:
+    """The ground the drops wash: dirt per fine-store entry (:mod:`stainbake.kernels.fine`).
+    ``on`` 0: no dirt (the arrays are placeholders)."""
+
+    on: int
+    grid: FineGrid
+    ground: wp.array(dtype=wp.float64)  # (K,) kg of dirt per entry
+    pickup: float                       # 1/s: a wetted texel's dirt is taken up at pickup x its dirt per area
+    book: wp.array(dtype=wp.float64)    # (DIRT_BOOK_SIZE,) kg
 
 
 @wp.struct
@@ -244,6 +268,28 @@ def trail_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, heading: wp.ve
 
 
 @wp.func
+def corner_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, w: float, m: float) -> wp.vec3:
+    """Capture by a concave corner (m/s^2).  Where the drop (contact width w, centre x on face f)
+    reaches over edge k of a concave bend sharper than corner_angle, its contact line wets the
+    face rising from that edge and holds to it as to any face, with the adhesion c_a gamma per
+    length of contact line: F = corner gamma w sum_k overlap_k u_k (overlap_k = max(0, 1 - 2 d_k
+    / w), u_k the in-plane normal out through edge k, toward the corner).  A drop that reaches a
+    corner stays in it while F beats gravity's pull away from it (a pendant drop at the corner of
+    an underside and a wall up to the hanging mass, as on the underside alone), and runs along
+    it where the corner slopes: the corner is a gutter."""
+    planes = surf.edge_normal[f]
+    offsets = surf.edge_offset[f]
+    nb = surf.neighbour[f]
+    total = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(3):
+        if nb[k] >= 0 and surf.bend[f][k] < -phys.corner_angle:
+            overlap = 1.0 - 2.0 * wp.max(wp.dot(planes[k], x) - offsets[k], 0.0) / w
+            if overlap > 0.0:
+                total += overlap * (-planes[k])
+    return (phys.corner * phys.gamma * w / m) * total
+
+
+@wp.func
 def new_velocity(phys: Physics, v: wp.vec3, a: wp.vec3, a_r: float, inv_tau: float, dt: float) -> wp.vec3:
     """One implicit step of dv/dt = a - a_r v/|v| - v / tau (m/s): the drive a, Coulomb-like
     retention a_r (static when at rest: the drop stays put while |a| <= a_r) and linear drag.
@@ -298,6 +344,74 @@ def exchange_film(surf: Surface, phys: Physics, led: Ledger, f: int, m: float, w
     return m
 
 
+@wp.func
+def across_of(n: wp.vec3, v: wp.vec3) -> wp.vec3:
+    """Unit direction in the face's plane (normal n) across the drop's way: across its velocity v,
+    else across the downhill direction, else any in-plane direction."""
+    along = v
+    if wp.length_sq(along) == 0.0:
+        down = wp.vec3(0.0, 0.0, -1.0)
+        along = down - wp.dot(down, n) * n
+    c = wp.cross(n, along)
+    if wp.length(c) < 1.0e-6:
+        c = wp.cross(n, wp.vec3(1.0, 0.0, 0.0))
+        if wp.length(c) < 1.0e-6:
+            c = wp.cross(n, wp.vec3(0.0, 1.0, 0.0))
+    return wp.normalize(c)
+
+
+#: Points across a drop's contact width at which it exchanges dirt with the ground.
+DIRT_POINTS = wp.constant(9)
+
+
+@wp.func
+def take_dirt(dirt: Dirt, e: int, want: wp.float64) -> wp.float64:
+    """Take up to ``want`` kg from entry e (never below 0, safe under concurrent takers)."""
+    old = wp.atomic_add(dirt.ground, e, -want)
+    taken = wp.min(want, wp.max(old, wp.float64(0.0)))
+    if taken < want:
+        wp.atomic_add(dirt.ground, e, want - taken)       # give back what was not there
+    return taken
+
+
+@wp.func
+def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load: wp.float64,
+                  lay: float, pick_area_time: float) -> wp.float64:
+    """One step's dirt exchange of a drop (centre x, normal n, velocity v, contact width w)
+    carrying ``load`` kg: it lays down the share ``lay`` (0..1) of its load and picks up
+    pickup x (entry's dirt / entry's area) x pick_area_time (m^2 s, its contact area x dt x the
+    water it stands for), both spread over DIRT_POINTS points across its width at their entries'
+    layers (:mod:`stainbake.kernels.fine`).  Returns the new load."""
+    across = across_of(n, v)
+    share = 1.0 / float(DIRT_POINTS)
+    total_w = float(0.0)
+    for layer in range(6):
+        total_w += layer_weight(n, layer)
+    laid_total = wp.float64(lay) * load
+    picked = wp.float64(0.0)
+    laid = wp.float64(0.0)
+    for k in range(DIRT_POINTS):
+        offset = (float(k) + 0.5) * share - 0.5
+        c = nearest_cell(dirt.grid, x + (offset * w) * across)
+        for layer in range(6):
+            wl = layer_weight(n, layer)
+            if wl > 0.0:
+                e = entry_near(dirt.grid, c, layer)
+                if e >= 0:
+                    part = wp.float64(share * wl / total_w)
+                    put = laid_total * part
+                    if put > wp.float64(0.0):
+                        wp.atomic_add(dirt.ground, e, put)
+                        laid += put
+                    a = dirt.grid.area[e]
+                    if a > 0.0 and pick_area_time > 0.0:
+                        frac = wp.float64(wp.min(dirt.pickup * pick_area_time * share * wl / total_w / a, 1.0))
+                        picked += take_dirt(dirt, e, frac * dirt.ground[e])
+    wp.atomic_add(dirt.book, DIRT_PICKED, picked)
+    wp.atomic_add(dirt.book, DIRT_LAID, laid)
+    return load - laid + picked
+
+
 # --- kernels that do not depend on the sink ---------------------------------------------------
 
 @wp.kernel(enable_backward=False)
@@ -349,7 +463,7 @@ def claim_faces(drops: Drops, resident: wp.array(dtype=int)):
 @wp.kernel(enable_backward=False)
 def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=int),
                          gain_m: wp.array(dtype=wp.float64), gain_p: wp.array(dtype=wp.vec3),
-                         led: Ledger):
+                         led: Ledger, gain_l: wp.array(dtype=wp.float64)):
     """An attached drop that touches its face's resident (centres closer than the mean of their
     contact widths) hands it its water and momentum and is spent.  Residents never merge, so no
     chains; drops on different faces never merge."""
@@ -365,6 +479,8 @@ def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=i
         return
     wp.atomic_add(gain_m, j, wp.float64(mi))
     wp.atomic_add(gain_p, j, mi * drops.v[i])
+    wp.atomic_add(gain_l, j, drops.load[i])
+    drops.load[i] = wp.float64(0.0)
     drops.status[i] = SPENT
     drops.mass[i] = 0.0
     drops.v[i] = wp.vec3(0.0, 0.0, 0.0)
@@ -373,13 +489,17 @@ def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=i
 
 @wp.kernel(enable_backward=False)
 def apply_merges(drops: Drops, resident: wp.array(dtype=int), gain_m: wp.array(dtype=wp.float64),
-                 gain_p: wp.array(dtype=wp.vec3), led: Ledger):
+                 gain_p: wp.array(dtype=wp.vec3), led: Ledger, gain_l: wp.array(dtype=wp.float64)):
     """Residents take the water and momentum handed to them (the float32 round-off of the new
     mass is booked); every face's election is cleared for the next step."""
     i = wp.tid()
     status = drops.status[i]
     if status == ATTACHED:
         resident[drops.face[i]] = -1
+    gl = gain_l[i]
+    if gl > wp.float64(0.0):
+        drops.load[i] = drops.load[i] + gl
+        gain_l[i] = wp.float64(0.0)
     gm = gain_m[i]
     if gm <= wp.float64(0.0):
         return
@@ -414,7 +534,8 @@ def make_drop_kernels(sink=None) -> dict:
     module = f"stainbake_drops_{sink.key}_{next(_modules)}"
 
     @wp.kernel(enable_backward=False, module=module)
-    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, sink_state: State):
+    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, sink_state: State,
+             dirt: Dirt):
         """One step of drop i (dt s).
 
         Attached: gravity along the face, retention F_r = c_r gamma w (lowered on wetted faces),
@@ -440,6 +561,8 @@ def make_drop_kernels(sink=None) -> dict:
             if not (wp.isfinite(x + seg)):
                 drops.status[i] = LOST
                 wp.atomic_add(led.book, BOOK_LOST, wp.float64(m))
+                if dirt.on != 0:
+                    wp.atomic_add(dirt.book, DIRT_LOST, drops.load[i])
                 wp.atomic_add(led.counters, COUNT_NONFINITE, 1)
                 return
             if wp.length_sq(seg) > 0.0:
@@ -463,6 +586,8 @@ def make_drop_kernels(sink=None) -> dict:
             if not in_box(surf, x):
                 drops.status[i] = LOST
                 wp.atomic_add(led.book, BOOK_LOST, wp.float64(m))
+                if dirt.on != 0:
+                    wp.atomic_add(dirt.book, DIRT_LOST, drops.load[i])
                 wp.atomic_add(led.counters, COUNT_LOST, 1)
             return
         if status != ATTACHED:
@@ -488,6 +613,8 @@ def make_drop_kernels(sink=None) -> dict:
             if wp.length_sq(v) == 0.0:
                 heading = g_t
             a = a + trail_accel(surf, phys, f, x, heading, s, w, m)
+        if phys.corner > 0.0:
+            a = a + corner_accel(surf, phys, f, x, w, m)
         if phys.wander > 0.0 and wp.length_sq(v) > 0.0:
             state = drops.rng[i]
             e1 = wp.normalize(v)
@@ -566,6 +693,8 @@ def make_drop_kernels(sink=None) -> dict:
         if not (wp.isfinite(x) and wp.isfinite(v)):
             drops.status[i] = LOST
             wp.atomic_add(led.book, BOOK_LOST, wp.float64(m_new))
+            if dirt.on != 0:
+                wp.atomic_add(dirt.book, DIRT_LOST, drops.load[i])
             wp.atomic_add(led.counters, COUNT_NONFINITE, 1)
             drops.mass[i] = m_new
             return
@@ -573,6 +702,13 @@ def make_drop_kernels(sink=None) -> dict:
         drops.x[i] = x
         drops.v[i] = v
         drops.wet[i] = s
+        if dirt.on != 0:
+            # dirt: the water it leaves behind (film, vapour) leaves its share of the load there
+            # (a trail, never a dump where it stops); it takes up the grime it runs over
+            lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
+            r2 = 0.5 * w
+            pick = wp.where(m_new < phys.min_mass, 0.0, wp.pi * r2 * r2 * dt)
+            drops.load[i] = exchange_dirt(dirt, x, n, v, w, drops.load[i], lay, pick)
         if m_new < phys.min_mass:                            # dried: the rest stays on the face
             wp.atomic_add(surf.film, f, wp.float64(m_new))
             drops.mass[i] = 0.0
