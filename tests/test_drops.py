@@ -389,3 +389,96 @@ def test_a_custom_sink_sees_every_attached_drop_every_step(incline45, device):
     assert float(state.distance.numpy()[0]) == pytest.approx(ran, rel=0.01)
     assert "wet_time" not in sim.face_stats()
     assert K.make_drop_kernels(count_sink) is sim.kernels           # one module per sink
+
+
+# --- concave corners --------------------------------------------------------------------------
+
+def corner_mesh(cell: float = 0.01):
+    """A vertical wall (the plane y = 0, facing -y; x in [0, 0.1] for z in [-0.3, 0.3], and x in
+    [-0.1, 0.1] below z = 0) with a fin (the plane x = 0, facing +x, y in [-0.05, 0]) standing out
+    of it above z = 0: their corner is a vertical concave edge (90 deg) from z = 0 to 0.3; below
+    z = 0 the wall goes on alone.  An open sheet (no thickness), cell x cell squares.  (V, 3), (F, 3)."""
+    vs, fs = [], []
+
+    def grid(origin, du, dv, nu, nv, flip):
+        base = sum(len(v) for v in vs)
+        i, j = np.meshgrid(np.arange(nu + 1), np.arange(nv + 1), indexing="ij")
+        vs.append(origin + i.reshape(-1, 1) * du + j.reshape(-1, 1) * dv)
+        idx = base + np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+        a0, a1, b0, b1 = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+        t = np.concatenate([np.stack([a0, a1, b1], -1).reshape(-1, 3), np.stack([a0, b1, b0], -1).reshape(-1, 3)])
+        fs.append(t[:, ::-1] if flip else t)
+
+    n = int(round(0.1 / cell))
+    grid(np.array([0.0, 0.0, -0.3]), np.array([cell, 0, 0]), np.array([0, 0, cell]), n, 6 * n, False)    # wall x > 0
+    grid(np.array([-0.1, 0.0, -0.3]), np.array([cell, 0, 0]), np.array([0, 0, cell]), n, 3 * n, False)   # wall x < 0, z < 0
+    grid(np.array([0.0, 0.0, 0.0]), np.array([0, -cell, 0]), np.array([0, 0, cell]), n // 2, 3 * n, True)  # fin
+    v = np.concatenate(vs)
+    return v, np.concatenate(fs)
+
+
+def test_a_concave_corner_gathers_drops_and_leads_them_down_past_its_end(device):
+    """Drops seeded on the wall 1-2 mm beside the fin's corner, 25 uL (w ~ 4.6 mm, so they reach
+    over it; v* ~ 0.06 m/s on the wall): with corner capture they are on the corner line (|x| <
+    1 mm) at z = 0.1 and run on down the wall below its end (x within 3 mm of the corner line,
+    below z = -0.05); with capture off they run straight down where they were seeded (|x| = the
+    seed's 1-2 mm)."""
+    mesh = DropMesh(*corner_mesh())
+    assert (np.degrees(mesh.bend) < -80).sum() > 0              # the corner is concave
+    starts = np.array([[0.001 + 0.001 * k / 4, -1e-4, 0.25] for k in range(5)])
+    for capture in (1.0, 0.0):
+        sim = DropSim(mesh, DropParams(corner_capture=capture, merge=False, film_thickness=0.0), device)
+        sim.seed(starts + [0.0, 1e-4, 0.0], 2.5e-5)
+        x, status = sim.run(7000, record_every=10)
+        z = x[..., 2]
+        at = np.argmin(np.abs(z - 0.1), axis=0)                  # each drop's row nearest z = 0.1
+        lateral = np.abs(x[at, np.arange(len(starts)), 0])
+        final = sim.state()
+        if capture:
+            assert (lateral < 1e-3).all(), lateral
+            assert (final.position[:, 2] < -0.05).all() and (np.abs(final.position[:, 0]) < 3e-3).all(), final.position
+        else:
+            assert np.allclose(lateral, starts[:, 0], atol=2e-4), lateral
+
+
+# --- dirt carried by the drops ----------------------------------------------------------------
+
+def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
+    """A 45 deg plane of 2 mm triangles with 1 g/m^2 of dirt in a fine store of 2 mm cells; ten
+    50 uL drops run down from its top.  Expected: their paths lose dirt (the entries under the
+    start of the paths keep < 50 %), what they lay down lies downhill of where they picked it up
+    (the ground's dirt centroid moves downhill), nothing is created or destroyed (initial =
+    ground + carried + lost to 1e-9), and with no drops the ground is untouched (control)."""
+    from stainbake.drops import make_dirt
+    from stainbake.fine import FineStore
+
+    v, f = incline(45.0, 0.4, 0.1, 0.002)
+    mesh = DropMesh(v, f)
+    store = FineStore.from_mesh(v, f, cell=0.002)
+    initial = 1e-3 * store.area.astype(np.float64)
+    centres, _ = store.entry_geometry()
+    down = centres @ downhill(45.0)
+    results = {}
+    for drops in (10, 0):
+        dirt = make_dirt(store, initial, pickup=50.0, device=device)
+        sim = DropSim(mesh, DropParams(), device, dirt=dirt)
+        if drops:
+            sim.seed([on_incline(45.0, 0.02, y) for y in np.linspace(-0.03, 0.03, drops)], 5.0e-5)
+            sim.run(3000)
+        ground = dirt.ground.numpy()
+        led = sim.dirt_ledger()
+        assert led["relative"] < 1e-9, led
+        carried = (sim.drops.load.numpy(), sim.state().position @ downhill(45.0)) if drops else None
+        results[drops] = (ground, led, carried)
+    ground, led, (load, load_at) = results[10]
+    assert led["picked"] > 0.05 * led["initial"] and led["laid"] > 0
+    start = (np.abs(down - (0.03 + 0.01)) < 0.003) & (np.abs(centres[:, 1]) < 0.035)
+    ys = np.linspace(-0.03, 0.03, 10)
+    on_path = start & (np.min(np.abs(centres[:, 1, None] - ys[None, :]), axis=1) < 0.001)
+    assert (ground[on_path] / initial[on_path]).mean() < 0.5
+    change = ground - initial
+    removed, added = np.maximum(-change, 0.0), np.maximum(change, 0.0)
+    taken_at = (removed * down).sum() / removed.sum()
+    left_at = ((added * down).sum() + (load * load_at).sum()) / (added.sum() + load.sum())
+    assert left_at > taken_at + 0.02, (taken_at, left_at)       # > 2 cm further down
+    assert np.array_equal(results[0][0], initial)                # no drops: nothing moves

@@ -272,8 +272,10 @@ def corner_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, w: float, m: 
     """Capture by a concave corner (m/s^2).  Where the drop (contact width w, centre x on face f)
     reaches over edge k of a concave bend sharper than corner_angle, its contact line wets the
     face rising from that edge and holds to it as to any face, with the adhesion c_a gamma per
-    length of contact line: F = corner gamma w sum_k overlap_k u_k (overlap_k = max(0, 1 - 2 d_k
-    / w), u_k the in-plane normal out through edge k, toward the corner).  A drop that reaches a
+    length of contact line: F = corner gamma w sum_k 4 s_k (1 - s_k) u_k (s_k = 2 d_k / w < 1, d_k
+    the distance to the edge, u_k the in-plane normal out through edge k, toward the corner): at
+    most c_a gamma w half-way, nothing once its centre is on the corner line (where the wetted
+    shares of both faces balance), so it settles on the line.  A drop that reaches a
     corner stays in it while F beats gravity's pull away from it (a pendant drop at the corner of
     an underside and a wall up to the hanging mass, as on the underside alone), and runs along
     it where the corner slopes: the corner is a gutter."""
@@ -283,9 +285,9 @@ def corner_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, w: float, m: 
     total = wp.vec3(0.0, 0.0, 0.0)
     for k in range(3):
         if nb[k] >= 0 and surf.bend[f][k] < -phys.corner_angle:
-            overlap = 1.0 - 2.0 * wp.max(wp.dot(planes[k], x) - offsets[k], 0.0) / w
-            if overlap > 0.0:
-                total += overlap * (-planes[k])
+            u = 2.0 * wp.max(wp.dot(planes[k], x) - offsets[k], 0.0) / w
+            if u < 1.0:
+                total += (4.0 * u * (1.0 - u)) * (-planes[k])
     return (phys.corner * phys.gamma * w / m) * total
 
 
