@@ -98,6 +98,8 @@ class DropParams:
         p.pull = self.trail_pull * self.c_r * (1.0 - self.wet_retention)
         p.corner = self.corner_capture * self.c_a
         p.corner_angle = math.radians(self.corner_angle)
+        g = float(np.linalg.norm(self.gravity))
+        p.corner_section = (1.0 - math.pi / 4.0) * self.gamma / (self.rho * max(g, 1e-30))
         p.film_thickness = self.film_thickness
         p.evaporation = self.evaporation
         p.edge_angle = math.radians(self.edge_angle)
@@ -141,6 +143,57 @@ def hanging_mass(params: DropParams) -> float:
 
 # --- the mesh ---------------------------------------------------------------------------------
 
+def refine(vertices: np.ndarray, faces: np.ndarray, max_edge: float, max_rounds: int = 40):
+    """Split triangles until no edge is longer than ``max_edge`` (m), conformingly: an edge that
+    is too long is split at its midpoint in both faces that share it, and each face is split by
+    how many of its edges were (3: into four; 2: into three; 1: in two, from the midpoint to the
+    opposite corner).  Orientation is kept.  (V', 3), (F', 3)."""
+    v = [np.asarray(vertices, np.float64)]
+    f = np.asarray(faces, np.int64)
+    count = len(v[0])
+    for _ in range(max_rounds):
+        points = np.concatenate(v) if len(v) > 1 else v[0]
+        v = [points]
+        a, b, c = f[:, 0], f[:, 1], f[:, 2]
+        ends = np.stack([np.c_[a, b], np.c_[b, c], np.c_[c, a]], axis=1)       # (F, 3, 2) edge k: k -> k+1
+        length = np.linalg.norm(points[ends[..., 1]] - points[ends[..., 0]], axis=2)
+        long = length > max_edge
+        if not long.any():
+            break
+        key = np.sort(ends[long], axis=1)
+        unique, inverse = np.unique(key, axis=0, return_inverse=True)
+        mids = 0.5 * (points[unique[:, 0]] + points[unique[:, 1]])
+        mid = np.full(f.shape, -1, np.int64)
+        mid[long] = count + inverse.reshape(-1)
+        v.append(mids)
+        count += len(mids)
+        out = [f[~long.any(axis=1)]]
+        n_long = long.sum(axis=1)
+        # one edge split: corner opposite it to its midpoint
+        for k in range(3):
+            sel = (n_long == 1) & long[:, k]
+            p0, p1, p2 = f[sel, k], f[sel, (k + 1) % 3], f[sel, (k + 2) % 3]
+            m = mid[sel, k]
+            out += [np.c_[p0, m, p2], np.c_[m, p1, p2]]
+        # two edges split (edge k kept): a corner triangle and a quad cut along its shorter diagonal
+        for k in range(3):
+            sel = (n_long == 2) & ~long[:, k]
+            p0, p1, p2 = f[sel, k], f[sel, (k + 1) % 3], f[sel, (k + 2) % 3]
+            m12, m20 = mid[sel, (k + 1) % 3], mid[sel, (k + 2) % 3]
+            out.append(np.c_[m20, m12, p2])
+            pts = np.concatenate(v)
+            short = (np.linalg.norm(pts[p0] - pts[m12], axis=1) <= np.linalg.norm(pts[p1] - pts[m20], axis=1))
+            out += [np.where(short[:, None], np.c_[p0, p1, m12], np.c_[p0, p1, m20]),
+                    np.where(short[:, None], np.c_[p0, m12, m20], np.c_[p1, m12, m20])]
+        # all three: four
+        sel = n_long == 3
+        p0, p1, p2 = f[sel, 0], f[sel, 1], f[sel, 2]
+        m01, m12, m20 = mid[sel, 0], mid[sel, 1], mid[sel, 2]
+        out += [np.c_[p0, m01, m20], np.c_[m01, p1, m12], np.c_[m20, m12, p2], np.c_[m01, m12, m20]]
+        f = np.concatenate(out)
+    return np.concatenate(v) if len(v) > 1 else v[0], f
+
+
 class DropMesh:
     """A triangle mesh and the tables drops need: face normals, edge adjacency, edge frames.
 
@@ -160,7 +213,7 @@ class DropMesh:
     - ``lower``, ``upper`` (3,): bounding box, m.
     """
 
-    def __init__(self, vertices, faces, weld: bool = True):
+    def __init__(self, vertices, faces, weld: bool = True, max_edge: float = 0.0):
         v = np.asarray(vertices, np.float64).reshape(-1, 3)
         f = np.asarray(faces, np.int64).reshape(-1, 3)
         if len(f) == 0:
@@ -170,6 +223,8 @@ class DropMesh:
         if weld:
             v, inverse = np.unique(v, axis=0, return_inverse=True)
             f = inverse.reshape(-1)[f]
+        if max_edge > 0:
+            v, f = refine(v, f, max_edge)
         self.vertices, self.faces = v, f
         a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
         cross = np.cross(b - a, c - a)
@@ -233,6 +288,78 @@ class DropMesh:
         # convex where the neighbour's centroid lies below this face's plane
         below = np.einsum("fj,fkj->fk", self.normals, self.centroids[g] - mid) < 0.0
         self.bend = np.where(ok, np.where(below, angle, -angle), 0.0)
+
+    def corner_runs(self, angle: float) -> tuple[np.ndarray, np.ndarray]:
+        """Corner lines: chains of concave edges (bend < -angle, rad) that go on straight (within
+        30 deg) from one to the next at their shared vertex.  For each half-edge k of each face (F, 3),
+        the length (m) of its chain beyond its vertex k (``back``), beyond its vertex k+1
+        (``ahead``) (0 for edges that are not corners) and the index of its chain (``chain``, -1
+        for edges that are not corners)."""
+        f = self.faces
+        back, ahead = np.zeros(f.shape), np.zeros(f.shape)
+        chain = np.full(f.shape, -1, np.int64)
+        concave = (self.neighbours >= 0) & (self.bend < -angle)
+        if not concave.any():
+            return back, ahead, chain
+        fi, ki = np.nonzero(concave)
+        a, b = f[fi, ki], f[fi, (ki + 1) % 3]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        edges, inverse = np.unique(np.c_[lo, hi], axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        length = np.linalg.norm(self.vertices[edges[:, 1]] - self.vertices[edges[:, 0]], axis=1)
+        # at every vertex, pair the edges that go on straight through it (most opposite first)
+        link = {}                                     # (edge, vertex) -> the edge it goes on to
+        at: dict[int, list[int]] = {}
+        for e, (p, q) in enumerate(edges):
+            at.setdefault(int(p), []).append(e)
+            at.setdefault(int(q), []).append(e)
+        for vtx, es in at.items():
+            if len(es) < 2:
+                continue
+            dirs = []
+            for e in es:
+                other = edges[e, 1] if edges[e, 0] == vtx else edges[e, 0]
+                d = self.vertices[other] - self.vertices[vtx]
+                dirs.append(d / max(np.linalg.norm(d), 1e-300))
+            dirs = np.asarray(dirs)
+            cos = dirs @ dirs.T
+            pairs = sorted((cos[i, j], i, j) for i in range(len(es)) for j in range(i + 1, len(es))
+                           if cos[i, j] < -math.cos(math.radians(30.0)))
+            used = set()
+            for _, i, j in pairs:
+                if i not in used and j not in used:
+                    used |= {i, j}
+                    link[(es[i], vtx)] = es[j]
+                    link[(es[j], vtx)] = es[i]
+
+        def beyond(e: int, vtx: int) -> float:
+            total, seen = 0.0, {e}
+            while (e, vtx) in link:
+                e = link[(e, vtx)]
+                if e in seen:                         # a closed ring of corners: no end
+                    return 1.0e3
+                seen.add(e)
+                total += float(length[e])
+                vtx = int(edges[e, 1] if edges[e, 0] == vtx else edges[e, 0])
+            return total
+
+        # the lines: edges joined by their links (union-find)
+        parent = np.arange(len(edges))
+
+        def root(e: int) -> int:
+            while parent[e] != e:
+                parent[e] = parent[parent[e]]
+                e = parent[e]
+            return int(e)
+
+        for (e, _), e2 in link.items():
+            parent[root(e)] = root(e2)
+        line = np.unique([root(e) for e in range(len(edges))], return_inverse=True)[1].reshape(-1)
+        for row, e in enumerate(inverse):
+            back[fi[row], ki[row]] = beyond(int(e), int(a[row]))
+            ahead[fi[row], ki[row]] = beyond(int(e), int(b[row]))
+            chain[fi[row], ki[row]] = line[e]
+        return back, ahead, chain
 
     # --- device side ---
 
@@ -336,6 +463,11 @@ class DropSim:
         s.film_cap = wp.array((p.rho * p.film_thickness * mesh.areas).astype(np.float32), dtype=float,
                               device=self.device)
         s.film = wp.zeros(n_faces, dtype=wp.float64, device=self.device)
+        back, ahead, chain = mesh.corner_runs(math.radians(p.corner_angle))
+        s.corner_back = wp.array(back.astype(np.float32), dtype=wp.vec3, device=self.device)
+        s.corner_ahead = wp.array(ahead.astype(np.float32), dtype=wp.vec3, device=self.device)
+        s.corner_chain = wp.array(chain.astype(np.int32), dtype=wp.vec3i, device=self.device)
+        lines = int(chain.max()) + 1 if chain.size else 0
         s.lower = wp.vec3(*(mesh.lower - p.box_pad))
         s.upper = wp.vec3(*(mesh.upper + p.box_pad))
         self.surface = s
@@ -357,7 +489,7 @@ class DropSim:
         self.sink_state = sink_state
         self.dirt = dirt if dirt is not None else no_dirt(self.device)
         self.dirt_initial = float(self.dirt.ground.numpy().sum()) if self.dirt.on else 0.0
-        self.resident = wp.full(n_faces, -1, dtype=int, device=self.device)
+        self.resident = wp.full(n_faces + lines, -1, dtype=int, device=self.device)
         self.seeded = 0.0            # kg (float64 sum of the float32 masses)
         self.steps_done = 0
         self._allocate(0)
@@ -373,6 +505,8 @@ class DropSim:
         d.rng = wp.zeros(n, dtype=wp.uint32, device=dev)
         d.wet = wp.zeros(n, dtype=float, device=dev)
         d.load = wp.zeros(n, dtype=wp.float64, device=dev)
+        d.span = wp.zeros(n, dtype=float, device=dev)
+        d.slot = wp.zeros(n, dtype=int, device=dev)
         self.drops = d
         self.gain_l = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_m = wp.zeros(n, dtype=wp.float64, device=dev)
@@ -413,6 +547,7 @@ class DropSim:
         old_rng = self.drops.rng.numpy() if self.n else None
         old_wet = self.drops.wet.numpy() if self.n else None
         old_load = self.drops.load.numpy() if self.n else None
+        old_slot = self.drops.slot.numpy() if self.n else None
         first = self.n
         self._allocate(first + count)
         d = self.drops
@@ -422,6 +557,7 @@ class DropSim:
             array.assign(wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device))
 
         put(d.face, faces.astype(np.int32), None if old is None else old.face, int)
+        put(d.slot, faces.astype(np.int32), None if old is None else old_slot, int)
         put(d.x, pos.astype(np.float32), None if old is None else old.position, wp.vec3)
         put(d.v, vel.astype(np.float32), None if old is None else old.velocity, wp.vec3)
         put(d.mass, masses, None if old is None else old.mass, float)

@@ -216,7 +216,7 @@ class Rivulets(Effect):
             return {"report": report}
         k_w = getattr(context.effects.get("adhesion"), "k_w", 2500.0)
         params = DropParams(k_w=k_w)
-        mesh = DropMesh(vertices, faces)
+
         device = context.device
         sink = StreakSink()
         sink.grid = store.to_warp(device)
@@ -224,6 +224,11 @@ class Rivulets(Effect):
         sink.flow = wp.zeros(store.entries, dtype=float, device=device)
         sink.rho = params.rho
         mass = p.drop_volume * 1e-9 * params.rho
+        # faces of at most two contact widths: a face is the drops' memory of wetted ground and
+        # the neighbourhood they merge in, so it must be about a drop's size, not the model's
+        from stainbake.drops import contact_width
+
+        mesh = DropMesh(vertices, faces, max_edge=2.0 * float(contact_width(mass, params.rho)))
         # the water a simulated drop stands for over the exposure: the rain's arrival x the
         # exposure's seconds over the drops' water
         represents = total_arrival * context.seconds / max(len(points) * mass, 1e-30)
@@ -239,7 +244,7 @@ class Rivulets(Effect):
         steps = max(int(math.ceil(p.duration / params.dt / p.waves)), 1)
         for wave in np.array_split(np.arange(len(points)), p.waves):
             if len(wave):
-                sim.seed(points[wave], np.full(len(wave), mass), faces=face[wave])
+                sim.seed(points[wave], np.full(len(wave), mass))
             sim.run(steps)
         # a trail ends where its drop stops (pinned, dried, fallen off), not where the clock does
         settle = 0
@@ -262,6 +267,7 @@ class Rivulets(Effect):
             report["dirt_kg"] = dirt_ledger
             report["dirt_ledger_relative_error"] = dirt_ledger["relative"]
         ledger = sim.ledger()
+        report["drop_faces"] = int(len(mesh.faces))
         report.update({"steps": int(steps * p.waves + settle), "seconds": seconds,
                        "still_moving": moving(sim), "drop_mass_kg": mass,
                        "scale": scale, "counters": sim.counters(),

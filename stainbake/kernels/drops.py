@@ -57,9 +57,10 @@ COUNT_DRIED = wp.constant(7)
 COUNT_CROSSINGS = wp.constant(8)          # edges crossed
 COUNT_STUCK = wp.constant(9)              # steps that used up max_crossings (motion cut short)
 COUNT_NONFINITE = wp.constant(10)
-COUNT_SIZE = 11
+COUNT_CORNER_TURN = wp.constant(11)       # held by a corner's other face where one face fell away
+COUNT_SIZE = 12
 COUNT_NAMES = ("detach_underside", "detach_edge", "detach_boundary", "landed", "landed_back", "lost",
-               "merged", "dried", "crossings", "stuck", "nonfinite")
+               "merged", "dried", "crossings", "stuck", "nonfinite", "corner_turns")
 
 
 # --- structs ----------------------------------------------------------------------------------
@@ -81,6 +82,10 @@ class Surface:
                                                 #      > 0 convex, < 0 concave
     film_cap: wp.array(dtype=float)             # (F,) kg: residual film of one face, rho h_f area
     film: wp.array(dtype=wp.float64)            # (F,) kg: water left on the face
+    corner_back: wp.array(dtype=wp.vec3)        # (F,) component k: length of edge k's corner line
+                                                #      beyond its vertex k, m (0: not a corner)
+    corner_ahead: wp.array(dtype=wp.vec3)       # (F,) ... beyond its vertex k+1, m
+    corner_chain: wp.array(dtype=wp.vec3i)      # (F,) component k: edge k's corner line, -1 if none
     lower: wp.vec3                              # bounding box for airborne drops, m
     upper: wp.vec3
 
@@ -100,6 +105,7 @@ class Physics:
     pull: float             # trail pull coefficient, trail_pull c_r (1 - wet_retention), -
     corner: float           # concave-corner capture coefficient, corner_capture c_a, -
     corner_angle: float     # concave edges sharper than this capture drops, rad
+    corner_section: float   # cross-section of the water filling a corner, (1 - pi/4) l_c^2, m^2
     film_thickness: float   # residual film thickness h_f, m
     evaporation: float      # kg / (m^2 s) of contact area
     edge_angle: float       # convex edges sharper than this can throw drops off, rad
@@ -123,6 +129,8 @@ class Drops:
     rng: wp.array(dtype=wp.uint32)
     wet: wp.array(dtype=float)
     load: wp.array(dtype=wp.float64)     # kg of dirt carried (0 without a Dirt ground)
+    span: wp.array(dtype=float)          # m: length along a level corner it fills (0 elsewhere)
+    slot: wp.array(dtype=int)            # where it merges: its face, or F + its level corner line
 
 
 @wp.struct
@@ -268,27 +276,85 @@ def trail_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, heading: wp.ve
 
 
 @wp.func
-def corner_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, w: float, m: float) -> wp.vec3:
+def corner_near(surf: Surface, phys: Physics, f: int, x: wp.vec3, w: float) -> wp.vec3i:
+    """The concave edge (a corner sharper than corner_angle) the drop (centre x on face f, contact
+    width w) reaches over (distance < w/2), the nearest, among the edges of face f and of its
+    three neighbours (a corner one triangle away is still under a drop larger than a triangle):
+    (face, edge, 1 if the face is f) or (-1, -1, 0)."""
+    best = wp.vec3i(-1, -1, 0)
+    nearest = float(1.0)
+    nbf = surf.neighbour[f]
+    for j in range(4):
+        g = f
+        if j > 0:
+            g = nbf[j - 1]
+        if g >= 0:
+            planes = surf.edge_normal[g]
+            offsets = surf.edge_offset[g]
+            nb = surf.neighbour[g]
+            for k in range(3):
+                if nb[k] >= 0 and surf.bend[g][k] < -phys.corner_angle:
+                    u = 2.0 * wp.max(wp.dot(planes[k], x) - offsets[k], 0.0) / w
+                    if u < nearest:
+                        nearest = u
+                        best = wp.vec3i(g, k, wp.where(j == 0, 1, 0))
+    return best
+
+
+@wp.func
+def corner_accel(surf: Surface, phys: Physics, f: int, c: wp.vec3i, x: wp.vec3, w: float, m: float) -> wp.vec3:
     """Capture by a concave corner (m/s^2).  Where the drop (contact width w, centre x on face f)
-    reaches over edge k of a concave bend sharper than corner_angle, its contact line wets the
-    face rising from that edge and holds to it as to any face, with the adhesion c_a gamma per
-    length of contact line: F = corner gamma w sum_k 4 s_k (1 - s_k) u_k (s_k = 2 d_k / w < 1, d_k
-    the distance to the edge, u_k the in-plane normal out through edge k, toward the corner): at
-    most c_a gamma w half-way, nothing once its centre is on the corner line (where the wetted
-    shares of both faces balance), so it settles on the line.  A drop that reaches a
-    corner stays in it while F beats gravity's pull away from it (a pendant drop at the corner of
-    an underside and a wall up to the hanging mass, as on the underside alone), and runs along
-    it where the corner slopes: the corner is a gutter."""
-    planes = surf.edge_normal[f]
-    offsets = surf.edge_offset[f]
-    nb = surf.neighbour[f]
-    total = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(3):
-        if nb[k] >= 0 and surf.bend[f][k] < -phys.corner_angle:
-            u = 2.0 * wp.max(wp.dot(planes[k], x) - offsets[k], 0.0) / w
-            if u < 1.0:
-                total += (4.0 * u * (1.0 - u)) * (-planes[k])
-    return (phys.corner * phys.gamma * w / m) * total
+    reaches over a concave edge c (:func:`corner_near`), its contact line wets the face rising
+    from that edge and holds to it as to any face, with the adhesion c_a gamma per length of
+    contact line: F = corner gamma w 4 s (1 - s) u (s = 2 d / w < 1, d the distance to the edge,
+    u the in-plane direction to the edge on face f): at most c_a gamma w half-way, nothing once its
+    centre is on the corner line (where the wetted shares of both faces balance), so it settles
+    on the line.  A drop that reaches a corner stays in it while F beats gravity's pull away from
+    it (a pendant drop at the corner of an underside and a wall up to the hanging mass, as on
+    the underside alone), and runs along it where the corner slopes: the corner is a gutter."""
+    g = c[0]
+    k = c[1]
+    planes = surf.edge_normal[g]
+    u = 2.0 * wp.max(wp.dot(planes[k], x) - surf.edge_offset[g][k], 0.0) / w
+    n = surf.normal[f]
+    toward = -planes[k]
+    toward = toward - wp.dot(toward, n) * n
+    lt = wp.length(toward)
+    if lt < 1.0e-6 or u >= 1.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    return (phys.corner * phys.gamma * w / m * 4.0 * u * (1.0 - u) / lt) * toward
+
+
+@wp.func
+def filament_accel(surf: Surface, phys: Physics, f: int, c: int, x: wp.vec3, m: float) -> wp.vec3:
+    """A drop held in a near-level corner (edge c of face f) lies along it as a filament of
+    cross-section corner_section, length L = V / section.  Where the corner line ends within L/2
+    of the drop's centre the part beyond the end hangs over it (a level corner's end is where
+    the surface falls away: a gutter's end), and its weight pulls the filament along the line:
+    a = |g| (overhang_ahead - overhang_back) / L along it (m/s^2)."""
+    t = surf.faces[f]
+    va = surf.vertices[t[c]]
+    vb = surf.vertices[t[(c + 1) % 3]]
+    e = wp.normalize(vb - va)
+    g = wp.length(phys.gravity)
+    if wp.abs(wp.dot(e, phys.gravity)) > g * wp.sin(phys.corner_angle):
+        return wp.vec3(0.0, 0.0, 0.0)                   # a sloping corner: gravity runs it
+    L = m / (phys.rho * phys.corner_section)
+    along = wp.dot(x - va, e)
+    back = along + surf.corner_back[f][c]
+    ahead = wp.length(vb - va) - along + surf.corner_ahead[f][c]
+    over = wp.max(0.5 * L - ahead, 0.0) - wp.max(0.5 * L - back, 0.0)
+    return (g * over / L) * e
+
+
+@wp.func
+def filament_span(surf: Surface, phys: Physics, f: int, c: int, m: float) -> float:
+    """L = V / corner_section of a drop in a near-level corner (edge c of face f), else 0, m."""
+    t = surf.faces[f]
+    e = wp.normalize(surf.vertices[t[(c + 1) % 3]] - surf.vertices[t[c]])
+    if wp.abs(wp.dot(e, phys.gravity)) > wp.length(phys.gravity) * wp.sin(phys.corner_angle):
+        return 0.0
+    return m / (phys.rho * phys.corner_section)
 
 
 @wp.func
@@ -456,10 +522,11 @@ def record(drops: Drops, row: int, x_out: wp.array2d(dtype=wp.vec3), status_out:
 
 @wp.kernel(enable_backward=False)
 def claim_faces(drops: Drops, resident: wp.array(dtype=int)):
-    """Each face with attached drops elects one resident (the highest index)."""
+    """Each slot (a face, or a level corner line) with attached drops elects one resident (the
+    highest index)."""
     i = wp.tid()
     if drops.status[i] == ATTACHED:
-        wp.atomic_max(resident, drops.face[i], i)
+        wp.atomic_max(resident, drops.slot[i], i)
 
 
 @wp.kernel(enable_backward=False)
@@ -472,11 +539,12 @@ def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=i
     i = wp.tid()
     if drops.status[i] != ATTACHED:
         return
-    j = resident[drops.face[i]]
+    j = resident[drops.slot[i]]
     if j == i or j < 0:
         return
     mi = drops.mass[i]
-    reach = 0.5 * (contact_width(mi, phys.rho) + contact_width(drops.mass[j], phys.rho))
+    reach = 0.5 * wp.max(contact_width(mi, phys.rho) + contact_width(drops.mass[j], phys.rho),
+                         drops.span[i] + drops.span[j])      # filaments in a corner touch end to end
     if wp.length_sq(drops.x[i] - drops.x[j]) >= reach * reach:
         return
     wp.atomic_add(gain_m, j, wp.float64(mi))
@@ -497,7 +565,7 @@ def apply_merges(drops: Drops, resident: wp.array(dtype=int), gain_m: wp.array(d
     i = wp.tid()
     status = drops.status[i]
     if status == ATTACHED:
-        resident[drops.face[i]] = -1
+        resident[drops.slot[i]] = -1
     gl = gain_l[i]
     if gl > wp.float64(0.0):
         drops.load[i] = drops.load[i] + gl
@@ -577,6 +645,7 @@ def make_drop_kernels(sink=None) -> dict:
                     drops.x[i] = settle_on_face(surf, g, x + q.t * seg)
                     drops.v[i] = v - wp.dot(v, n2) * n2       # the impact takes the normal part
                     drops.face[i] = g
+                    drops.slot[i] = g
                     drops.wet[i] = wetness(surf, g)
                     drops.status[i] = ATTACHED
                     wp.atomic_add(led.landed, g, wp.float64(m))
@@ -616,7 +685,10 @@ def make_drop_kernels(sink=None) -> dict:
                 heading = g_t
             a = a + trail_accel(surf, phys, f, x, heading, s, w, m)
         if phys.corner > 0.0:
-            a = a + corner_accel(surf, phys, f, x, w, m)
+            cn = corner_near(surf, phys, f, x, w)
+            if cn[0] >= 0:
+                a = a + corner_accel(surf, phys, f, cn, x, w, m)
+                a = a + filament_accel(surf, phys, cn[0], cn[1], x, m)
         if phys.wander > 0.0 and wp.length_sq(v) > 0.0:
             state = drops.rng[i]
             e1 = wp.normalize(v)
@@ -624,7 +696,9 @@ def make_drop_kernels(sink=None) -> dict:
             kick = phys.wander / wp.sqrt(dt)                # white noise: dv ~ wander sqrt(dt)
             a = a + kick * (wp.randn(state) * e1 + wp.randn(state) * e2)
             drops.rng[i] = state
-        inv_tau = phys.c_d * phys.mu * w / m                # drag F = c_d mu w v: 1/tau, 1/s
+        # drag F = c_d mu l v, l the contact line it drags: its width, or both sides of a
+        # filament of length span lying along a level corner (1/tau, 1/s)
+        inv_tau = phys.c_d * phys.mu * wp.max(w, 2.0 * drops.span[i]) / m
         v = new_velocity(phys, v, a, a_r, inv_tau, dt)
 
         # move, crossing edges
@@ -660,6 +734,42 @@ def make_drop_kernels(sink=None) -> dict:
                 return
             n2 = surf.normal[g]
             bend = surf.bend[f][k]
+            target = int(-1)
+            target_skip = int(-1)
+            hangs = wp.dot(phys.gravity, n2) > 0.0            # beyond the edge it would hang (an underside)
+            thrown = m * (wp.length_sq(v) * bend / w + wp.max(wp.dot(phys.gravity, n2), 0.0)) > hold
+            if phys.corner > 0.0 and bend > phys.edge_angle and (hangs or thrown):
+                cn = corner_near(surf, phys, f, xe, w)
+                if cn[0] >= 0 and not (cn[0] == f and cn[1] == k):
+                    # the corner's two faces: the drop goes on on the one that is not its own
+                    fa = cn[0]
+                    fb = surf.neighbour[fa][cn[1]]
+                    target = fb
+                    target_skip = surf.neighbour_edge[fa][cn[1]]
+                    if wp.dot(surf.normal[fb], n) > wp.dot(surf.normal[fa], n):
+                        target = fa
+                        target_skip = cn[1]
+            if target >= 0:
+                # in a corner at the end of one of its faces, where the surface beyond would have
+                # it hang or throw it off: it stays on the corner's other face (the water touches
+                # both; where one falls away the other still holds it), with its velocity turned
+                # into that face's plane (same speed)
+                n2 = surf.normal[target]
+                speed0 = wp.length(v)
+                vt = v - wp.dot(v, n2) * n2
+                lv = wp.length(vt)
+                v = wp.where(lv > 1.0e-9, vt * (speed0 / wp.max(lv, 1.0e-9)), wp.vec3(0.0, 0.0, 0.0))
+                rest = (1.0 - t_exit) * d
+                rest = rest - wp.dot(rest, n2) * n2            # the rest of the step, on that face
+                f = target
+                n = n2
+                s = wetness(surf, target)
+                x = settle_on_face(surf, target, xe)
+                d = rest
+                skip = target_skip                              # not straight back over the corner
+                crossed += 1
+                wp.atomic_add(led.counters, COUNT_CORNER_TURN, 1)
+                continue
             if phys.detach != 0 and bend > phys.edge_angle:
                 need = wp.length_sq(v) * bend / w + wp.max(wp.dot(phys.gravity, n2), 0.0)
                 if m * need > hold:                         # thrown off a sharp convex edge
@@ -718,6 +828,15 @@ def make_drop_kernels(sink=None) -> dict:
             wp.atomic_add(led.counters, COUNT_DRIED, 1)
             return
         drops.mass[i] = m_new
+        drops.slot[i] = f
+        if phys.corner > 0.0:
+            cn = corner_near(surf, phys, f, x, w)
+            span = float(0.0)
+            if cn[0] >= 0:
+                span = filament_span(surf, phys, cn[0], cn[1], m_new)
+            drops.span[i] = span
+            if span > 0.0:
+                drops.slot[i] = surf.faces.shape[0] + surf.corner_chain[cn[0]][cn[1]]
         wp.static(sink)(x, n, f, m_new, speed, dt, sink_state)
 
     return {"step": step, "State": State, "module": module}
