@@ -84,6 +84,15 @@ class DropParams:
         return self.hysteresis * self.k_w / KW_NOMINAL
 
     @property
+    def max_width(self) -> float:
+        """The widest contact of a drop, 2 l_c (l_c = sqrt(gamma / (rho g)), the capillary length,
+        2.7 mm for water): a larger drop is flattened and drawn out by gravity and runs as a
+        rivulet about that wide (sliding drops elongate instead of widening, Podgorski, Flesselles
+        & Limat 2001), m."""
+        g = float(np.linalg.norm(self.gravity))
+        return 2.0 * math.sqrt(self.gamma / (self.rho * max(g, 1e-30)))
+
+    @property
     def c_a(self) -> float:
         """Adhesion coefficient: adhesion k_w / 2500."""
         return self.adhesion * self.k_w / KW_NOMINAL
@@ -100,6 +109,7 @@ class DropParams:
         p.corner_angle = math.radians(self.corner_angle)
         g = float(np.linalg.norm(self.gravity))
         p.corner_section = (1.0 - math.pi / 4.0) * self.gamma / (self.rho * max(g, 1e-30))
+        p.max_width = self.max_width
         p.film_thickness = self.film_thickness
         p.evaporation = self.evaporation
         p.edge_angle = math.radians(self.edge_angle)
@@ -113,16 +123,16 @@ class DropParams:
 
 # --- closed forms (the tests' references) -----------------------------------------------------
 
-def contact_width(mass, rho: float = 1000.0):
-    """w = 2 (3 V / (2 pi))^(1/3) of a hemispherical cap of V = mass / rho (m)."""
-    return 2.0 * np.cbrt(3.0 * np.asarray(mass, float) / (2.0 * np.pi * rho))
+def contact_width(mass, rho: float = 1000.0, max_width: float = np.inf):
+    """w = 2 (3 V / (2 pi))^(1/3) of a hemispherical cap of V = mass / rho, at most max_width (m)."""
+    return np.minimum(2.0 * np.cbrt(3.0 * np.asarray(mass, float) / (2.0 * np.pi * rho)), max_width)
 
 
 def steady_speed(params: DropParams, mass: float, slope_deg: float) -> float:
     """Steady speed (m/s) on a dry plane at slope_deg from horizontal: (g sin a - F_r / m) tau,
     tau = m / (c_d mu w); 0 for a pinned drop."""
     g = float(np.linalg.norm(params.gravity))
-    w = float(contact_width(mass, params.rho))
+    w = float(contact_width(mass, params.rho, params.max_width))
     drive = g * math.sin(math.radians(slope_deg)) - params.c_r * params.gamma * w / mass
     return max(drive, 0.0) * mass / (params.drag * params.mu * w)
 
@@ -507,6 +517,7 @@ class DropSim:
         d.load = wp.zeros(n, dtype=wp.float64, device=dev)
         d.span = wp.zeros(n, dtype=float, device=dev)
         d.slot = wp.zeros(n, dtype=int, device=dev)
+        d.drain = wp.zeros(n, dtype=wp.vec3, device=dev)
         self.drops = d
         self.gain_l = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_m = wp.zeros(n, dtype=wp.float64, device=dev)

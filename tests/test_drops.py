@@ -92,13 +92,14 @@ def incline45():
 
 
 def test_running_drop_reaches_the_analytic_steady_speed(incline45, device):
-    """A 50 uL drop on a 45 deg plane of 4000 triangles: after 2 s (70 drag times tau ~ 0.029 s)
-    its speed is v* = (g sin a - c_r gamma w / m) tau = 0.0808 m/s within 2 %, its velocity points
-    straight downhill, and it crossed many edges."""
+    """A 50 uL drop on a 45 deg plane of 4000 triangles: after 2 s (65 drag times tau ~ 0.031 s)
+    its speed is v* = (g sin a - c_r gamma w / m) tau = 0.093 m/s within 2 % (w = 5.4 mm: its cap
+    would be 5.8 mm wide, more than the rivulet width 2 l_c), its velocity points straight
+    downhill, and it crossed many edges."""
     p = DropParams(**NO_FILM)
     m = 5.0e-5
     expected = steady_speed(p, m, 45.0)
-    assert 0.07 < expected < 0.09
+    assert 0.085 < expected < 0.1
     r = run_drops(incline45, [on_incline(45.0, 0.05, 0.003)], m, params=p, steps=2000, device=device)
     v = r.state.velocity[0]
     assert r.state.status[0] == K.ATTACHED
@@ -124,14 +125,14 @@ def test_a_drop_below_the_pinning_size_does_not_move(incline45, device):
 
 
 def test_steeper_is_faster_and_both_match_the_closed_form(device):
-    """A 100 uL drop: on a vertical wall it runs faster than on 30 deg (expected 0.208 vs
-    0.076 m/s, each within 2 %)."""
+    """A 100 uL drop (w = 2 l_c = 5.4 mm: it runs as a rivulet): on a vertical wall it runs faster
+    than on 30 deg (expected 0.483 vs 0.182 m/s, each within 2 %, after 1.5 s = 24 tau)."""
     p = DropParams(**NO_FILM)
     m = 1.0e-4
     speeds = {}
     for alpha in (30.0, 90.0):
         mesh = DropMesh(*incline(alpha, 1.0, 0.1, 0.02))
-        r = run_drops(mesh, [on_incline(alpha, 0.05, 0.001)], m, params=p, steps=2500, device=device)
+        r = run_drops(mesh, [on_incline(alpha, 0.05, 0.001)], m, params=p, steps=1500, device=device)
         speeds[alpha] = float(np.linalg.norm(r.state.velocity[0]))
         assert speeds[alpha] == pytest.approx(steady_speed(p, m, alpha), rel=0.02), alpha
     assert speeds[90.0] > 2.0 * speeds[30.0] > 0.1
@@ -221,7 +222,9 @@ def check_sphere(mesh, points, r):
     assert c["detach_edge"] == 0 and c["detach_boundary"] == 0 and c["stuck"] == 0
     assert c["landed"] == 0 and c["landed_back"] == 0 and c["nonfinite"] == 0   # nothing below a sphere
     left = r.faces["detached"] > 0
-    assert left.any() and (mesh.normals[left, 2] < -0.3).all()   # only from the underside
+    # only from the underside (a merged drop, wider than 2 l_c no more, holds less per mass: it
+    # may leave higher up than a 60 uL one, whose limit is n_z < -0.66)
+    assert left.any() and (mesh.normals[left, 2] < 0.0).all()
     # each drop went down: its lowest attached point is well below where it started
     traj, status = r.trajectory.astype(np.float64), r.trajectory_status
     z = np.where(status == K.ATTACHED, traj[..., 2], np.inf).min(axis=0)

@@ -56,6 +56,7 @@ class StreakSink:
     wet: wp.array(dtype=float)           # (K,) m^2 s: drop contact area x time
     flow: wp.array(dtype=float)          # (K,) kg m: drop water x distance
     rho: float                           # kg/m^3
+    max_width: float                     # m: the widest drop contact (DropParams.max_width)
 
 
 #: Points a drop's footprint is splatted at, across its contact width (a streak is as wide as
@@ -63,13 +64,19 @@ class StreakSink:
 FOOTPRINT = wp.constant(9)
 
 
+#: Most points a drop's step is splatted at along its way (a fast drop moves more than a cell
+#: a step: without them its trail would be a ladder of footprints).
+ALONG = wp.constant(4)
+
+
 @wp.func
 def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float,
                 state: StreakSink):
     """What an attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
     spread evenly over FOOTPRINT points across its contact width w (perpendicular to the
-    downhill direction, in the face's plane)."""
-    w = 2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0)
+    downhill direction, in the face's plane) and, where the step is longer than half a cell, over
+    up to ALONG points back along it (the downhill way it came)."""
+    w = wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0), state.max_width)
     down = wp.vec3(0.0, 0.0, -1.0)
     downhill = down - wp.dot(down, n) * n
     across = wp.cross(n, downhill)
@@ -78,12 +85,19 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt
         if wp.length(across) < 1.0e-6:
             across = wp.cross(n, wp.vec3(0.0, 1.0, 0.0))
     across = wp.normalize(across)
-    share = 1.0 / float(FOOTPRINT)
-    for k in range(FOOTPRINT):
-        offset = (float(k) + 0.5) * share - 0.5           # across the width, -0.44 .. 0.44 of it
-        p = x + (offset * w) * across
-        splat(state.grid, state.wet, p, n, share * 0.25 * wp.pi * w * w * dt)
-        splat(state.grid, state.flow, p, n, share * mass * speed * dt)
+    back = wp.vec3(0.0, 0.0, 0.0)
+    if wp.length(downhill) > 1.0e-6:
+        back = -wp.normalize(downhill)
+    step = speed * dt
+    along = wp.clamp(int(wp.ceil(2.0 * step * state.grid.inv_cell)), 1, ALONG)
+    share = 1.0 / float(FOOTPRINT * along)
+    for j in range(along):
+        pj = x + ((float(j) + 0.5) / float(along) - 0.5) * step * back
+        for k in range(FOOTPRINT):
+            offset = (float(k) + 0.5) / float(FOOTPRINT) - 0.5   # across the width, -0.44 .. 0.44 of it
+            p = pj + (offset * w) * across
+            splat(state.grid, state.wet, p, n, share * 0.25 * wp.pi * w * w * dt)
+            splat(state.grid, state.flow, p, n, share * mass * speed * dt)
 
 
 #: The prior of :func:`concentration`, as a share of the drops' mean runoff per area.
@@ -223,6 +237,7 @@ class Rivulets(Effect):
         sink.wet = wp.zeros(store.entries, dtype=float, device=device)
         sink.flow = wp.zeros(store.entries, dtype=float, device=device)
         sink.rho = params.rho
+        sink.max_width = params.max_width
         mass = p.drop_volume * 1e-9 * params.rho
         # faces of at most two contact widths: a face is the drops' memory of wetted ground and
         # the neighbourhood they merge in, so it must be about a drop's size, not the model's

@@ -106,6 +106,7 @@ class Physics:
     corner: float           # concave-corner capture coefficient, corner_capture c_a, -
     corner_angle: float     # concave edges sharper than this capture drops, rad
     corner_section: float   # cross-section of the water filling a corner, (1 - pi/4) l_c^2, m^2
+    max_width: float        # widest contact of a drop (a rivulet beyond), 2 l_c, m
     film_thickness: float   # residual film thickness h_f, m
     evaporation: float      # kg / (m^2 s) of contact area
     edge_angle: float       # convex edges sharper than this can throw drops off, rad
@@ -131,6 +132,7 @@ class Drops:
     load: wp.array(dtype=wp.float64)     # kg of dirt carried (0 without a Dirt ground)
     span: wp.array(dtype=float)          # m: length along a level corner it fills (0 elsewhere)
     slot: wp.array(dtype=int)            # where it merges: its face, or F + its level corner line
+    drain: wp.array(dtype=wp.vec3)       # the way a filament drains along its corner (0: not drawn)
 
 
 @wp.struct
@@ -184,9 +186,11 @@ def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float
 # --- functions --------------------------------------------------------------------------------
 
 @wp.func
-def contact_width(mass: float, rho: float) -> float:
-    """Contact width of a hemispherical cap of the drop's volume V = m / rho: w = 2 (3 V / (2 pi))^(1/3), m."""
-    return 2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * rho), 1.0 / 3.0)
+def contact_width(mass: float, phys: Physics) -> float:
+    """Contact width of a hemispherical cap of the drop's volume V = m / rho, w = 2 (3 V / (2 pi))^(1/3),
+    at most max_width (a drop larger than the capillary length runs as a rivulet that long,
+    not wider), m."""
+    return wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * phys.rho), 1.0 / 3.0), phys.max_width)
 
 
 @wp.func
@@ -326,25 +330,42 @@ def corner_accel(surf: Surface, phys: Physics, f: int, c: wp.vec3i, x: wp.vec3, 
 
 
 @wp.func
-def filament_accel(surf: Surface, phys: Physics, f: int, c: int, x: wp.vec3, m: float) -> wp.vec3:
+def filament_accel(surf: Surface, phys: Physics, f: int, c: int, x: wp.vec3, m: float, drops: Drops,
+                   i: int) -> wp.vec3:
     """A drop held in a near-level corner (edge c of face f) lies along it as a filament of
     cross-section corner_section, length L = V / section.  Where the corner line ends within L/2
     of the drop's centre the part beyond the end hangs over it (a level corner's end is where
-    the surface falls away: a gutter's end), and its weight pulls the filament along the line:
-    a = |g| (overhang_ahead - overhang_back) / L along it (m/s^2)."""
+    the surface falls away: a gutter's end), and its weight pulls the filament along the line
+    toward that end: a = |g| overhang / L (m/s^2).  A filament that hangs over both ends drains
+    at both; a drop cannot split, so it drains toward one, drawn once with the odds of the two
+    overhangs (``drops.drain``, kept while it stays in the corner): over many filaments each
+    end gets its share."""
     t = surf.faces[f]
     va = surf.vertices[t[c]]
     vb = surf.vertices[t[(c + 1) % 3]]
     e = wp.normalize(vb - va)
     g = wp.length(phys.gravity)
     if wp.abs(wp.dot(e, phys.gravity)) > g * wp.sin(phys.corner_angle):
+        drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
         return wp.vec3(0.0, 0.0, 0.0)                   # a sloping corner: gravity runs it
     L = m / (phys.rho * phys.corner_section)
     along = wp.dot(x - va, e)
-    back = along + surf.corner_back[f][c]
-    ahead = wp.length(vb - va) - along + surf.corner_ahead[f][c]
-    over = wp.max(0.5 * L - ahead, 0.0) - wp.max(0.5 * L - back, 0.0)
-    return (g * over / L) * e
+    o_ahead = wp.max(0.5 * L - (wp.length(vb - va) - along + surf.corner_ahead[f][c]), 0.0)
+    o_back = wp.max(0.5 * L - (along + surf.corner_back[f][c]), 0.0)
+    if o_ahead <= 0.0 and o_back <= 0.0:
+        drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
+        return wp.vec3(0.0, 0.0, 0.0)
+    way = wp.dot(drops.drain[i], e)
+    if o_ahead > 0.0 and o_back > 0.0:
+        if way == 0.0:                                  # draw which end it drains at
+            state = drops.rng[i]
+            way = wp.where(wp.randf(state) * (o_ahead + o_back) < o_ahead, 1.0, -1.0)
+            drops.rng[i] = state
+    else:
+        way = wp.where(o_ahead > 0.0, 1.0, -1.0)
+    way = wp.where(way > 0.0, 1.0, -1.0)
+    drops.drain[i] = way * e
+    return (g * wp.where(way > 0.0, o_ahead, o_back) / L * way) * e
 
 
 @wp.func
@@ -543,7 +564,7 @@ def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=i
     if j == i or j < 0:
         return
     mi = drops.mass[i]
-    reach = 0.5 * wp.max(contact_width(mi, phys.rho) + contact_width(drops.mass[j], phys.rho),
+    reach = 0.5 * wp.max(contact_width(mi, phys) + contact_width(drops.mass[j], phys),
                          drops.span[i] + drops.span[j])      # filaments in a corner touch end to end
     if wp.length_sq(drops.x[i] - drops.x[j]) >= reach * reach:
         return
@@ -669,7 +690,7 @@ def make_drop_kernels(sink=None) -> dict:
         v = drops.v[i]
         m = drops.mass[i]
         n = surf.normal[f]
-        w = contact_width(m, phys.rho)
+        w = contact_width(m, phys)
         hold = phys.c_a * phys.gamma * w                    # adhesion capacity F_a, N
         gn = wp.dot(phys.gravity, n)
         if phys.detach != 0 and m * gn > hold:              # underside: gravity pulls it off
@@ -688,7 +709,9 @@ def make_drop_kernels(sink=None) -> dict:
             cn = corner_near(surf, phys, f, x, w)
             if cn[0] >= 0:
                 a = a + corner_accel(surf, phys, f, cn, x, w, m)
-                a = a + filament_accel(surf, phys, cn[0], cn[1], x, m)
+                a = a + filament_accel(surf, phys, cn[0], cn[1], x, m, drops, i)
+            else:
+                drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
         if phys.wander > 0.0 and wp.length_sq(v) > 0.0:
             state = drops.rng[i]
             e1 = wp.normalize(v)
