@@ -66,6 +66,9 @@ class DropParams:
     edge_angle: float = 30.0             # convex edges sharper than this can throw drops off, deg
     corner_capture: float = 1.0          # concave corners hold drops with corner_capture c_a gamma w (0: off), -
     corner_angle: float = 30.0           # concave edges sharper than this are corners, deg
+    corner_resistance: float = 50.0      # viscous resistance per length of water flowing along a
+                                         # corner, in units of mu v (Ransohoff & Radke 1988: ~10-100
+                                         # for a 90 deg corner, by its meniscus), -
     detach: bool = True                  # False: adhesion always holds (open boundaries still shed)
     air_drag: float = 0.0                # linear air drag of airborne drops, 1/s
     wander: float = 0.0                  # random tangential acceleration of moving drops
@@ -110,6 +113,7 @@ class DropParams:
         g = float(np.linalg.norm(self.gravity))
         p.corner_section = (1.0 - math.pi / 4.0) * self.gamma / (self.rho * max(g, 1e-30))
         p.max_width = self.max_width
+        p.corner_resistance = self.corner_resistance
         p.film_thickness = self.film_thickness
         p.evaporation = self.evaporation
         p.edge_angle = math.radians(self.edge_angle)

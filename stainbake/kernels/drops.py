@@ -107,6 +107,7 @@ class Physics:
     corner_angle: float     # concave edges sharper than this capture drops, rad
     corner_section: float   # cross-section of the water filling a corner, (1 - pi/4) l_c^2, m^2
     max_width: float        # widest contact of a drop (a rivulet beyond), 2 l_c, m
+    corner_resistance: float  # resistance per length to flow along a corner, in mu v, -
     film_thickness: float   # residual film thickness h_f, m
     evaporation: float      # kg / (m^2 s) of contact area
     edge_angle: float       # convex edges sharper than this can throw drops off, rad
@@ -719,9 +720,10 @@ def make_drop_kernels(sink=None) -> dict:
             kick = phys.wander / wp.sqrt(dt)                # white noise: dv ~ wander sqrt(dt)
             a = a + kick * (wp.randn(state) * e1 + wp.randn(state) * e2)
             drops.rng[i] = state
-        # drag F = c_d mu l v, l the contact line it drags: its width, or both sides of a
-        # filament of length span lying along a level corner (1/tau, 1/s)
-        inv_tau = phys.c_d * phys.mu * wp.max(w, 2.0 * drops.span[i]) / m
+        # drag F = c_d mu w v at its contact line, plus, for a filament of length span along a
+        # level corner, the viscous resistance of flow along a corner, corner_resistance mu span v
+        # (1/tau, 1/s)
+        inv_tau = phys.mu * (phys.c_d * w + phys.corner_resistance * drops.span[i]) / m
         v = new_velocity(phys, v, a, a_r, inv_tau, dt)
 
         # move, crossing edges
@@ -784,6 +786,12 @@ def make_drop_kernels(sink=None) -> dict:
                 v = wp.where(lv > 1.0e-9, vt * (speed0 / wp.max(lv, 1.0e-9)), wp.vec3(0.0, 0.0, 0.0))
                 rest = (1.0 - t_exit) * d
                 rest = rest - wp.dot(rest, n2) * n2            # the rest of the step, on that face
+                if drops.span[i] > 0.0:
+                    # a filament pouring over its corner's end: its way along the corner was the
+                    # corner's viscous flow, which ends with the corner; what pours over starts
+                    # from rest under gravity
+                    v = wp.vec3(0.0, 0.0, 0.0)
+                    rest = wp.vec3(0.0, 0.0, 0.0)
                 f = target
                 n = n2
                 s = wetness(surf, target)
@@ -805,6 +813,13 @@ def make_drop_kernels(sink=None) -> dict:
             in2 = surf.edge_normal[g][skip]
             v = unfold(v, edge, -planes[k], in2)
             d = unfold((1.0 - t_exit) * d, edge, -planes[k], in2)
+            if phys.corner > 0.0 and bend < -phys.corner_angle:
+                # run into a concave corner: it stops against it but for its way along the
+                # corner (its kinetic energy, ~1e-7 J, is a few % of the surface energy it would
+                # take to pull it out of the corner, gamma w^2 ~ 2e-6 J)
+                el = wp.normalize(edge)
+                v = wp.dot(v, el) * el
+                d = wp.dot(d, el) * el
             f = g
             n = n2
             s = wetness(surf, g)
