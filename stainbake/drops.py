@@ -522,6 +522,7 @@ class DropSim:
         d.span = wp.zeros(n, dtype=float, device=dev)
         d.slot = wp.zeros(n, dtype=int, device=dev)
         d.drain = wp.zeros(n, dtype=wp.vec3, device=dev)
+        d.spread = wp.zeros(n, dtype=float, device=dev)
         self.drops = d
         self.gain_l = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_m = wp.zeros(n, dtype=wp.float64, device=dev)
@@ -540,10 +541,13 @@ class DropSim:
     def n(self) -> int:
         return self.drops.x.shape[0]
 
-    def seed(self, positions, masses, faces=None, velocities=None) -> np.ndarray:
+    def seed(self, positions, masses, faces=None, velocities=None, spread=0.0) -> np.ndarray:
         """Add drops, attached: positions (N, 3) m (moved onto their faces), masses (N,) or one
         value, kg; faces (N,) int (default: the closest face); velocities (N, 3) m/s (made
-        tangent; default 0).  Returns the new drops' indices."""
+        tangent; default 0); spread (N,) or one value, m: the width the water each stands for
+        runs over (a sampled drop standing for many: its share of the surface; the sink and
+        the dirt see max(contact width, spread) until it merges or a corner takes it).  Returns
+        the new drops' indices."""
         positions = np.asarray(positions, np.float64).reshape(-1, 3)
         count = len(positions)
         masses = np.broadcast_to(np.asarray(masses, np.float32), (count,)).copy()
@@ -563,6 +567,7 @@ class DropSim:
         old_wet = self.drops.wet.numpy() if self.n else None
         old_load = self.drops.load.numpy() if self.n else None
         old_slot = self.drops.slot.numpy() if self.n else None
+        old_spread = self.drops.spread.numpy() if self.n else None
         first = self.n
         self._allocate(first + count)
         d = self.drops
@@ -581,6 +586,8 @@ class DropSim:
         wet = np.clip(self.surface.film.numpy()[faces] / np.maximum(cap, 1e-30), 0.0, 1.0) * (cap > 0)
         put(d.wet, wet.astype(np.float32), None if old_wet is None else old_wet, float)
         put(d.load, np.zeros(count), None if old_load is None else old_load, wp.float64)
+        put(d.spread, np.broadcast_to(np.asarray(spread, np.float32), (count,)).copy(),
+            None if old_spread is None else old_spread, float)
         if old is not None:
             d.rng.assign(wp.array(np.concatenate([old_rng, np.zeros(count, np.uint32)]),
                                   dtype=wp.uint32, device=self.device))

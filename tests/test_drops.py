@@ -372,7 +372,8 @@ class CountSink:
 
 
 @wp.func
-def count_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float, state: CountSink):
+def count_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
+               state: CountSink):
     wp.atomic_add(state.calls, face, 1)
     wp.atomic_add(state.distance, 0, speed * dt)
 

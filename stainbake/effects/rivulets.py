@@ -64,19 +64,27 @@ class StreakSink:
 FOOTPRINT = wp.constant(9)
 
 
+#: The footprint across a drop's way is a Gaussian of standard deviation width / 2, cut at
+#: +-width: exp(-GAUSS t^2), t = offset / width (a trail with soft edges, no box profile).
+GAUSS = wp.constant(2.0)
+
 #: Most points a drop's step is splatted at along its way (a fast drop moves more than a cell
 #: a step: without them its trail would be a ladder of footprints).
 ALONG = wp.constant(4)
 
 
 @wp.func
-def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float,
+def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
                 state: StreakSink):
     """What an attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
-    spread evenly over FOOTPRINT points across its contact width w (perpendicular to the
-    downhill direction, in the face's plane) and, where the step is longer than half a cell, over
-    up to ALONG points back along it (the downhill way it came)."""
+    spread over FOOTPRINT or more points (two a cell) across the width w its water runs over
+    (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
+    Gaussian weights (sigma w / 2, cut at +-w),
+    perpendicular to the downhill direction in the face's plane, and, where the step is longer
+    than half a cell, over up to ALONG points back along it (the downhill way it came)."""
     w = wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0), state.max_width)
+    contact = 0.25 * wp.pi * w * w                     # its contact area, m^2
+    w = width                                           # the width its water runs over
     down = wp.vec3(0.0, 0.0, -1.0)
     downhill = down - wp.dot(down, n) * n
     across = wp.cross(n, downhill)
@@ -90,13 +98,18 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt
         back = -wp.normalize(downhill)
     step = speed * dt
     along = wp.clamp(int(wp.ceil(2.0 * step * state.grid.inv_cell)), 1, ALONG)
-    share = 1.0 / float(FOOTPRINT * along)
+    points = wp.clamp(int(wp.ceil(2.0 * w * state.grid.inv_cell)), FOOTPRINT, 8 * FOOTPRINT)
+    total = float(0.0)
+    for k in range(points):
+        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
+        total += wp.exp(-GAUSS * t * t)
     for j in range(along):
         pj = x + ((float(j) + 0.5) / float(along) - 0.5) * step * back
-        for k in range(FOOTPRINT):
-            offset = (float(k) + 0.5) / float(FOOTPRINT) - 0.5   # across the width, -0.44 .. 0.44 of it
-            p = pj + (offset * w) * across
-            splat(state.grid, state.wet, p, n, share * 0.25 * wp.pi * w * w * dt)
+        for k in range(points):
+            t = 2.0 * (float(k) + 0.5) / float(points) - 1.0       # -1 .. 1 across
+            share = wp.exp(-GAUSS * t * t) / (total * float(along))
+            p = pj + (t * w) * across
+            splat(state.grid, state.wet, p, n, share * contact * dt)
             splat(state.grid, state.flow, p, n, share * mass * speed * dt)
 
 
@@ -256,10 +269,18 @@ class Rivulets(Effect):
             initial = pre_deposit(store, dirt_params.initial_density, dirt_params.upward_gain)
             dirt = make_dirt(store, initial, dirt_params.pickup_rate * represents, device)
         sim = DropSim(mesh, params, device=device, sink=streak_sink, sink_state=sink, dirt=dirt)
+        # each seeded drop stands for the rain on its share of the wetted surface: until paths
+        # meet (merge, corner) its water runs spread over that share's width, not in one trail
+        # (the trails of independent drops are a sampling of the rain, not streaks)
+        from stainbake.mesh import face_geometry
+
+        _, face_area, _ = face_geometry(vertices, faces)
+        wetted = float(face_area.sum())
+        spread = math.sqrt(wetted / max(len(points), 1))
         steps = max(int(math.ceil(p.duration / params.dt / p.waves)), 1)
         for wave in np.array_split(np.arange(len(points)), p.waves):
             if len(wave):
-                sim.seed(points[wave], np.full(len(wave), mass))
+                sim.seed(points[wave], np.full(len(wave), mass), spread=spread)
             sim.run(steps)
         # a trail ends where its drop stops (pinned, dried, fallen off), not where the clock does
         settle = 0
@@ -283,6 +304,7 @@ class Rivulets(Effect):
             report["dirt_ledger_relative_error"] = dirt_ledger["relative"]
         ledger = sim.ledger()
         report["drop_faces"] = int(len(mesh.faces))
+        report["drop_spread_m"] = spread
         report.update({"steps": int(steps * p.waves + settle), "seconds": seconds,
                        "still_moving": moving(sim), "drop_mass_kg": mass,
                        "scale": scale, "counters": sim.counters(),

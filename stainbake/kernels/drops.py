@@ -134,6 +134,8 @@ class Drops:
     span: wp.array(dtype=float)          # m: length along a level corner it fills (0 elsewhere)
     slot: wp.array(dtype=int)            # where it merges: its face, or F + its level corner line
     drain: wp.array(dtype=wp.vec3)       # the way a filament drains along its corner (0: not drawn)
+    spread: wp.array(dtype=float)        # m: width over which the real water it stands for runs
+                                         # (its sampling share; 0 once it merged or a corner took it)
 
 
 @wp.struct
@@ -175,8 +177,8 @@ class FaceWater:
 
 
 @wp.func
-def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float,
-                    state: FaceWater):
+def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float,
+                    dt: float, state: FaceWater):
     """Default sink: per face, drop residence time (s; equals the wet time while the face holds at
     most one drop) and water passed, sum of m |v| dt / mean chord (kg: a drop crossing the face
     adds about its mass)."""
@@ -467,22 +469,28 @@ def take_dirt(dirt: Dirt, e: int, want: wp.float64) -> wp.float64:
 @wp.func
 def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load: wp.float64,
                   lay: float, pick_area_time: float) -> wp.float64:
-    """One step's dirt exchange of a drop (centre x, normal n, velocity v, contact width w)
-    carrying ``load`` kg: it lays down the share ``lay`` (0..1) of its load and picks up
-    pickup x (entry's dirt / entry's area) x pick_area_time (m^2 s, its contact area x dt x the
-    water it stands for), both spread over DIRT_POINTS points across its width at their entries'
-    layers (:mod:`stainbake.kernels.fine`).  Returns the new load."""
+    """One step's dirt exchange of a drop (centre x, normal n, velocity v, carrying ``load`` kg,
+    its water running over width w): it lays down the share ``lay`` (0..1) of its load and picks
+    up pickup x (entry's dirt / entry's area) x pick_area_time (m^2 s, its contact area x dt x
+    the water it stands for), both spread over DIRT_POINTS or more points (two a cell) across
+    +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their
+    entries' layers (:mod:`stainbake.kernels.fine`).  Returns the new load."""
     across = across_of(n, v)
-    share = 1.0 / float(DIRT_POINTS)
+    points = wp.clamp(int(wp.ceil(2.0 * w * dirt.grid.inv_cell)), DIRT_POINTS, 8 * DIRT_POINTS)
+    norm = float(0.0)
+    for k in range(points):
+        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
+        norm += wp.exp(-2.0 * t * t)
     total_w = float(0.0)
     for layer in range(6):
         total_w += layer_weight(n, layer)
     laid_total = wp.float64(lay) * load
     picked = wp.float64(0.0)
     laid = wp.float64(0.0)
-    for k in range(DIRT_POINTS):
-        offset = (float(k) + 0.5) * share - 0.5
-        c = nearest_cell(dirt.grid, x + (offset * w) * across)
+    for k in range(points):
+        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0          # -1 .. 1 across, Gaussian weights
+        share = wp.exp(-2.0 * t * t) / norm
+        c = nearest_cell(dirt.grid, x + (t * w) * across)
         for layer in range(6):
             wl = layer_weight(n, layer)
             if wl > 0.0:
@@ -595,6 +603,7 @@ def apply_merges(drops: Drops, resident: wp.array(dtype=int), gain_m: wp.array(d
     gm = gain_m[i]
     if gm <= wp.float64(0.0):
         return
+    drops.spread[i] = 0.0                               # paths that met: the water converged
     m = drops.mass[i]
     m_new = float(wp.float64(m) + gm)
     drops.v[i] = (m * drops.v[i] + gain_p[i]) / m_new
@@ -615,8 +624,9 @@ def make_drop_kernels(sink=None) -> dict:
     its own.
 
     ``sink`` is a ``wp.func`` with the signature ``(x: vec3, n: vec3, face: int, mass: float,
-    speed: float, dt: float, state: S)``, called once per step for every drop attached at the end
-    of the step (position m, face normal, face, mass kg, speed m/s, dt s), where S is a
+    speed: float, width: float, dt: float, state: S)``, called once per step for every drop
+    attached at the end of the step (position m, face normal, face, mass kg, speed m/s, the width
+    its water runs over m (its contact width, or its ``spread`` where wider), dt s), where S is a
     ``wp.struct`` of the caller's (read from the annotation of the sink's last parameter) that
     carries the arrays it accumulates into.  Returns {"step": kernel, "State": S}.  The step
     kernel takes (surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, state: S).
@@ -709,6 +719,7 @@ def make_drop_kernels(sink=None) -> dict:
         if phys.corner > 0.0:
             cn = corner_near(surf, phys, f, x, w)
             if cn[0] >= 0:
+                drops.spread[i] = 0.0                   # a corner gathers the water it stands for
                 a = a + corner_accel(surf, phys, f, cn, x, w, m)
                 a = a + filament_accel(surf, phys, cn[0], cn[1], x, m, drops, i)
             else:
@@ -858,7 +869,7 @@ def make_drop_kernels(sink=None) -> dict:
             lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
             r2 = 0.5 * w
             pick = wp.where(m_new < phys.min_mass, 0.0, wp.pi * r2 * r2 * dt)
-            drops.load[i] = exchange_dirt(dirt, x, n, v, w, drops.load[i], lay, pick)
+            drops.load[i] = exchange_dirt(dirt, x, n, v, wp.max(w, drops.spread[i]), drops.load[i], lay, pick)
         if m_new < phys.min_mass:                            # dried: the rest stays on the face
             wp.atomic_add(surf.film, f, wp.float64(m_new))
             drops.mass[i] = 0.0
@@ -875,6 +886,6 @@ def make_drop_kernels(sink=None) -> dict:
             drops.span[i] = span
             if span > 0.0:
                 drops.slot[i] = surf.faces.shape[0] + surf.corner_chain[cn[0]][cn[1]]
-        wp.static(sink)(x, n, f, m_new, speed, dt, sink_state)
+        wp.static(sink)(x, n, f, m_new, speed, wp.max(w, drops.spread[i]), dt, sink_state)
 
     return {"step": step, "State": State, "module": module}
