@@ -54,6 +54,50 @@ def test_streaks_run_down_the_wall_and_only_with_rain(bakes):
     assert peak_off == 0.0
 
 
+#: The block of sample_meshes/plate.obj in the baked model's frame (x, height): x in [0.4, 0.6],
+#: its underside at height 0.55, on the wall's front face (normal +z).
+BLOCK_X, BLOCK_BOTTOM = (0.4, 0.6), 0.55
+
+
+def streaks_below_block(out, spacing=0.0005, depth=0.3, margin=0.006, level=0.2, occupancy=0.3):
+    """The streaks on the wall below the plate's block: the streak map on a grid of ``spacing``
+    m over x in the block's span +- ``margin``, from 2 mm to ``depth`` m below its underside;
+    a column is in a streak where the map exceeds ``level`` in more than ``occupancy`` of its
+    rows, adjacent columns are one streak.  [(x of its left edge, width m, longest run down m)]."""
+    surface = pt.read_baked(out / "plate.glb")
+    image = pt.read_map(out / "plate_streak.png")
+    grid = pt.vertical_face_grids(surface, (0.0, 1.0, 0.0), spacing=spacing, min_area=0.5, facing=(0, 0, 1))[0]
+    values = grid.values(surface, image)                         # rows go up
+    h = grid.origin @ grid.up + np.arange(values.shape[0]) * spacing
+    x = grid.origin @ grid.along + np.arange(values.shape[1]) * spacing
+    cols = (x >= BLOCK_X[0] - margin) & (x <= BLOCK_X[1] + margin)
+    rows = (h >= BLOCK_BOTTOM - depth) & (h <= BLOCK_BOTTOM - 0.002)
+    above = values[np.ix_(rows, cols)] > level
+    on = above.mean(axis=0) > occupancy
+    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(int), 0]))
+    out = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        run = np.diff(np.flatnonzero(np.diff(np.r_[0, above[:, a:b].any(axis=1).astype(int), 0])))[::2]
+        out.append((float(x[cols][a]), (b - a) * spacing, float(run.max() * spacing)))
+    return out
+
+
+def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes):
+    """The wall water the block's top catches drains along the corner where the top meets the
+    wall, down the corners of its sides with the wall, and on down the wall from the block's two
+    lower corners (docs/physics.md 5.5): expected with rain, a streak within 1 cm of each lower
+    corner (x = 0.4 and 0.6 m), each narrower than 15 mm (measured 4-12 mm: the rivulet is at
+    most 2 l_c = 5.4 mm wide, and the 512 px draft map blurs it) and more than 10x longer than
+    wide (they run the whole 0.3 m looked at); with the rain off (control) no streak below the
+    block at all."""
+    on = streaks_below_block(bakes[30.0])
+    corners = {c: [s for s in on if abs(s[0] + 0.5 * s[1] - c) < 0.01] for c in BLOCK_X}
+    assert all(corners.values()), on
+    for x, width, length in (s for found in corners.values() for s in found):
+        assert width < 0.015 and length > 10 * width, on
+    assert streaks_below_block(bakes[0.0]) == []
+
+
 def test_streaks_wash_the_dirt_they_run_over(bakes):
     """Where the streak map is strong the dirt map is lighter than where it is zero (expected:
     > 5 % of the dirt, sign: washed); the drops' water ledger closes."""
