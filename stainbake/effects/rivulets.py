@@ -3,20 +3,23 @@
 The SPH water resolves about a particle (10-20 mm); a streak below a car's mirror is ~2 mm on a
 1 m model.  This effect seeds surface drops (:mod:`stainbake.drops`) where the SPH rain reaches
 the surface (in proportion to its arrival per area), in waves, so later drops find the film of
-earlier ones and follow their paths into rivulets; they run under gravity against contact-angle
-hysteresis, cross edges, detach at lower edges and undersides and land below.  Every step each
-attached drop adds to the fine stain store (:mod:`stainbake.fine`, cells of a texel): its
-contact area x time (``streak_wet``) and its water x distance (``streak_flow``), scaled so the
-drops carry the SPH's arrival rate.  ``streak_flow`` per area is the drops' runoff per width
-q_f (kg/(m s), as the coarse flow channel's q).
+earlier ones; they run under gravity against contact-angle hysteresis, gather in concave
+corners and drain along them, cross edges, detach at lower edges and undersides and land below,
+and after the last wave run on until they stop (docs/physics.md 5.5).  Every step each attached
+drop adds to the fine stain store (:mod:`stainbake.fine`, cells of a texel): its contact area x
+time (``streak_wet``) and its water x distance (``streak_flow``), over the width its water runs
+(its contact, or its sampling share until paths meet), scaled so the drops carry the SPH's
+arrival rate.  ``streak_flow`` per area is the drops' runoff per width q_f (kg/(m s), as the
+coarse flow channel's q).
 
-The drops redistribute the exposure's washing at the texel: with r the drops' runoff over its
-mean at the water's resolution (:func:`concentration`, about 1 on average in a stain cell) and
-f the fraction of insoluble grime the exposure left in the cell (channel ``insoluble_kept``),
-the texel keeps f^r of its pre-deposit instead of f: more in the dry strips between trails (r <
-1), less in the trails (r > 1).  The ``streak`` channel, 1 - exp(-q_f / (rain rate x 0.1 m)) (the
-flow channel's curve), is the ``_streak.png`` map and raises the flow channel where it is
-higher.  **Choice** (v1): the drops do not yet carry the dirt they take to where they stop.
+The drops carry the insoluble dirt: the fine store's entries start with its pre-deposit, each
+drop picks up the grime under it (at the pick-up rate times the water it stands for over the
+exposure) and lays its load down with the water it leaves behind (``streak_dirt``; a closed
+dirt ledger in the report).  The look's ratio r (``streak_num`` / ``streak_den``) is the dirt the
+drops left at a texel over its mean at the water's resolution (:func:`concentration_terms`): the
+texel's insoluble deposit is its cell's times r.  The ``streak`` channel, 1 - exp(-q_f / (rain
+rate x 0.1 m)) (the flow channel's curve), is the ``_streak.png`` map and raises the flow channel
+where it is higher.
 
 Acts in the expose stage (after the rain; its parameters never rerun the SPH); the fine cell is
 ``world.object_size / bake.texture_size``, so a new texture size reruns it.

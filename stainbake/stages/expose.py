@@ -19,7 +19,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.simulate import scene_dir
 from stainbake.surface_maps import texture_digests
 
-VERSION = 4   # 4: the rivulets write their concentration to the fine store; 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
+VERSION = 5   # 5: the rivulets: drops carry the dirt, corners gather and drain water, drops run until they stop; 4: the rivulets write their concentration to the fine store; 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
 
 
 @dataclass
