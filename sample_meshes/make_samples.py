@@ -15,6 +15,9 @@ the metrics read, in the design frame):
 * ``plate.obj``: a vertical plate with a small protruding block (a door mirror).
 * ``bracket.obj`` + ``bracket.mtl``: a stone wall (material ``stone``) with an iron bracket
   (material ``metal``), a part of its own: the rust scene's source.
+* ``car.obj``: a smooth car-like body with a door mirror (the fine streaks' case: streaks run
+  down the door below the mirror, ``--scene streaks``).  Not a cell union: a swept superellipse,
+  graded finer around the mirror.
 
 Box-shaped models are unions of cells of a rectilinear grid (breakpoints per axis) and their
 surface is the set of cell faces between filled and empty cells, so every edge is shared by
@@ -169,6 +172,68 @@ def bracket() -> list[tuple[str, np.ndarray, np.ndarray]]:
 MATERIALS = {"stone": (0.62, 0.6, 0.56), "metal": (0.32, 0.32, 0.34)}
 
 
+#: The car's door mirror in the design frame: centre (x, z) on the body's -y side, half-sizes
+#: along x and z, and how far it stands out (m).
+CAR_MIRROR = dict(x=0.15, z=0.08, sx=0.055, sz=0.035, depth=0.07)
+
+
+def _graded(lo: float, hi: float, fine_lo: float, fine_hi: float, fine: float, coarse: float) -> np.ndarray:
+    """Points from lo to hi spaced ``fine`` inside [fine_lo, fine_hi] and about ``coarse`` outside
+    (each stretch split evenly)."""
+    parts = []
+    for a, b, step in ((lo, fine_lo, coarse), (fine_lo, fine_hi, fine), (fine_hi, hi, coarse)):
+        if b > a:
+            parts.append(np.linspace(a, b, max(int(np.ceil((b - a) / step)), 1) + 1)[:-1])
+    return np.concatenate(parts + [[hi]])
+
+
+def car() -> tuple[np.ndarray, np.ndarray]:
+    """A smooth car-like body, 1 m long, 0.4 m wide and 0.36 m high (a superellipse cross-section
+    |y/0.2|^4 + |z/0.18|^4 = 1 with nearly flat, vertical sides, swept along x and closed by
+    rounded ends), with a door mirror on its -y side: a smooth domed housing (``CAR_MIRROR``)
+    standing 7 cm out of the door, meeting it in a crease, graded to 5 mm around it."""
+    m = CAR_MIRROR
+    half_l, b, h = 0.5, 0.2, 0.18
+    # the cross-section by arc length, finer where the mirror sits (-y side, its height)
+    phi = np.linspace(-np.pi, np.pi, 4001)
+    y = b * np.sign(np.cos(phi)) * np.abs(np.cos(phi)) ** 0.5
+    z = h * np.sign(np.sin(phi)) * np.abs(np.sin(phi)) ** 0.5
+    arc = np.r_[0.0, np.cumsum(np.hypot(np.diff(y), np.diff(z)))]
+    on_side = (y < -0.99 * b)
+    side_arc = np.interp([m["z"] + 2.2 * m["sz"], m["z"] - 2.2 * m["sz"]], z[on_side][::-1], arc[on_side][::-1])
+    s = _graded(0.0, arc[-1], min(side_arc), max(side_arc), 0.005, 0.035)[:-1]     # closed ring
+    ring_y, ring_z = np.interp(s, arc, y), np.interp(s, arc, z)
+    xs = _graded(-half_l, half_l, m["x"] - 2.2 * m["sx"], m["x"] + 2.2 * m["sx"], 0.005, 0.035)
+    xs = xs[1:-1]                                                 # the tips are single points
+    scale = (1.0 - np.abs(xs / half_l) ** 4) ** 0.25
+    vx = np.repeat(xs, len(s))
+    vy = (scale[:, None] * ring_y[None, :]).reshape(-1)
+    vz = (scale[:, None] * ring_z[None, :]).reshape(-1)
+    # the mirror: a housing pushed out of the door along -y, a smooth dome sqrt(1 - r^8) over a
+    # rounded-rectangle base (r < 1) whose sides meet the door in a crease all round (a concave
+    # corner, as a housing on its base plate)
+    r = (np.abs((vx - m["x"]) / m["sx"]) ** 4 + np.abs((vz - m["z"]) / m["sz"]) ** 4) ** 0.25
+    door = vy < -0.95 * b
+    vy = vy - np.where(door, m["depth"] * np.sqrt(np.maximum(1.0 - r ** 8, 0.0)), 0.0)
+    vertices = np.c_[vx, vy, vz]
+    n_ring, n_x = len(s), len(xs)
+    idx = np.arange(n_x * n_ring).reshape(n_x, n_ring)
+    a0, a1 = idx[:-1], idx[1:]
+    b0, b1 = np.roll(a0, -1, axis=1), np.roll(a1, -1, axis=1)
+    faces = [np.stack([a0, b0, b1], -1).reshape(-1, 3), np.stack([a0, b1, a1], -1).reshape(-1, 3)]
+    tips = len(vertices)
+    vertices = np.vstack([vertices, [[-half_l, 0.0, 0.0], [half_l, 0.0, 0.0]]])
+    ring0, ring1 = idx[0], idx[-1]
+    faces.append(np.c_[np.full(n_ring, tips), np.roll(ring0, -1), ring0])
+    faces.append(np.c_[np.full(n_ring, tips + 1), ring1, np.roll(ring1, -1)])
+    faces = np.concatenate(faces)
+    # outward winding: flip if the signed volume is negative
+    t = vertices[faces]
+    if np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() < 0:
+        faces = faces[:, ::-1]
+    return vertices, faces
+
+
 def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray, title: str) -> None:
     """OBJ, y-up: design (x, y, z) z-up is written as (x, z, -y)."""
     y_up = np.c_[vertices[:, 0], vertices[:, 2], -vertices[:, 1]]
@@ -208,6 +273,7 @@ SAMPLES = {
     "overhang": (overhang, "stainbake pattern case: wall with a 0.3 m slab overhang"),
     "plate": (plate, "stainbake pattern case: vertical plate with a protruding block"),
     "bracket": (bracket, "stainbake pattern case: stone wall with an iron bracket (materials stone, metal)"),
+    "car": (car, "stainbake pattern case: smooth car-like body with a door mirror"),
 }
 
 

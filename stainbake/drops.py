@@ -303,18 +303,34 @@ class DropMesh:
         below = np.einsum("fj,fkj->fk", self.normals, self.centroids[g] - mid) < 0.0
         self.bend = np.where(ok, np.where(below, angle, -angle), 0.0)
 
-    def corner_runs(self, angle: float) -> tuple[np.ndarray, np.ndarray]:
-        """Corner lines: chains of concave edges (bend < -angle, rad) that go on straight (within
-        30 deg) from one to the next at their shared vertex.  For each half-edge k of each face (F, 3),
-        the length (m) of its chain beyond its vertex k (``back``), beyond its vertex k+1
-        (``ahead``) (0 for edges that are not corners) and the index of its chain (``chain``, -1
-        for edges that are not corners)."""
+    def corner_runs(self, angle: float, down=(0.0, 0.0, -1.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Level corner lines: chains of concave edges (bend < -angle, rad) within ``angle`` of
+        level (``down``: gravity's direction) that go on straight (within 30 deg) from one to the
+        next at their shared vertex.  For each half-edge k of each face (F, 3): the length (m) of
+        its line beyond its vertex k (``back``) and beyond its vertex k+1 (``ahead``), to the
+        line's end where the water can leave it, 1e3 (never reached) at an end where the corner
+        goes on *up* (a valley's bottom: the line's water stays); 0 for edges that are not level
+        corners; and the index of its line (``chain``, -1 for edges that are not level corners).
+        A line's end drains where the corner goes on down from it (a sloping corner takes the
+        water on) or stops (a gutter's end: the surface falls away)."""
         f = self.faces
         back, ahead = np.zeros(f.shape), np.zeros(f.shape)
         chain = np.full(f.shape, -1, np.int64)
-        concave = (self.neighbours >= 0) & (self.bend < -angle)
+        down = np.asarray(down, np.float64) / np.linalg.norm(down)
+        direction = self.vertices[np.roll(f, -1, axis=1)] - self.vertices[f]
+        direction /= np.maximum(np.linalg.norm(direction, axis=2, keepdims=True), 1e-300)
+        concave_all = (self.neighbours >= 0) & (self.bend < -angle)
+        level = np.abs(direction @ down) < math.sin(angle)
+        concave = concave_all & level
         if not concave.any():
             return back, ahead, chain
+        # where a sloping corner goes on from a vertex: down (the water goes on) or up
+        goes_down, goes_up = set(), set()
+        for fi_, ki_ in zip(*np.nonzero(concave_all & ~level)):
+            p, q = int(f[fi_, ki_]), int(f[fi_, (ki_ + 1) % 3])
+            lower = float((self.vertices[q] - self.vertices[p]) @ down) > 0      # q is below p
+            (goes_down if lower else goes_up).add(p)
+            (goes_up if lower else goes_down).add(q)
         fi, ki = np.nonzero(concave)
         a, b = f[fi, ki], f[fi, (ki + 1) % 3]
         lo, hi = np.minimum(a, b), np.maximum(a, b)
@@ -355,6 +371,8 @@ class DropMesh:
                 seen.add(e)
                 total += float(length[e])
                 vtx = int(edges[e, 1] if edges[e, 0] == vtx else edges[e, 0])
+            if vtx in goes_up and vtx not in goes_down:
+                return 1.0e3                          # the corner rises on: the water stays
             return total
 
         # the lines: edges joined by their links (union-find)
@@ -477,7 +495,7 @@ class DropSim:
         s.film_cap = wp.array((p.rho * p.film_thickness * mesh.areas).astype(np.float32), dtype=float,
                               device=self.device)
         s.film = wp.zeros(n_faces, dtype=wp.float64, device=self.device)
-        back, ahead, chain = mesh.corner_runs(math.radians(p.corner_angle))
+        back, ahead, chain = mesh.corner_runs(math.radians(p.corner_angle), p.gravity)
         s.corner_back = wp.array(back.astype(np.float32), dtype=wp.vec3, device=self.device)
         s.corner_ahead = wp.array(ahead.astype(np.float32), dtype=wp.vec3, device=self.device)
         s.corner_chain = wp.array(chain.astype(np.int32), dtype=wp.vec3i, device=self.device)

@@ -79,12 +79,14 @@ ALONG = wp.constant(4)
 @wp.func
 def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
                 state: StreakSink):
-    """What an attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
+    """What a moving attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
     spread over FOOTPRINT or more points (two a cell) across the width w its water runs over
     (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
     Gaussian weights (sigma w / 2, cut at +-w),
     perpendicular to the downhill direction in the face's plane, and, where the step is longer
     than half a cell, over up to ALONG points back along it (the downhill way it came)."""
+    if speed <= 0.0:
+        return                                          # at rest: no runoff (and no dot of wet time)
     w = wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0), state.max_width)
     contact = 0.25 * wp.pi * w * w                     # its contact area, m^2
     w = width                                           # the width its water runs over

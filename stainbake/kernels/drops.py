@@ -866,10 +866,13 @@ def make_drop_kernels(sink=None) -> dict:
         if dirt.on != 0:
             # dirt: the water it leaves behind (film, vapour) leaves its share of the load there
             # (a trail, never a dump where it stops); it takes up the grime it runs over
+            # (a drop at rest exchanges nothing: what it stands for is rain on its way, and a
+            # pinned drop that kept washing its footprint would draw a dot)
             lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
             r2 = 0.5 * w
-            pick = wp.where(m_new < phys.min_mass, 0.0, wp.pi * r2 * r2 * dt)
-            drops.load[i] = exchange_dirt(dirt, x, n, v, wp.max(w, drops.spread[i]), drops.load[i], lay, pick)
+            pick = wp.where(m_new < phys.min_mass or speed <= 0.0, 0.0, wp.pi * r2 * r2 * dt)
+            if lay > 0.0 or pick > 0.0:
+                drops.load[i] = exchange_dirt(dirt, x, n, v, wp.max(w, drops.spread[i]), drops.load[i], lay, pick)
         if m_new < phys.min_mass:                            # dried: the rest stays on the face
             wp.atomic_add(surf.film, f, wp.float64(m_new))
             drops.mass[i] = 0.0
