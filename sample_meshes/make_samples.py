@@ -174,7 +174,7 @@ MATERIALS = {"stone": (0.62, 0.6, 0.56), "metal": (0.32, 0.32, 0.34)}
 
 #: The car's door mirror in the design frame: centre (x, z) on the body's -y side, half-sizes
 #: along x and z, and how far it stands out (m).
-CAR_MIRROR = dict(x=0.15, z=0.08, sx=0.055, sz=0.035, depth=0.07)
+CAR_MIRROR = dict(x=0.15, z=0.02, sx=0.055, sz=0.035, depth=0.07)
 
 
 def _graded(lo: float, hi: float, fine_lo: float, fine_hi: float, fine: float, coarse: float) -> np.ndarray:
@@ -190,31 +190,32 @@ def _graded(lo: float, hi: float, fine_lo: float, fine_hi: float, fine: float, c
 def car() -> tuple[np.ndarray, np.ndarray]:
     """A smooth car-like body, 1 m long, 0.4 m wide and 0.36 m high (a superellipse cross-section
     |y/0.2|^4 + |z/0.18|^4 = 1 with nearly flat, vertical sides, swept along x and closed by
-    rounded ends), with a door mirror on its -y side: a smooth domed housing (``CAR_MIRROR``)
-    standing 7 cm out of the door, meeting it in a crease, graded to 5 mm around it."""
+    rounded ends), with a door mirror on its -y side: a smooth rounded housing (``CAR_MIRROR``)
+    standing 7 cm out of the door, meeting it in a crease, graded to 8 mm around it."""
     m = CAR_MIRROR
     half_l, b, h = 0.5, 0.2, 0.18
     # the cross-section by arc length, finer where the mirror sits (-y side, its height)
-    phi = np.linspace(-np.pi, np.pi, 4001)
+    phi = np.linspace(0.0, 2.0 * np.pi, 4001)               # the -y side (phi = pi) in one piece
     y = b * np.sign(np.cos(phi)) * np.abs(np.cos(phi)) ** 0.5
     z = h * np.sign(np.sin(phi)) * np.abs(np.sin(phi)) ** 0.5
     arc = np.r_[0.0, np.cumsum(np.hypot(np.diff(y), np.diff(z)))]
-    on_side = (y < -0.99 * b)
-    side_arc = np.interp([m["z"] + 2.2 * m["sz"], m["z"] - 2.2 * m["sz"]], z[on_side][::-1], arc[on_side][::-1])
-    s = _graded(0.0, arc[-1], min(side_arc), max(side_arc), 0.005, 0.035)[:-1]     # closed ring
+    on_side = (y < -0.9 * b)
+    side_arc = np.interp([m["z"] + 1.6 * m["sz"], m["z"] - 1.6 * m["sz"]], z[on_side][::-1], arc[on_side][::-1])
+    s = _graded(0.0, arc[-1], min(side_arc), max(side_arc), 0.008, 0.05)[:-1]      # closed ring
     ring_y, ring_z = np.interp(s, arc, y), np.interp(s, arc, z)
-    xs = _graded(-half_l, half_l, m["x"] - 2.2 * m["sx"], m["x"] + 2.2 * m["sx"], 0.005, 0.035)
+    xs = _graded(-half_l, half_l, m["x"] - 1.6 * m["sx"], m["x"] + 1.6 * m["sx"], 0.008, 0.05)
     xs = xs[1:-1]                                                 # the tips are single points
     scale = (1.0 - np.abs(xs / half_l) ** 4) ** 0.25
     vx = np.repeat(xs, len(s))
     vy = (scale[:, None] * ring_y[None, :]).reshape(-1)
     vz = (scale[:, None] * ring_z[None, :]).reshape(-1)
-    # the mirror: a housing pushed out of the door along -y, a smooth dome sqrt(1 - r^8) over a
-    # rounded-rectangle base (r < 1) whose sides meet the door in a crease all round (a concave
-    # corner, as a housing on its base plate)
+    # the mirror: a housing pushed out of the door along -y over a rounded-rectangle base (r < 1),
+    # rising steeply from a crease all round the base (a concave corner, as a housing on its
+    # base plate) and rounding over to its flat front: depth x (1 - (1 - t)^3), t = (1 - r) / 0.45
     r = (np.abs((vx - m["x"]) / m["sx"]) ** 4 + np.abs((vz - m["z"]) / m["sz"]) ** 4) ** 0.25
     door = vy < -0.95 * b
-    vy = vy - np.where(door, m["depth"] * np.sqrt(np.maximum(1.0 - r ** 8, 0.0)), 0.0)
+    t = np.clip((1.0 - r) / 0.45, 0.0, 1.0)
+    vy = vy - np.where(door, m["depth"] * (1.0 - (1.0 - t) ** 3), 0.0)
     vertices = np.c_[vx, vy, vz]
     n_ring, n_x = len(s), len(xs)
     idx = np.arange(n_x * n_ring).reshape(n_x, n_ring)
