@@ -451,8 +451,10 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
     """A 45 deg plane of 2 mm triangles with 1 g/m^2 of dirt in a fine store of 2 mm cells; ten
     50 uL drops run down from its top.  Expected: their paths lose dirt (the entries under the
     start of the paths keep < 50 %), what they lay down lies downhill of where they picked it up
-    (the ground's dirt centroid moves downhill), nothing is created or destroyed (initial =
-    ground + carried + lost to 1e-9), and with no drops the ground is untouched (control)."""
+    (> 2 cm: the centroid of what was added or is carried against that of what was taken),
+    along their paths (no entry gets > 2 % of what was laid), nothing is created or destroyed
+    (initial = ground + carried + lost to 1e-9), and with no drops the ground is untouched
+    (control)."""
     from stainbake.drops import make_dirt
     from stainbake.fine import FineStore
 
@@ -485,4 +487,7 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
     taken_at = (removed * down).sum() / removed.sum()
     left_at = ((added * down).sum() + (load * load_at).sum()) / (added.sum() + load.sum())
     assert left_at > taken_at + 0.02, (taken_at, left_at)       # > 2 cm further down
+    # laid along the way, never dumped where a drop stops: no entry got more than 2 % of what
+    # was laid (a drop's whole load in its last footprint would be ~10 %)
+    assert added.max() < 0.02 * led["laid"], (added.max(), led["laid"])
     assert np.array_equal(results[0][0], initial)                # no drops: nothing moves

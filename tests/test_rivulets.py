@@ -100,7 +100,9 @@ def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes)
 
 def test_streaks_wash_the_dirt_they_run_over(bakes):
     """Where the streak map is strong the dirt map is lighter than where it is zero (expected:
-    > 5 % of the dirt, sign: washed); the drops' water ledger closes."""
+    > 5 % of the dirt, sign: washed); the drops' water ledger closes; they picked up > 10 % of
+    the plate's pre-deposit (measured ~80 %: most runs off the plate's foot) with a dirt ledger
+    closed to 1e-9; with the rain off there are no drops and no dirt books."""
     out = bakes[30.0]
     streak, dirt = pt.read_map(out / "plate_streak.png"), pt.read_map(out / "plate_dirt.png")
     covered = dirt > 0
@@ -109,6 +111,9 @@ def test_streaks_wash_the_dirt_they_run_over(bakes):
     assert dirt[strong].mean() < 0.95 * dirt[none].mean(), (dirt[strong].mean(), dirt[none].mean())
     report = json.loads((out / "bake.json").read_text())["exposure"]["rivulets"]
     assert report["water_ledger_relative_error"] < 1e-6 and report["drops"] == 4000
+    dirt = report["dirt_kg"]                     # the drops carried dirt, and the books close
+    assert dirt["picked"] > 0.1 * dirt["initial"] and report["dirt_ledger_relative_error"] < 1e-9, dirt
+    assert "dirt_kg" not in json.loads((bakes[0.0] / "bake.json").read_text())["exposure"]["rivulets"]
 
 
 def test_only_a_scene_with_rivulets_puts_the_texel_size_in_the_exposure_key():
