@@ -474,7 +474,8 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
     up pickup x (entry's dirt / entry's area) x pick_area_time (m^2 s, its contact area x dt x
     the water it stands for), both spread over DIRT_POINTS or more points (two a cell) across
     +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their
-    entries' layers (:mod:`stainbake.kernels.fine`).  Returns the new load."""
+    entries' layers (:mod:`stainbake.kernels.fine`); what is laid is shared in proportion to
+    weight x entry area (the same per area across the footprint).  Returns the new load."""
     across = across_of(n, v)
     points = wp.clamp(int(wp.ceil(2.0 * w * dirt.grid.inv_cell)), DIRT_POINTS, 8 * DIRT_POINTS)
     norm = float(0.0)
@@ -485,6 +486,19 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
     for layer in range(6):
         total_w += layer_weight(n, layer)
     laid_total = wp.float64(lay) * load
+    # what is laid goes to the entries in proportion to share x their area (the same amount per
+    # area all across the footprint's Gaussian: a sliver of an entry gets a sliver, not a dot)
+    covered = float(0.0)
+    if laid_total > wp.float64(0.0):
+        for k in range(points):
+            t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
+            c = nearest_cell(dirt.grid, x + (t * w) * across)
+            for layer in range(6):
+                wl = layer_weight(n, layer)
+                if wl > 0.0:
+                    e = entry_near(dirt.grid, c, layer)
+                    if e >= 0:
+                        covered += wp.exp(-2.0 * t * t) / norm * wl / total_w * dirt.grid.area[e]
     picked = wp.float64(0.0)
     laid = wp.float64(0.0)
     for k in range(points):
@@ -497,7 +511,9 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
                 e = entry_near(dirt.grid, c, layer)
                 if e >= 0:
                     part = wp.float64(share * wl / total_w)
-                    put = laid_total * part
+                    put = wp.float64(0.0)
+                    if covered > 0.0:
+                        put = laid_total * part * wp.float64(dirt.grid.area[e] / covered)
                     if put > wp.float64(0.0):
                         wp.atomic_add(dirt.ground, e, put)
                         laid += put
