@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 #: The models and where their close-ups look (fractions of the rendered view: left, top, right,
 #: bottom): below the block, below the mirror.
-MODELS = {"plate": (0.3, 0.35, 0.7, 0.75), "car": (0.5, 0.3, 0.8, 0.7)}
+MODELS = {"plate": (0.3, 0.4, 0.7, 0.8), "car": (0.5, 0.3, 0.8, 0.7)}
 
 
 def label(panel: Image.Image, text: str) -> Image.Image:
