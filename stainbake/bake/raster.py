@@ -32,7 +32,7 @@ class StreakLook:
     dirt: int
 
 
-#: The largest ratio of a texel's deposit to its cell's it takes.
+#: The largest concentration a texel takes (f^(r - 1) underflows long before).
 MAX_RATIO = wp.constant(20.0)
 
 
