@@ -64,6 +64,11 @@ class DropParams:
     film_thickness: float = 2.0e-6       # residual film h_f, m (0: no film, no path memory)
     evaporation: float = 0.0             # kg / (m^2 s) of contact area (pi w^2 / 4)
     edge_angle: float = 30.0             # convex edges sharper than this can throw drops off, deg
+    corner_capture: float = 1.0          # concave corners hold drops with corner_capture c_a gamma w (0: off), -
+    corner_angle: float = 30.0           # concave edges sharper than this are corners, deg
+    corner_resistance: float = 50.0      # viscous resistance per length of water flowing along a
+                                         # corner, in units of mu v (Ransohoff & Radke 1988: ~10-100
+                                         # for a 90 deg corner, by its meniscus), -
     detach: bool = True                  # False: adhesion always holds (open boundaries still shed)
     air_drag: float = 0.0                # linear air drag of airborne drops, 1/s
     wander: float = 0.0                  # random tangential acceleration of moving drops
@@ -82,6 +87,15 @@ class DropParams:
         return self.hysteresis * self.k_w / KW_NOMINAL
 
     @property
+    def max_width(self) -> float:
+        """The widest contact of a drop, 2 l_c (l_c = sqrt(gamma / (rho g)), the capillary length,
+        2.7 mm for water): a larger drop is flattened and drawn out by gravity and runs as a
+        rivulet about that wide (sliding drops elongate instead of widening, Podgorski, Flesselles
+        & Limat 2001), m."""
+        g = float(np.linalg.norm(self.gravity))
+        return 2.0 * math.sqrt(self.gamma / (self.rho * max(g, 1e-30)))
+
+    @property
     def c_a(self) -> float:
         """Adhesion coefficient: adhesion k_w / 2500."""
         return self.adhesion * self.k_w / KW_NOMINAL
@@ -94,6 +108,12 @@ class DropParams:
         p.c_r, p.c_a, p.c_d = self.c_r, self.c_a, self.drag
         p.wet_retention = self.wet_retention
         p.pull = self.trail_pull * self.c_r * (1.0 - self.wet_retention)
+        p.corner = self.corner_capture * self.c_a
+        p.corner_angle = math.radians(self.corner_angle)
+        g = float(np.linalg.norm(self.gravity))
+        p.corner_section = (1.0 - math.pi / 4.0) * self.gamma / (self.rho * max(g, 1e-30))
+        p.max_width = self.max_width
+        p.corner_resistance = self.corner_resistance
         p.film_thickness = self.film_thickness
         p.evaporation = self.evaporation
         p.edge_angle = math.radians(self.edge_angle)
@@ -107,16 +127,16 @@ class DropParams:
 
 # --- closed forms (the tests' references) -----------------------------------------------------
 
-def contact_width(mass, rho: float = 1000.0):
-    """w = 2 (3 V / (2 pi))^(1/3) of a hemispherical cap of V = mass / rho (m)."""
-    return 2.0 * np.cbrt(3.0 * np.asarray(mass, float) / (2.0 * np.pi * rho))
+def contact_width(mass, rho: float = 1000.0, max_width: float = np.inf):
+    """w = 2 (3 V / (2 pi))^(1/3) of a hemispherical cap of V = mass / rho, at most max_width (m)."""
+    return np.minimum(2.0 * np.cbrt(3.0 * np.asarray(mass, float) / (2.0 * np.pi * rho)), max_width)
 
 
 def steady_speed(params: DropParams, mass: float, slope_deg: float) -> float:
     """Steady speed (m/s) on a dry plane at slope_deg from horizontal: (g sin a - F_r / m) tau,
     tau = m / (c_d mu w); 0 for a pinned drop."""
     g = float(np.linalg.norm(params.gravity))
-    w = float(contact_width(mass, params.rho))
+    w = float(contact_width(mass, params.rho, params.max_width))
     drive = g * math.sin(math.radians(slope_deg)) - params.c_r * params.gamma * w / mass
     return max(drive, 0.0) * mass / (params.drag * params.mu * w)
 
@@ -137,6 +157,57 @@ def hanging_mass(params: DropParams) -> float:
 
 # --- the mesh ---------------------------------------------------------------------------------
 
+def refine(vertices: np.ndarray, faces: np.ndarray, max_edge: float, max_rounds: int = 40):
+    """Split triangles until no edge is longer than ``max_edge`` (m), conformingly: an edge that
+    is too long is split at its midpoint in both faces that share it, and each face is split by
+    how many of its edges were (3: into four; 2: into three; 1: in two, from the midpoint to the
+    opposite corner).  Orientation is kept.  (V', 3), (F', 3)."""
+    v = [np.asarray(vertices, np.float64)]
+    f = np.asarray(faces, np.int64)
+    count = len(v[0])
+    for _ in range(max_rounds):
+        points = np.concatenate(v) if len(v) > 1 else v[0]
+        v = [points]
+        a, b, c = f[:, 0], f[:, 1], f[:, 2]
+        ends = np.stack([np.c_[a, b], np.c_[b, c], np.c_[c, a]], axis=1)       # (F, 3, 2) edge k: k -> k+1
+        length = np.linalg.norm(points[ends[..., 1]] - points[ends[..., 0]], axis=2)
+        long = length > max_edge
+        if not long.any():
+            break
+        key = np.sort(ends[long], axis=1)
+        unique, inverse = np.unique(key, axis=0, return_inverse=True)
+        mids = 0.5 * (points[unique[:, 0]] + points[unique[:, 1]])
+        mid = np.full(f.shape, -1, np.int64)
+        mid[long] = count + inverse.reshape(-1)
+        v.append(mids)
+        count += len(mids)
+        out = [f[~long.any(axis=1)]]
+        n_long = long.sum(axis=1)
+        # one edge split: corner opposite it to its midpoint
+        for k in range(3):
+            sel = (n_long == 1) & long[:, k]
+            p0, p1, p2 = f[sel, k], f[sel, (k + 1) % 3], f[sel, (k + 2) % 3]
+            m = mid[sel, k]
+            out += [np.c_[p0, m, p2], np.c_[m, p1, p2]]
+        # two edges split (edge k kept): a corner triangle and a quad cut along its shorter diagonal
+        for k in range(3):
+            sel = (n_long == 2) & ~long[:, k]
+            p0, p1, p2 = f[sel, k], f[sel, (k + 1) % 3], f[sel, (k + 2) % 3]
+            m12, m20 = mid[sel, (k + 1) % 3], mid[sel, (k + 2) % 3]
+            out.append(np.c_[m20, m12, p2])
+            pts = np.concatenate(v)
+            short = (np.linalg.norm(pts[p0] - pts[m12], axis=1) <= np.linalg.norm(pts[p1] - pts[m20], axis=1))
+            out += [np.where(short[:, None], np.c_[p0, p1, m12], np.c_[p0, p1, m20]),
+                    np.where(short[:, None], np.c_[p0, m12, m20], np.c_[p1, m12, m20])]
+        # all three: four
+        sel = n_long == 3
+        p0, p1, p2 = f[sel, 0], f[sel, 1], f[sel, 2]
+        m01, m12, m20 = mid[sel, 0], mid[sel, 1], mid[sel, 2]
+        out += [np.c_[p0, m01, m20], np.c_[m01, p1, m12], np.c_[m20, m12, p2], np.c_[m01, m12, m20]]
+        f = np.concatenate(out)
+    return np.concatenate(v) if len(v) > 1 else v[0], f
+
+
 class DropMesh:
     """A triangle mesh and the tables drops need: face normals, edge adjacency, edge frames.
 
@@ -156,7 +227,7 @@ class DropMesh:
     - ``lower``, ``upper`` (3,): bounding box, m.
     """
 
-    def __init__(self, vertices, faces, weld: bool = True):
+    def __init__(self, vertices, faces, weld: bool = True, max_edge: float = 0.0):
         v = np.asarray(vertices, np.float64).reshape(-1, 3)
         f = np.asarray(faces, np.int64).reshape(-1, 3)
         if len(f) == 0:
@@ -166,6 +237,8 @@ class DropMesh:
         if weld:
             v, inverse = np.unique(v, axis=0, return_inverse=True)
             f = inverse.reshape(-1)[f]
+        if max_edge > 0:
+            v, f = refine(v, f, max_edge)
         self.vertices, self.faces = v, f
         a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
         cross = np.cross(b - a, c - a)
@@ -229,6 +302,96 @@ class DropMesh:
         # convex where the neighbour's centroid lies below this face's plane
         below = np.einsum("fj,fkj->fk", self.normals, self.centroids[g] - mid) < 0.0
         self.bend = np.where(ok, np.where(below, angle, -angle), 0.0)
+
+    def corner_runs(self, angle: float, down=(0.0, 0.0, -1.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Level corner lines: chains of concave edges (bend < -angle, rad) within ``angle`` of
+        level (``down``: gravity's direction) that go on straight (within 30 deg) from one to the
+        next at their shared vertex.  For each half-edge k of each face (F, 3): the length (m) of
+        its line beyond its vertex k (``back``) and beyond its vertex k+1 (``ahead``), to the
+        line's end where the water can leave it, 1e3 (never reached) at an end where the corner
+        goes on *up* (a valley's bottom: the line's water stays); 0 for edges that are not level
+        corners; and the index of its line (``chain``, -1 for edges that are not level corners).
+        A line's end drains where the corner goes on down from it (a sloping corner takes the
+        water on) or stops (a gutter's end: the surface falls away)."""
+        f = self.faces
+        back, ahead = np.zeros(f.shape), np.zeros(f.shape)
+        chain = np.full(f.shape, -1, np.int64)
+        down = np.asarray(down, np.float64) / np.linalg.norm(down)
+        direction = self.vertices[np.roll(f, -1, axis=1)] - self.vertices[f]
+        direction /= np.maximum(np.linalg.norm(direction, axis=2, keepdims=True), 1e-300)
+        concave_all = (self.neighbours >= 0) & (self.bend < -angle)
+        level = np.abs(direction @ down) < math.sin(angle)
+        concave = concave_all & level
+        if not concave.any():
+            return back, ahead, chain
+        # where a sloping corner goes on from a vertex: down (the water goes on) or up
+        goes_down, goes_up = set(), set()
+        for fi_, ki_ in zip(*np.nonzero(concave_all & ~level)):
+            p, q = int(f[fi_, ki_]), int(f[fi_, (ki_ + 1) % 3])
+            lower = float((self.vertices[q] - self.vertices[p]) @ down) > 0      # q is below p
+            (goes_down if lower else goes_up).add(p)
+            (goes_up if lower else goes_down).add(q)
+        fi, ki = np.nonzero(concave)
+        a, b = f[fi, ki], f[fi, (ki + 1) % 3]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        edges, inverse = np.unique(np.c_[lo, hi], axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        length = np.linalg.norm(self.vertices[edges[:, 1]] - self.vertices[edges[:, 0]], axis=1)
+        # at every vertex, pair the edges that go on straight through it (most opposite first)
+        link = {}                                     # (edge, vertex) -> the edge it goes on to
+        at: dict[int, list[int]] = {}
+        for e, (p, q) in enumerate(edges):
+            at.setdefault(int(p), []).append(e)
+            at.setdefault(int(q), []).append(e)
+        for vtx, es in at.items():
+            if len(es) < 2:
+                continue
+            dirs = []
+            for e in es:
+                other = edges[e, 1] if edges[e, 0] == vtx else edges[e, 0]
+                d = self.vertices[other] - self.vertices[vtx]
+                dirs.append(d / max(np.linalg.norm(d), 1e-300))
+            dirs = np.asarray(dirs)
+            cos = dirs @ dirs.T
+            pairs = sorted((cos[i, j], i, j) for i in range(len(es)) for j in range(i + 1, len(es))
+                           if cos[i, j] < -math.cos(math.radians(30.0)))
+            used = set()
+            for _, i, j in pairs:
+                if i not in used and j not in used:
+                    used |= {i, j}
+                    link[(es[i], vtx)] = es[j]
+                    link[(es[j], vtx)] = es[i]
+
+        def beyond(e: int, vtx: int) -> float:
+            total, seen = 0.0, {e}
+            while (e, vtx) in link:
+                e = link[(e, vtx)]
+                if e in seen:                         # a closed ring of corners: no end
+                    return 1.0e3
+                seen.add(e)
+                total += float(length[e])
+                vtx = int(edges[e, 1] if edges[e, 0] == vtx else edges[e, 0])
+            if vtx in goes_up and vtx not in goes_down:
+                return 1.0e3                          # the corner rises on: the water stays
+            return total
+
+        # the lines: edges joined by their links (union-find)
+        parent = np.arange(len(edges))
+
+        def root(e: int) -> int:
+            while parent[e] != e:
+                parent[e] = parent[parent[e]]
+                e = parent[e]
+            return int(e)
+
+        for (e, _), e2 in link.items():
+            parent[root(e)] = root(e2)
+        line = np.unique([root(e) for e in range(len(edges))], return_inverse=True)[1].reshape(-1)
+        for row, e in enumerate(inverse):
+            back[fi[row], ki[row]] = beyond(int(e), int(a[row]))
+            ahead[fi[row], ki[row]] = beyond(int(e), int(b[row]))
+            chain[fi[row], ki[row]] = line[e]
+        return back, ahead, chain
 
     # --- device side ---
 
@@ -315,7 +478,7 @@ class DropSim:
     runs.  The step loop launches kernels only (no host reads)."""
 
     def __init__(self, mesh: DropMesh, params: DropParams | None = None, device="cpu", sink=None,
-                 sink_state=None):
+                 sink_state=None, dirt=None):
         self.mesh = mesh
         self.params = params or DropParams()
         self.device = wp.get_device(device)
@@ -332,6 +495,11 @@ class DropSim:
         s.film_cap = wp.array((p.rho * p.film_thickness * mesh.areas).astype(np.float32), dtype=float,
                               device=self.device)
         s.film = wp.zeros(n_faces, dtype=wp.float64, device=self.device)
+        back, ahead, chain = mesh.corner_runs(math.radians(p.corner_angle), p.gravity)
+        s.corner_back = wp.array(back.astype(np.float32), dtype=wp.vec3, device=self.device)
+        s.corner_ahead = wp.array(ahead.astype(np.float32), dtype=wp.vec3, device=self.device)
+        s.corner_chain = wp.array(chain.astype(np.int32), dtype=wp.vec3i, device=self.device)
+        lines = int(chain.max()) + 1 if chain.size else 0
         s.lower = wp.vec3(*(mesh.lower - p.box_pad))
         s.upper = wp.vec3(*(mesh.upper + p.box_pad))
         self.surface = s
@@ -351,7 +519,9 @@ class DropSim:
             sink_state.inv_chord = wp.array(np.where(chord > 0, 1.0 / np.maximum(chord, 1e-300), 0.0)
                                             .astype(np.float32), dtype=float, device=self.device)
         self.sink_state = sink_state
-        self.resident = wp.full(n_faces, -1, dtype=int, device=self.device)
+        self.dirt = dirt if dirt is not None else no_dirt(self.device)
+        self.dirt_initial = float(self.dirt.ground.numpy().sum()) if self.dirt.on else 0.0
+        self.resident = wp.full(n_faces + lines, -1, dtype=int, device=self.device)
         self.seeded = 0.0            # kg (float64 sum of the float32 masses)
         self.steps_done = 0
         self._allocate(0)
@@ -366,7 +536,13 @@ class DropSim:
         d.status = wp.zeros(n, dtype=int, device=dev)
         d.rng = wp.zeros(n, dtype=wp.uint32, device=dev)
         d.wet = wp.zeros(n, dtype=float, device=dev)
+        d.load = wp.zeros(n, dtype=wp.float64, device=dev)
+        d.span = wp.zeros(n, dtype=float, device=dev)
+        d.slot = wp.zeros(n, dtype=int, device=dev)
+        d.drain = wp.zeros(n, dtype=wp.vec3, device=dev)
+        d.spread = wp.zeros(n, dtype=float, device=dev)
         self.drops = d
+        self.gain_l = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_m = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_p = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._launches = None
@@ -383,10 +559,13 @@ class DropSim:
     def n(self) -> int:
         return self.drops.x.shape[0]
 
-    def seed(self, positions, masses, faces=None, velocities=None) -> np.ndarray:
+    def seed(self, positions, masses, faces=None, velocities=None, spread=0.0) -> np.ndarray:
         """Add drops, attached: positions (N, 3) m (moved onto their faces), masses (N,) or one
         value, kg; faces (N,) int (default: the closest face); velocities (N, 3) m/s (made
-        tangent; default 0).  Returns the new drops' indices."""
+        tangent; default 0); spread (N,) or one value, m: the width the water each stands for
+        runs over (a sampled drop standing for many: its share of the surface; the sink and
+        the dirt see max(contact width, spread) until it merges or a corner takes it).  Returns
+        the new drops' indices."""
         positions = np.asarray(positions, np.float64).reshape(-1, 3)
         count = len(positions)
         masses = np.broadcast_to(np.asarray(masses, np.float32), (count,)).copy()
@@ -404,6 +583,9 @@ class DropSim:
         old = self.state() if self.n else None
         old_rng = self.drops.rng.numpy() if self.n else None
         old_wet = self.drops.wet.numpy() if self.n else None
+        old_load = self.drops.load.numpy() if self.n else None
+        old_slot = self.drops.slot.numpy() if self.n else None
+        old_spread = self.drops.spread.numpy() if self.n else None
         first = self.n
         self._allocate(first + count)
         d = self.drops
@@ -413,6 +595,7 @@ class DropSim:
             array.assign(wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device))
 
         put(d.face, faces.astype(np.int32), None if old is None else old.face, int)
+        put(d.slot, faces.astype(np.int32), None if old is None else old_slot, int)
         put(d.x, pos.astype(np.float32), None if old is None else old.position, wp.vec3)
         put(d.v, vel.astype(np.float32), None if old is None else old.velocity, wp.vec3)
         put(d.mass, masses, None if old is None else old.mass, float)
@@ -420,6 +603,9 @@ class DropSim:
         cap = self.surface.film_cap.numpy()[faces]
         wet = np.clip(self.surface.film.numpy()[faces] / np.maximum(cap, 1e-30), 0.0, 1.0) * (cap > 0)
         put(d.wet, wet.astype(np.float32), None if old_wet is None else old_wet, float)
+        put(d.load, np.zeros(count), None if old_load is None else old_load, wp.float64)
+        put(d.spread, np.broadcast_to(np.asarray(spread, np.float32), (count,)).copy(),
+            None if old_spread is None else old_spread, float)
         if old is not None:
             d.rng.assign(wp.array(np.concatenate([old_rng, np.zeros(count, np.uint32)]),
                                   dtype=wp.uint32, device=self.device))
@@ -431,15 +617,15 @@ class DropSim:
         """The kernels of one step, recorded once (replayed without re-packing arguments)."""
         dev, n, d, led = self.device, self.n, self.drops, self.ledger_arrays
         launches = [wp.launch(self.kernels["step"], dim=n,
-                              inputs=[self.surface, self.phys, d, led, float(dt), self.sink_state],
+                              inputs=[self.surface, self.phys, d, led, float(dt), self.sink_state, self.dirt],
                               device=dev, record_cmd=True)]
         if self.params.merge:
             launches += [
                 wp.launch(K.claim_faces, dim=n, inputs=[d, self.resident], device=dev, record_cmd=True),
                 wp.launch(K.merge_into_residents, dim=n,
-                          inputs=[self.phys, d, self.resident, self.gain_m, self.gain_p, led],
+                          inputs=[self.phys, d, self.resident, self.gain_m, self.gain_p, led, self.gain_l],
                           device=dev, record_cmd=True),
-                wp.launch(K.apply_merges, dim=n, inputs=[d, self.resident, self.gain_m, self.gain_p, led],
+                wp.launch(K.apply_merges, dim=n, inputs=[d, self.resident, self.gain_m, self.gain_p, led, self.gain_l],
                           device=dev, record_cmd=True)]
         return launches
 
@@ -494,6 +680,24 @@ class DropSim:
         out["relative"] = abs(out["residual"]) / max(out["seeded"], 1e-300)
         return out
 
+    def dirt_ledger(self) -> dict:
+        """Dirt ledger (kg): initial ground = ground + carried (attached and airborne drops) +
+        lost + residual; ``picked`` and ``laid`` are the gross exchanges; ``relative`` =
+        |residual| / initial."""
+        if not self.dirt.on:
+            return {"initial": 0.0, "ground": 0.0, "carried": 0.0, "lost": 0.0, "picked": 0.0, "laid": 0.0,
+                    "residual": 0.0, "relative": 0.0}
+        st = self.state()
+        load = self.drops.load.numpy()
+        book = self.dirt.book.numpy()
+        out = {"initial": self.dirt_initial, "ground": float(self.dirt.ground.numpy().sum()),
+               "carried": float(load[(st.status == 0) | (st.status == 1)].sum()),
+               "lost": float(book[K.DIRT_LOST]), "picked": float(book[K.DIRT_PICKED]),
+               "laid": float(book[K.DIRT_LAID])}
+        out["residual"] = out["initial"] - out["ground"] - out["carried"] - out["lost"]
+        out["relative"] = abs(out["residual"]) / max(out["initial"], 1e-300)
+        return out
+
     def counters(self) -> dict:
         return dict(zip(K.COUNT_NAMES, (int(c) for c in self.ledger_arrays.counters.numpy())))
 
@@ -506,6 +710,33 @@ class DropSim:
             out["wet_time"] = self.sink_state.wet_time.numpy()
             out["water"] = self.sink_state.water.numpy()
         return out
+
+
+def make_dirt(store, ground, pickup: float, device) -> K.Dirt:
+    """The ground the drops wash: a :class:`stainbake.fine.FineStore` ``store`` and its dirt per
+    entry ``ground`` (K,) kg; ``pickup`` (1/s) the rate at which a drop takes up the dirt under
+    it, per contact area and per area of dirt (already multiplied by the water the drop stands
+    for, see :mod:`stainbake.effects.rivulets`)."""
+    d = K.Dirt()
+    d.on = 1
+    d.grid = store.to_warp(device)
+    d.ground = wp.array(np.asarray(ground, np.float64), dtype=wp.float64, device=device)
+    d.pickup = float(pickup)
+    d.book = wp.zeros(K.DIRT_BOOK_SIZE, dtype=wp.float64, device=device)
+    return d
+
+
+def no_dirt(device) -> K.Dirt:
+    """A :class:`~stainbake.kernels.drops.Dirt` that is off (drops carry nothing)."""
+    from stainbake.fine import empty_grid
+
+    d = K.Dirt()
+    d.on = 0
+    d.grid = empty_grid(str(device))
+    d.ground = wp.zeros(1, dtype=wp.float64, device=device)
+    d.pickup = 0.0
+    d.book = wp.zeros(K.DIRT_BOOK_SIZE, dtype=wp.float64, device=device)
+    return d
 
 
 def run_drops(mesh: DropMesh, positions, masses, faces=None, params: DropParams | None = None,

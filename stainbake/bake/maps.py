@@ -196,7 +196,7 @@ def streak_inputs(fine, look: dict, names: tuple[str, ...], device: str) -> list
     s = raster.StreakLook()
     s.inv_reference = 1.0 / max(float(look.get("reference", 0.0)), 1e-30)
     s.streak = index.get("streak", -1) if fine is not None else -1
-    s.flow, s.insoluble, s.kept, s.dirt = (index.get(n, -1) for n in ("flow", "insoluble", "insoluble_kept", "dirt"))
+    s.flow, s.insoluble, s.dirt = (index.get(n, -1) for n in ("flow", "insoluble", "dirt"))
     if fine is None:
         empty = wp.zeros(1, dtype=float, device=device)
         return [empty_grid(device), empty, empty, empty, s]

@@ -3,20 +3,23 @@
 The SPH water resolves about a particle (10-20 mm); a streak below a car's mirror is ~2 mm on a
 1 m model.  This effect seeds surface drops (:mod:`stainbake.drops`) where the SPH rain reaches
 the surface (in proportion to its arrival per area), in waves, so later drops find the film of
-earlier ones and follow their paths into rivulets; they run under gravity against contact-angle
-hysteresis, cross edges, detach at lower edges and undersides and land below.  Every step each
-attached drop adds to the fine stain store (:mod:`stainbake.fine`, cells of a texel): its
-contact area x time (``streak_wet``) and its water x distance (``streak_flow``), scaled so the
-drops carry the SPH's arrival rate.  ``streak_flow`` per area is the drops' runoff per width
-q_f (kg/(m s), as the coarse flow channel's q).
+earlier ones; they run under gravity against contact-angle hysteresis, gather in concave
+corners and drain along them, cross edges, detach at lower edges and undersides and land below,
+and after the last wave run on until they stop (docs/physics.md 5.5).  Every step each attached
+drop adds to the fine stain store (:mod:`stainbake.fine`, cells of a texel): its contact area x
+time (``streak_wet``) and its water x distance (``streak_flow``), over the width its water runs
+(its contact, or its sampling share until paths meet), scaled so the drops carry the SPH's
+arrival rate.  ``streak_flow`` per area is the drops' runoff per width q_f (kg/(m s), as the
+coarse flow channel's q).
 
-The drops redistribute the exposure's washing at the texel: with r the drops' runoff over its
-mean at the water's resolution (:func:`concentration`, about 1 on average in a stain cell) and
-f the fraction of insoluble grime the exposure left in the cell (channel ``insoluble_kept``),
-the texel keeps f^r of its pre-deposit instead of f: more in the dry strips between trails (r <
-1), less in the trails (r > 1).  The ``streak`` channel, 1 - exp(-q_f / (rain rate x 0.1 m)) (the
-flow channel's curve), is the ``_streak.png`` map and raises the flow channel where it is
-higher.  **Choice** (v1): the drops do not yet carry the dirt they take to where they stop.
+The drops carry the insoluble dirt: the fine store's entries start with its pre-deposit, each
+drop picks up the grime under it (at the pick-up rate times the water it stands for over the
+exposure) and lays its load down with the water it leaves behind (``streak_dirt``; a closed
+dirt ledger in the report).  The look's ratio r (``streak_num`` / ``streak_den``) is the dirt the
+drops left at a texel over its mean at the water's resolution (:func:`concentration_terms`): the
+texel's insoluble deposit is its cell's times r.  The ``streak`` channel, 1 - exp(-q_f / (rain
+rate x 0.1 m)) (the flow channel's curve), is the ``_streak.png`` map and raises the flow channel
+where it is higher.
 
 Acts in the expose stage (after the rain; its parameters never rerun the SPH); the fine cell is
 ``world.object_size / bake.texture_size``, so a new texture size reruns it.
@@ -42,7 +45,9 @@ class Params:
     drops: int = param(10000, lo=0, hi=100_000_000, unit="",
                        doc="surface drops seeded (in waves) where the rain reaches the surface")
     waves: int = param(10, lo=1, hi=1000, unit="", doc="seeding waves: later drops follow earlier drops' film")
-    duration: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="drop time simulated")
+    duration: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="drop time over which the waves are seeded")
+    lifetime: float = param(30.0, lo=0.0, hi=600.0, unit="s",
+                            doc="after the last wave the drops run on until none moves, at most this long")
     drop_volume: float = param(30.0, lo=1.0, hi=1000.0, unit="uL",
                                doc="volume of a seeded drop (14 uL just runs on a vertical wall at k_w 2500)")
     seed: int = param(0, lo=0, hi=2**31 - 1, unit="", doc="drop seeding stream")
@@ -54,6 +59,7 @@ class StreakSink:
     wet: wp.array(dtype=float)           # (K,) m^2 s: drop contact area x time
     flow: wp.array(dtype=float)          # (K,) kg m: drop water x distance
     rho: float                           # kg/m^3
+    max_width: float                     # m: the widest drop contact (DropParams.max_width)
 
 
 #: Points a drop's footprint is splatted at, across its contact width (a streak is as wide as
@@ -61,13 +67,29 @@ class StreakSink:
 FOOTPRINT = wp.constant(9)
 
 
+#: The footprint across a drop's way is a Gaussian of standard deviation width / 2, cut at
+#: +-width: exp(-GAUSS t^2), t = offset / width (a trail with soft edges, no box profile).
+GAUSS = wp.constant(2.0)
+
+#: Most points a drop's step is splatted at along its way (a fast drop moves more than a cell
+#: a step: without them its trail would be a ladder of footprints).
+ALONG = wp.constant(4)
+
+
 @wp.func
-def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float,
+def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
                 state: StreakSink):
-    """What an attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
-    spread evenly over FOOTPRINT points across its contact width w (perpendicular to the
-    downhill direction, in the face's plane)."""
-    w = 2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0)
+    """What a moving attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
+    spread over FOOTPRINT or more points (two a cell) across the width w its water runs over
+    (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
+    Gaussian weights (sigma w / 2, cut at +-w),
+    perpendicular to the downhill direction in the face's plane, and, where the step is longer
+    than half a cell, over up to ALONG points back along it (the downhill way it came)."""
+    if speed <= 0.0:
+        return                                          # at rest: no runoff (and no dot of wet time)
+    w = wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0), state.max_width)
+    contact = 0.25 * wp.pi * w * w                     # its contact area, m^2
+    w = width                                           # the width its water runs over
     down = wp.vec3(0.0, 0.0, -1.0)
     downhill = down - wp.dot(down, n) * n
     across = wp.cross(n, downhill)
@@ -76,12 +98,24 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt
         if wp.length(across) < 1.0e-6:
             across = wp.cross(n, wp.vec3(0.0, 1.0, 0.0))
     across = wp.normalize(across)
-    share = 1.0 / float(FOOTPRINT)
-    for k in range(FOOTPRINT):
-        offset = (float(k) + 0.5) * share - 0.5           # across the width, -0.44 .. 0.44 of it
-        p = x + (offset * w) * across
-        splat(state.grid, state.wet, p, n, share * 0.25 * wp.pi * w * w * dt)
-        splat(state.grid, state.flow, p, n, share * mass * speed * dt)
+    back = wp.vec3(0.0, 0.0, 0.0)
+    if wp.length(downhill) > 1.0e-6:
+        back = -wp.normalize(downhill)
+    step = speed * dt
+    along = wp.clamp(int(wp.ceil(2.0 * step * state.grid.inv_cell)), 1, ALONG)
+    points = wp.clamp(int(wp.ceil(2.0 * w * state.grid.inv_cell)), FOOTPRINT, 8 * FOOTPRINT)
+    total = float(0.0)
+    for k in range(points):
+        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
+        total += wp.exp(-GAUSS * t * t)
+    for j in range(along):
+        pj = x + ((float(j) + 0.5) / float(along) - 0.5) * step * back
+        for k in range(points):
+            t = 2.0 * (float(k) + 0.5) / float(points) - 1.0       # -1 .. 1 across
+            share = wp.exp(-GAUSS * t * t) / (total * float(along))
+            p = pj + (t * w) * across
+            splat(state.grid, state.wet, p, n, share * contact * dt)
+            splat(state.grid, state.flow, p, n, share * mass * speed * dt)
 
 
 #: The prior of :func:`concentration`, as a share of the drops' mean runoff per area.
@@ -89,7 +123,7 @@ PRIOR_SHARE = 0.05
 
 
 def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | None,
-                        sigma: float) -> tuple[np.ndarray, np.ndarray]:
+                        sigma: float, base: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The amounts per entry (K,) whose per-area reads give r's numerator and denominator, so a
     texel reads r as the ratio of two reads with the same weights (the entries' sampled areas
     cancel): (flow + prior area, (mean + prior) area).
@@ -113,7 +147,7 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     side = (np.zeros(len(cell), np.int64) if reference is None else
             (np.einsum("ij,ij->i", axes, np.asarray(reference).reshape(-1, 3)[cell]) < 0).astype(np.int64))
     slot = cell + side * ncell
-    area = store.area.astype(np.float64)
+    area = store.area.astype(np.float64) if base is None else np.asarray(base, np.float64)
     slot_flow = np.bincount(slot, weights=flow, minlength=SIDES * ncell).reshape(sided_shape(spec))
     slot_area = np.bincount(slot, weights=area, minlength=SIDES * ncell).reshape(sided_shape(spec))
     mask = slot_area > 0
@@ -133,10 +167,19 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     return flow + prior * area, (q_mean + prior) * area
 
 
-def concentration(store, flow: np.ndarray, spec, reference: np.ndarray | None, sigma: float) -> np.ndarray:
+def concentration(store, flow: np.ndarray, spec, reference: np.ndarray | None, sigma: float,
+                  base: np.ndarray | None = None) -> np.ndarray:
     """r per fine entry (K,) (see :func:`concentration_terms`): numerator over denominator."""
-    num, den = concentration_terms(store, flow, spec, reference, sigma)
+    num, den = concentration_terms(store, flow, spec, reference, sigma, base)
     return num / np.maximum(den, 1e-30)
+
+
+def pre_deposit(store, density: float, upward_gain: float) -> np.ndarray:
+    """The insoluble pre-deposit per fine entry (K,) kg, as the exposure's per stain cell:
+    density x area x (1 + upward_gain max(n_z, 0)), n_z of the entry's layer axis (the +z
+    layer holds the up-facing share of the surface's area)."""
+    _, axes = store.entry_geometry()
+    return density * store.area.astype(np.float64) * (1.0 + upward_gain * np.maximum(axes[:, 2], 0.0))
 
 
 def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
@@ -156,6 +199,18 @@ def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
         return np.zeros((0, 3)), np.zeros(0, np.int64)
     pick = rng.choice(candidates, size=count, p=w / w.sum())
     return points[pick], face[pick]
+
+
+#: Steps between the checks of whether any drop still moves once every wave is seeded.
+SETTLE_CHUNK = 250
+
+
+def moving(sim) -> int:
+    """Drops still on their way: airborne, or attached with a non-zero speed (a pinned drop's
+    speed is exactly 0, :func:`stainbake.kernels.drops.new_velocity`)."""
+    st = sim.state()
+    speed = np.linalg.norm(st.velocity, axis=1)
+    return int(((st.status == 1) | ((st.status == 0) & (speed > 0))).sum())
 
 
 class Rivulets(Effect):
@@ -193,43 +248,74 @@ class Rivulets(Effect):
             return {"report": report}
         k_w = getattr(context.effects.get("adhesion"), "k_w", 2500.0)
         params = DropParams(k_w=k_w)
-        mesh = DropMesh(vertices, faces)
+
         device = context.device
         sink = StreakSink()
         sink.grid = store.to_warp(device)
         sink.wet = wp.zeros(store.entries, dtype=float, device=device)
         sink.flow = wp.zeros(store.entries, dtype=float, device=device)
         sink.rho = params.rho
-        sim = DropSim(mesh, params, device=device, sink=streak_sink, sink_state=sink)
+        sink.max_width = params.max_width
         mass = p.drop_volume * 1e-9 * params.rho
+        # faces of at most two contact widths: a face is the drops' memory of wetted ground and
+        # the neighbourhood they merge in, so it must be about a drop's size, not the model's
+        from stainbake.drops import contact_width
+
+        mesh = DropMesh(vertices, faces, max_edge=2.0 * float(contact_width(mass, params.rho)))
+        # the water a simulated drop stands for over the exposure: the rain's arrival x the
+        # exposure's seconds over the drops' water
+        represents = total_arrival * context.seconds / max(len(points) * mass, 1e-30)
+        dirt_params = context.effects.get("insoluble_dirt")
+        initial = None
+        dirt = None
+        if dirt_params is not None and represents > 0:
+            from stainbake.drops import make_dirt
+
+            initial = pre_deposit(store, dirt_params.initial_density, dirt_params.upward_gain)
+            dirt = make_dirt(store, initial, dirt_params.pickup_rate * represents, device)
+        sim = DropSim(mesh, params, device=device, sink=streak_sink, sink_state=sink, dirt=dirt)
+        # each seeded drop stands for the rain on its share of the wetted surface: until paths
+        # meet (merge, corner) its water runs spread over that share's width, not in one trail
+        # (the trails of independent drops are a sampling of the rain, not streaks)
+        from stainbake.mesh import face_geometry
+
+        _, face_area, _ = face_geometry(vertices, faces)
+        wetted = float(face_area.sum())
+        spread = math.sqrt(wetted / max(len(points), 1))
         steps = max(int(math.ceil(p.duration / params.dt / p.waves)), 1)
         for wave in np.array_split(np.arange(len(points)), p.waves):
             if len(wave):
-                sim.seed(points[wave], np.full(len(wave), mass), faces=face[wave])
+                sim.seed(points[wave], np.full(len(wave), mass), spread=spread)
             sim.run(steps)
-        seconds = steps * p.waves * params.dt
+        # a trail ends where its drop stops (pinned, dried, fallen off), not where the clock does
+        settle = 0
+        while settle * params.dt < p.lifetime and moving(sim) > 0:
+            sim.run(SETTLE_CHUNK)
+            settle += SETTLE_CHUNK
+        seconds = (steps * p.waves + settle) * params.dt
         # the drops stand for the rain's arrival: scale their water to it, per second of drop time
         scale = total_arrival / max(len(points) * mass / seconds, 1e-30) / seconds
         flow = sink.flow.numpy().astype(np.float64) * scale
         store.channels["streak_flow"] = flow.astype(np.float32)
         store.channels["streak_wet"] = (sink.wet.numpy() * scale).astype(np.float32)
-        num, den = concentration_terms(store, flow, spec, context.reference, context.sigma)
-        store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)
+        dirt_ledger = sim.dirt_ledger()
+        if dirt is not None:
+            final = dirt.ground.numpy()
+            store.channels["streak_dirt"] = final.astype(np.float32)
+            store.channels["streak_dirt_initial"] = initial.astype(np.float32)
+            num, den = concentration_terms(store, final, spec, context.reference, context.sigma, base=initial)
+            store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)
+            report["dirt_kg"] = dirt_ledger
+            report["dirt_ledger_relative_error"] = dirt_ledger["relative"]
         ledger = sim.ledger()
-        report.update({"steps": int(steps * p.waves), "seconds": seconds, "drop_mass_kg": mass,
+        report["drop_faces"] = int(len(mesh.faces))
+        report["drop_spread_m"] = spread
+        report.update({"steps": int(steps * p.waves + settle), "seconds": seconds,
+                       "still_moving": moving(sim), "drop_mass_kg": mass,
                        "scale": scale, "counters": sim.counters(),
                        "water_ledger_relative_error": ledger["relative"], "water_kg": {
                            k: ledger[k] for k in ("seeded", "attached", "airborne", "film", "lost")}})
         return {"report": report}
-
-    def channels(self, p: Params, smooth, surface, channels):
-        """``insoluble_kept``: the fraction of the insoluble pre-deposit the exposure left (what the
-        streaks redistribute at the texel), where the scene has insoluble dirt."""
-        deposit, initial = smooth.get("insoluble"), smooth.get("insoluble_initial")
-        if deposit is None or initial is None:
-            return {}
-        kept = np.where(initial > 0, deposit / np.maximum(initial, 1e-30), 1.0)
-        return {"insoluble_kept": np.where(surface, np.clip(kept, 0.0, 1.0), 1.0).astype(np.float32)}
 
     def map_names(self):
         return {"streak": "streak"}

@@ -31,6 +31,8 @@ import itertools
 
 import warp as wp
 
+from stainbake.kernels.fine import FineGrid, entry_near, layer_weight, nearest_cell
+
 # drop status
 ATTACHED = wp.constant(0)
 AIRBORNE = wp.constant(1)
@@ -55,9 +57,10 @@ COUNT_DRIED = wp.constant(7)
 COUNT_CROSSINGS = wp.constant(8)          # edges crossed
 COUNT_STUCK = wp.constant(9)              # steps that used up max_crossings (motion cut short)
 COUNT_NONFINITE = wp.constant(10)
-COUNT_SIZE = 11
+COUNT_CORNER_TURN = wp.constant(11)       # held by a corner's other face where one face fell away
+COUNT_SIZE = 12
 COUNT_NAMES = ("detach_underside", "detach_edge", "detach_boundary", "landed", "landed_back", "lost",
-               "merged", "dried", "crossings", "stuck", "nonfinite")
+               "merged", "dried", "crossings", "stuck", "nonfinite", "corner_turns")
 
 
 # --- structs ----------------------------------------------------------------------------------
@@ -79,6 +82,10 @@ class Surface:
                                                 #      > 0 convex, < 0 concave
     film_cap: wp.array(dtype=float)             # (F,) kg: residual film of one face, rho h_f area
     film: wp.array(dtype=wp.float64)            # (F,) kg: water left on the face
+    corner_back: wp.array(dtype=wp.vec3)        # (F,) component k: length of edge k's corner line
+                                                #      beyond its vertex k, m (0: not a corner)
+    corner_ahead: wp.array(dtype=wp.vec3)       # (F,) ... beyond its vertex k+1, m
+    corner_chain: wp.array(dtype=wp.vec3i)      # (F,) component k: edge k's corner line, -1 if none
     lower: wp.vec3                              # bounding box for airborne drops, m
     upper: wp.vec3
 
@@ -96,6 +103,11 @@ class Physics:
     c_d: float              # contact-line drag coefficient, -
     wet_retention: float    # retention on a fully wetted face / on a dry one, -
     pull: float             # trail pull coefficient, trail_pull c_r (1 - wet_retention), -
+    corner: float           # concave-corner capture coefficient, corner_capture c_a, -
+    corner_angle: float     # concave edges sharper than this capture drops, rad
+    corner_section: float   # cross-section of the water filling a corner, (1 - pi/4) l_c^2, m^2
+    max_width: float        # widest contact of a drop (a rivulet beyond), 2 l_c, m
+    corner_resistance: float  # resistance per length to flow along a corner, in mu v, -
     film_thickness: float   # residual film thickness h_f, m
     evaporation: float      # kg / (m^2 s) of contact area
     edge_angle: float       # convex edges sharper than this can throw drops off, rad
@@ -118,6 +130,12 @@ class Drops:
     status: wp.array(dtype=int)
     rng: wp.array(dtype=wp.uint32)
     wet: wp.array(dtype=float)
+    load: wp.array(dtype=wp.float64)     # kg of dirt carried (0 without a Dirt ground)
+    span: wp.array(dtype=float)          # m: length along a level corner it fills (0 elsewhere)
+    slot: wp.array(dtype=int)            # where it merges: its face, or F + its level corner line
+    drain: wp.array(dtype=wp.vec3)       # the way a filament drains along its corner (0: not drawn)
+    spread: wp.array(dtype=float)        # m: width over which the real water it stands for runs
+                                         # (its sampling share; 0 once it merged or a corner took it)
 
 
 @wp.struct
@@ -130,6 +148,25 @@ class Ledger:
     landed: wp.array(dtype=wp.float64)      # (F,) kg of water that landed on the face
 
 
+# slots of the dirt book (float64 kg)
+DIRT_LOST = wp.constant(0)          # carried off by drops that left the bounding box
+DIRT_PICKED = wp.constant(1)        # taken from the ground (gross)
+DIRT_LAID = wp.constant(2)          # laid back on the ground (gross)
+DIRT_BOOK_SIZE = 3
+
+
+@wp.struct
+class Dirt:
+    """The ground the drops wash: dirt per fine-store entry (:mod:`stainbake.kernels.fine`).
+    ``on`` 0: no dirt (the arrays are placeholders)."""
+
+    on: int
+    grid: FineGrid
+    ground: wp.array(dtype=wp.float64)  # (K,) kg of dirt per entry
+    pickup: float                       # 1/s: a wetted texel's dirt is taken up at pickup x its dirt per area
+    book: wp.array(dtype=wp.float64)    # (DIRT_BOOK_SIZE,) kg
+
+
 @wp.struct
 class FaceWater:
     """State of the default sink :func:`face_water_sink`."""
@@ -140,8 +177,8 @@ class FaceWater:
 
 
 @wp.func
-def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, dt: float,
-                    state: FaceWater):
+def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float,
+                    dt: float, state: FaceWater):
     """Default sink: per face, drop residence time (s; equals the wet time while the face holds at
     most one drop) and water passed, sum of m |v| dt / mean chord (kg: a drop crossing the face
     adds about its mass)."""
@@ -152,9 +189,11 @@ def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float
 # --- functions --------------------------------------------------------------------------------
 
 @wp.func
-def contact_width(mass: float, rho: float) -> float:
-    """Contact width of a hemispherical cap of the drop's volume V = m / rho: w = 2 (3 V / (2 pi))^(1/3), m."""
-    return 2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * rho), 1.0 / 3.0)
+def contact_width(mass: float, phys: Physics) -> float:
+    """Contact width of a hemispherical cap of the drop's volume V = m / rho, w = 2 (3 V / (2 pi))^(1/3),
+    at most max_width (a drop larger than the capillary length runs as a rivulet that long,
+    not wider), m."""
+    return wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * phys.rho), 1.0 / 3.0), phys.max_width)
 
 
 @wp.func
@@ -244,6 +283,105 @@ def trail_accel(surf: Surface, phys: Physics, f: int, x: wp.vec3, heading: wp.ve
 
 
 @wp.func
+def corner_near(surf: Surface, phys: Physics, f: int, x: wp.vec3, w: float) -> wp.vec3i:
+    """The concave edge (a corner sharper than corner_angle) the drop (centre x on face f, contact
+    width w) reaches over (distance < w/2), the nearest, among the edges of face f and of its
+    three neighbours (a corner one triangle away is still under a drop larger than a triangle):
+    (face, edge, 1 if the face is f) or (-1, -1, 0)."""
+    best = wp.vec3i(-1, -1, 0)
+    nearest = float(1.0)
+    nbf = surf.neighbour[f]
+    for j in range(4):
+        g = f
+        if j > 0:
+            g = nbf[j - 1]
+        if g >= 0:
+            planes = surf.edge_normal[g]
+            offsets = surf.edge_offset[g]
+            nb = surf.neighbour[g]
+            for k in range(3):
+                if nb[k] >= 0 and surf.bend[g][k] < -phys.corner_angle:
+                    u = 2.0 * wp.max(wp.dot(planes[k], x) - offsets[k], 0.0) / w
+                    if u < nearest:
+                        nearest = u
+                        best = wp.vec3i(g, k, wp.where(j == 0, 1, 0))
+    return best
+
+
+@wp.func
+def corner_accel(surf: Surface, phys: Physics, f: int, c: wp.vec3i, x: wp.vec3, w: float, m: float) -> wp.vec3:
+    """Capture by a concave corner (m/s^2).  Where the drop (contact width w, centre x on face f)
+    reaches over a concave edge c (:func:`corner_near`), its contact line wets the face rising
+    from that edge and holds to it as to any face, with the adhesion c_a gamma per length of
+    contact line: F = corner gamma w 4 s (1 - s) u (s = 2 d / w < 1, d the distance to the edge,
+    u the in-plane direction to the edge on face f): at most c_a gamma w half-way, nothing once its
+    centre is on the corner line (where the wetted shares of both faces balance), so it settles
+    on the line.  A drop that reaches a corner stays in it while F beats gravity's pull away from
+    it (a pendant drop at the corner of an underside and a wall up to the hanging mass, as on
+    the underside alone), and runs along it where the corner slopes: the corner is a gutter."""
+    g = c[0]
+    k = c[1]
+    planes = surf.edge_normal[g]
+    u = 2.0 * wp.max(wp.dot(planes[k], x) - surf.edge_offset[g][k], 0.0) / w
+    n = surf.normal[f]
+    toward = -planes[k]
+    toward = toward - wp.dot(toward, n) * n
+    lt = wp.length(toward)
+    if lt < 1.0e-6 or u >= 1.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    return (phys.corner * phys.gamma * w / m * 4.0 * u * (1.0 - u) / lt) * toward
+
+
+@wp.func
+def filament_accel(surf: Surface, phys: Physics, f: int, c: int, x: wp.vec3, m: float, drops: Drops,
+                   i: int) -> wp.vec3:
+    """A drop held in a near-level corner (edge c of face f) lies along it as a filament of
+    cross-section corner_section, length L = V / section.  Where the corner line ends within L/2
+    of the drop's centre the part beyond the end hangs over it (a level corner's end is where
+    the surface falls away: a gutter's end), and its weight pulls the filament along the line
+    toward that end: a = |g| overhang / L (m/s^2).  A filament that hangs over both ends drains
+    at both; a drop cannot split, so it drains toward one, drawn once with the odds of the two
+    overhangs (``drops.drain``, kept while it stays in the corner): over many filaments each
+    end gets its share."""
+    t = surf.faces[f]
+    va = surf.vertices[t[c]]
+    vb = surf.vertices[t[(c + 1) % 3]]
+    e = wp.normalize(vb - va)
+    g = wp.length(phys.gravity)
+    if wp.abs(wp.dot(e, phys.gravity)) > g * wp.sin(phys.corner_angle):
+        drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
+        return wp.vec3(0.0, 0.0, 0.0)                   # a sloping corner: gravity runs it
+    L = m / (phys.rho * phys.corner_section)
+    along = wp.dot(x - va, e)
+    o_ahead = wp.max(0.5 * L - (wp.length(vb - va) - along + surf.corner_ahead[f][c]), 0.0)
+    o_back = wp.max(0.5 * L - (along + surf.corner_back[f][c]), 0.0)
+    if o_ahead <= 0.0 and o_back <= 0.0:
+        drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
+        return wp.vec3(0.0, 0.0, 0.0)
+    way = wp.dot(drops.drain[i], e)
+    if o_ahead > 0.0 and o_back > 0.0:
+        if way == 0.0:                                  # draw which end it drains at
+            state = drops.rng[i]
+            way = wp.where(wp.randf(state) * (o_ahead + o_back) < o_ahead, 1.0, -1.0)
+            drops.rng[i] = state
+    else:
+        way = wp.where(o_ahead > 0.0, 1.0, -1.0)
+    way = wp.where(way > 0.0, 1.0, -1.0)
+    drops.drain[i] = way * e
+    return (g * wp.where(way > 0.0, o_ahead, o_back) / L * way) * e
+
+
+@wp.func
+def filament_span(surf: Surface, phys: Physics, f: int, c: int, m: float) -> float:
+    """L = V / corner_section of a drop in a near-level corner (edge c of face f), else 0, m."""
+    t = surf.faces[f]
+    e = wp.normalize(surf.vertices[t[(c + 1) % 3]] - surf.vertices[t[c]])
+    if wp.abs(wp.dot(e, phys.gravity)) > wp.length(phys.gravity) * wp.sin(phys.corner_angle):
+        return 0.0
+    return m / (phys.rho * phys.corner_section)
+
+
+@wp.func
 def new_velocity(phys: Physics, v: wp.vec3, a: wp.vec3, a_r: float, inv_tau: float, dt: float) -> wp.vec3:
     """One implicit step of dv/dt = a - a_r v/|v| - v / tau (m/s): the drive a, Coulomb-like
     retention a_r (static when at rest: the drop stays put while |a| <= a_r) and linear drag.
@@ -298,6 +436,96 @@ def exchange_film(surf: Surface, phys: Physics, led: Ledger, f: int, m: float, w
     return m
 
 
+@wp.func
+def across_of(n: wp.vec3, v: wp.vec3) -> wp.vec3:
+    """Unit direction in the face's plane (normal n) across the drop's way: across its velocity v,
+    else across the downhill direction, else any in-plane direction."""
+    along = v
+    if wp.length_sq(along) == 0.0:
+        down = wp.vec3(0.0, 0.0, -1.0)
+        along = down - wp.dot(down, n) * n
+    c = wp.cross(n, along)
+    if wp.length(c) < 1.0e-6:
+        c = wp.cross(n, wp.vec3(1.0, 0.0, 0.0))
+        if wp.length(c) < 1.0e-6:
+            c = wp.cross(n, wp.vec3(0.0, 1.0, 0.0))
+    return wp.normalize(c)
+
+
+#: Points across a drop's contact width at which it exchanges dirt with the ground.
+DIRT_POINTS = wp.constant(9)
+
+
+@wp.func
+def take_dirt(dirt: Dirt, e: int, want: wp.float64) -> wp.float64:
+    """Take up to ``want`` kg from entry e (never below 0, safe under concurrent takers)."""
+    old = wp.atomic_add(dirt.ground, e, -want)
+    taken = wp.min(want, wp.max(old, wp.float64(0.0)))
+    if taken < want:
+        wp.atomic_add(dirt.ground, e, want - taken)       # give back what was not there
+    return taken
+
+
+@wp.func
+def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load: wp.float64,
+                  lay: float, pick_area_time: float) -> wp.float64:
+    """One step's dirt exchange of a drop (centre x, normal n, velocity v, carrying ``load`` kg,
+    its water running over width w): it lays down the share ``lay`` (0..1) of its load and picks
+    up pickup x (entry's dirt / entry's area) x pick_area_time (m^2 s, its contact area x dt x
+    the water it stands for), both spread over DIRT_POINTS or more points (two a cell) across
+    +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their
+    entries' layers (:mod:`stainbake.kernels.fine`); what is laid is shared in proportion to
+    weight x entry area (the same per area across the footprint).  Returns the new load."""
+    across = across_of(n, v)
+    points = wp.clamp(int(wp.ceil(2.0 * w * dirt.grid.inv_cell)), DIRT_POINTS, 8 * DIRT_POINTS)
+    norm = float(0.0)
+    for k in range(points):
+        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
+        norm += wp.exp(-2.0 * t * t)
+    total_w = float(0.0)
+    for layer in range(6):
+        total_w += layer_weight(n, layer)
+    laid_total = wp.float64(lay) * load
+    # what is laid goes to the entries in proportion to share x their area (the same amount per
+    # area all across the footprint's Gaussian: a sliver of an entry gets a sliver, not a dot)
+    covered = float(0.0)
+    if laid_total > wp.float64(0.0):
+        for k in range(points):
+            t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
+            c = nearest_cell(dirt.grid, x + (t * w) * across)
+            for layer in range(6):
+                wl = layer_weight(n, layer)
+                if wl > 0.0:
+                    e = entry_near(dirt.grid, c, layer)
+                    if e >= 0:
+                        covered += wp.exp(-2.0 * t * t) / norm * wl / total_w * dirt.grid.area[e]
+    picked = wp.float64(0.0)
+    laid = wp.float64(0.0)
+    for k in range(points):
+        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0          # -1 .. 1 across, Gaussian weights
+        share = wp.exp(-2.0 * t * t) / norm
+        c = nearest_cell(dirt.grid, x + (t * w) * across)
+        for layer in range(6):
+            wl = layer_weight(n, layer)
+            if wl > 0.0:
+                e = entry_near(dirt.grid, c, layer)
+                if e >= 0:
+                    part = wp.float64(share * wl / total_w)
+                    put = wp.float64(0.0)
+                    if covered > 0.0:
+                        put = laid_total * part * wp.float64(dirt.grid.area[e] / covered)
+                    if put > wp.float64(0.0):
+                        wp.atomic_add(dirt.ground, e, put)
+                        laid += put
+                    a = dirt.grid.area[e]
+                    if a > 0.0 and pick_area_time > 0.0:
+                        frac = wp.float64(wp.min(dirt.pickup * pick_area_time * share * wl / total_w / a, 1.0))
+                        picked += take_dirt(dirt, e, frac * dirt.ground[e])
+    wp.atomic_add(dirt.book, DIRT_PICKED, picked)
+    wp.atomic_add(dirt.book, DIRT_LAID, laid)
+    return load - laid + picked
+
+
 # --- kernels that do not depend on the sink ---------------------------------------------------
 
 @wp.kernel(enable_backward=False)
@@ -340,31 +568,35 @@ def record(drops: Drops, row: int, x_out: wp.array2d(dtype=wp.vec3), status_out:
 
 @wp.kernel(enable_backward=False)
 def claim_faces(drops: Drops, resident: wp.array(dtype=int)):
-    """Each face with attached drops elects one resident (the highest index)."""
+    """Each slot (a face, or a level corner line) with attached drops elects one resident (the
+    highest index)."""
     i = wp.tid()
     if drops.status[i] == ATTACHED:
-        wp.atomic_max(resident, drops.face[i], i)
+        wp.atomic_max(resident, drops.slot[i], i)
 
 
 @wp.kernel(enable_backward=False)
 def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=int),
                          gain_m: wp.array(dtype=wp.float64), gain_p: wp.array(dtype=wp.vec3),
-                         led: Ledger):
+                         led: Ledger, gain_l: wp.array(dtype=wp.float64)):
     """An attached drop that touches its face's resident (centres closer than the mean of their
     contact widths) hands it its water and momentum and is spent.  Residents never merge, so no
     chains; drops on different faces never merge."""
     i = wp.tid()
     if drops.status[i] != ATTACHED:
         return
-    j = resident[drops.face[i]]
+    j = resident[drops.slot[i]]
     if j == i or j < 0:
         return
     mi = drops.mass[i]
-    reach = 0.5 * (contact_width(mi, phys.rho) + contact_width(drops.mass[j], phys.rho))
+    reach = 0.5 * wp.max(contact_width(mi, phys) + contact_width(drops.mass[j], phys),
+                         drops.span[i] + drops.span[j])      # filaments in a corner touch end to end
     if wp.length_sq(drops.x[i] - drops.x[j]) >= reach * reach:
         return
     wp.atomic_add(gain_m, j, wp.float64(mi))
     wp.atomic_add(gain_p, j, mi * drops.v[i])
+    wp.atomic_add(gain_l, j, drops.load[i])
+    drops.load[i] = wp.float64(0.0)
     drops.status[i] = SPENT
     drops.mass[i] = 0.0
     drops.v[i] = wp.vec3(0.0, 0.0, 0.0)
@@ -373,16 +605,21 @@ def merge_into_residents(phys: Physics, drops: Drops, resident: wp.array(dtype=i
 
 @wp.kernel(enable_backward=False)
 def apply_merges(drops: Drops, resident: wp.array(dtype=int), gain_m: wp.array(dtype=wp.float64),
-                 gain_p: wp.array(dtype=wp.vec3), led: Ledger):
+                 gain_p: wp.array(dtype=wp.vec3), led: Ledger, gain_l: wp.array(dtype=wp.float64)):
     """Residents take the water and momentum handed to them (the float32 round-off of the new
     mass is booked); every face's election is cleared for the next step."""
     i = wp.tid()
     status = drops.status[i]
     if status == ATTACHED:
-        resident[drops.face[i]] = -1
+        resident[drops.slot[i]] = -1
+    gl = gain_l[i]
+    if gl > wp.float64(0.0):
+        drops.load[i] = drops.load[i] + gl
+        gain_l[i] = wp.float64(0.0)
     gm = gain_m[i]
     if gm <= wp.float64(0.0):
         return
+    drops.spread[i] = 0.0                               # paths that met: the water converged
     m = drops.mass[i]
     m_new = float(wp.float64(m) + gm)
     drops.v[i] = (m * drops.v[i] + gain_p[i]) / m_new
@@ -403,8 +640,9 @@ def make_drop_kernels(sink=None) -> dict:
     its own.
 
     ``sink`` is a ``wp.func`` with the signature ``(x: vec3, n: vec3, face: int, mass: float,
-    speed: float, dt: float, state: S)``, called once per step for every drop attached at the end
-    of the step (position m, face normal, face, mass kg, speed m/s, dt s), where S is a
+    speed: float, width: float, dt: float, state: S)``, called once per step for every drop
+    attached at the end of the step (position m, face normal, face, mass kg, speed m/s, the width
+    its water runs over m (its contact width, or its ``spread`` where wider), dt s), where S is a
     ``wp.struct`` of the caller's (read from the annotation of the sink's last parameter) that
     carries the arrays it accumulates into.  Returns {"step": kernel, "State": S}.  The step
     kernel takes (surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, state: S).
@@ -414,7 +652,8 @@ def make_drop_kernels(sink=None) -> dict:
     module = f"stainbake_drops_{sink.key}_{next(_modules)}"
 
     @wp.kernel(enable_backward=False, module=module)
-    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, sink_state: State):
+    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, sink_state: State,
+             dirt: Dirt):
         """One step of drop i (dt s).
 
         Attached: gravity along the face, retention F_r = c_r gamma w (lowered on wetted faces),
@@ -440,6 +679,8 @@ def make_drop_kernels(sink=None) -> dict:
             if not (wp.isfinite(x + seg)):
                 drops.status[i] = LOST
                 wp.atomic_add(led.book, BOOK_LOST, wp.float64(m))
+                if dirt.on != 0:
+                    wp.atomic_add(dirt.book, DIRT_LOST, drops.load[i])
                 wp.atomic_add(led.counters, COUNT_NONFINITE, 1)
                 return
             if wp.length_sq(seg) > 0.0:
@@ -452,6 +693,7 @@ def make_drop_kernels(sink=None) -> dict:
                     drops.x[i] = settle_on_face(surf, g, x + q.t * seg)
                     drops.v[i] = v - wp.dot(v, n2) * n2       # the impact takes the normal part
                     drops.face[i] = g
+                    drops.slot[i] = g
                     drops.wet[i] = wetness(surf, g)
                     drops.status[i] = ATTACHED
                     wp.atomic_add(led.landed, g, wp.float64(m))
@@ -463,6 +705,8 @@ def make_drop_kernels(sink=None) -> dict:
             if not in_box(surf, x):
                 drops.status[i] = LOST
                 wp.atomic_add(led.book, BOOK_LOST, wp.float64(m))
+                if dirt.on != 0:
+                    wp.atomic_add(dirt.book, DIRT_LOST, drops.load[i])
                 wp.atomic_add(led.counters, COUNT_LOST, 1)
             return
         if status != ATTACHED:
@@ -473,7 +717,7 @@ def make_drop_kernels(sink=None) -> dict:
         v = drops.v[i]
         m = drops.mass[i]
         n = surf.normal[f]
-        w = contact_width(m, phys.rho)
+        w = contact_width(m, phys)
         hold = phys.c_a * phys.gamma * w                    # adhesion capacity F_a, N
         gn = wp.dot(phys.gravity, n)
         if phys.detach != 0 and m * gn > hold:              # underside: gravity pulls it off
@@ -488,6 +732,14 @@ def make_drop_kernels(sink=None) -> dict:
             if wp.length_sq(v) == 0.0:
                 heading = g_t
             a = a + trail_accel(surf, phys, f, x, heading, s, w, m)
+        if phys.corner > 0.0:
+            cn = corner_near(surf, phys, f, x, w)
+            if cn[0] >= 0:
+                drops.spread[i] = 0.0                   # a corner gathers the water it stands for
+                a = a + corner_accel(surf, phys, f, cn, x, w, m)
+                a = a + filament_accel(surf, phys, cn[0], cn[1], x, m, drops, i)
+            else:
+                drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
         if phys.wander > 0.0 and wp.length_sq(v) > 0.0:
             state = drops.rng[i]
             e1 = wp.normalize(v)
@@ -495,7 +747,10 @@ def make_drop_kernels(sink=None) -> dict:
             kick = phys.wander / wp.sqrt(dt)                # white noise: dv ~ wander sqrt(dt)
             a = a + kick * (wp.randn(state) * e1 + wp.randn(state) * e2)
             drops.rng[i] = state
-        inv_tau = phys.c_d * phys.mu * w / m                # drag F = c_d mu w v: 1/tau, 1/s
+        # drag F = c_d mu w v at its contact line, plus, for a filament of length span along a
+        # level corner, the viscous resistance of flow along a corner, corner_resistance mu span v
+        # (1/tau, 1/s)
+        inv_tau = phys.mu * (phys.c_d * w + phys.corner_resistance * drops.span[i]) / m
         v = new_velocity(phys, v, a, a_r, inv_tau, dt)
 
         # move, crossing edges
@@ -531,6 +786,48 @@ def make_drop_kernels(sink=None) -> dict:
                 return
             n2 = surf.normal[g]
             bend = surf.bend[f][k]
+            target = int(-1)
+            target_skip = int(-1)
+            hangs = wp.dot(phys.gravity, n2) > 0.0            # beyond the edge it would hang (an underside)
+            thrown = m * (wp.length_sq(v) * bend / w + wp.max(wp.dot(phys.gravity, n2), 0.0)) > hold
+            if phys.corner > 0.0 and bend > phys.edge_angle and (hangs or thrown):
+                cn = corner_near(surf, phys, f, xe, w)
+                if cn[0] >= 0 and not (cn[0] == f and cn[1] == k):
+                    # the corner's two faces: the drop goes on on the one that is not its own
+                    fa = cn[0]
+                    fb = surf.neighbour[fa][cn[1]]
+                    target = fb
+                    target_skip = surf.neighbour_edge[fa][cn[1]]
+                    if wp.dot(surf.normal[fb], n) > wp.dot(surf.normal[fa], n):
+                        target = fa
+                        target_skip = cn[1]
+            if target >= 0:
+                # in a corner at the end of one of its faces, where the surface beyond would have
+                # it hang or throw it off: it stays on the corner's other face (the water touches
+                # both; where one falls away the other still holds it), with its velocity turned
+                # into that face's plane (same speed)
+                n2 = surf.normal[target]
+                speed0 = wp.length(v)
+                vt = v - wp.dot(v, n2) * n2
+                lv = wp.length(vt)
+                v = wp.where(lv > 1.0e-9, vt * (speed0 / wp.max(lv, 1.0e-9)), wp.vec3(0.0, 0.0, 0.0))
+                rest = (1.0 - t_exit) * d
+                rest = rest - wp.dot(rest, n2) * n2            # the rest of the step, on that face
+                if drops.span[i] > 0.0:
+                    # a filament pouring over its corner's end: its way along the corner was the
+                    # corner's viscous flow, which ends with the corner; what pours over starts
+                    # from rest under gravity
+                    v = wp.vec3(0.0, 0.0, 0.0)
+                    rest = wp.vec3(0.0, 0.0, 0.0)
+                f = target
+                n = n2
+                s = wetness(surf, target)
+                x = settle_on_face(surf, target, xe)
+                d = rest
+                skip = target_skip                              # not straight back over the corner
+                crossed += 1
+                wp.atomic_add(led.counters, COUNT_CORNER_TURN, 1)
+                continue
             if phys.detach != 0 and bend > phys.edge_angle:
                 need = wp.length_sq(v) * bend / w + wp.max(wp.dot(phys.gravity, n2), 0.0)
                 if m * need > hold:                         # thrown off a sharp convex edge
@@ -543,6 +840,13 @@ def make_drop_kernels(sink=None) -> dict:
             in2 = surf.edge_normal[g][skip]
             v = unfold(v, edge, -planes[k], in2)
             d = unfold((1.0 - t_exit) * d, edge, -planes[k], in2)
+            if phys.corner > 0.0 and bend < -phys.corner_angle:
+                # run into a concave corner: it stops against it but for its way along the
+                # corner (its kinetic energy, ~1e-7 J, is a few % of the surface energy it would
+                # take to pull it out of the corner, gamma w^2 ~ 2e-6 J)
+                el = wp.normalize(edge)
+                v = wp.dot(v, el) * el
+                d = wp.dot(d, el) * el
             f = g
             n = n2
             s = wetness(surf, g)
@@ -566,6 +870,8 @@ def make_drop_kernels(sink=None) -> dict:
         if not (wp.isfinite(x) and wp.isfinite(v)):
             drops.status[i] = LOST
             wp.atomic_add(led.book, BOOK_LOST, wp.float64(m_new))
+            if dirt.on != 0:
+                wp.atomic_add(dirt.book, DIRT_LOST, drops.load[i])
             wp.atomic_add(led.counters, COUNT_NONFINITE, 1)
             drops.mass[i] = m_new
             return
@@ -573,6 +879,16 @@ def make_drop_kernels(sink=None) -> dict:
         drops.x[i] = x
         drops.v[i] = v
         drops.wet[i] = s
+        if dirt.on != 0:
+            # dirt: the water it leaves behind (film, vapour) leaves its share of the load there
+            # (a trail, never a dump where it stops); it takes up the grime it runs over
+            # (a drop at rest exchanges nothing: what it stands for is rain on its way, and a
+            # pinned drop that kept washing its footprint would draw a dot)
+            lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
+            r2 = 0.5 * w
+            pick = wp.where(m_new < phys.min_mass or speed <= 0.0, 0.0, wp.pi * r2 * r2 * dt)
+            if lay > 0.0 or pick > 0.0:
+                drops.load[i] = exchange_dirt(dirt, x, n, v, wp.max(w, drops.spread[i]), drops.load[i], lay, pick)
         if m_new < phys.min_mass:                            # dried: the rest stays on the face
             wp.atomic_add(surf.film, f, wp.float64(m_new))
             drops.mass[i] = 0.0
@@ -580,6 +896,15 @@ def make_drop_kernels(sink=None) -> dict:
             wp.atomic_add(led.counters, COUNT_DRIED, 1)
             return
         drops.mass[i] = m_new
-        wp.static(sink)(x, n, f, m_new, speed, dt, sink_state)
+        drops.slot[i] = f
+        if phys.corner > 0.0:
+            cn = corner_near(surf, phys, f, x, w)
+            span = float(0.0)
+            if cn[0] >= 0:
+                span = filament_span(surf, phys, cn[0], cn[1], m_new)
+            drops.span[i] = span
+            if span > 0.0:
+                drops.slot[i] = surf.faces.shape[0] + surf.corner_chain[cn[0]][cn[1]]
+        wp.static(sink)(x, n, f, m_new, speed, wp.max(w, drops.spread[i]), dt, sink_state)
 
     return {"step": step, "State": State, "module": module}

@@ -13,7 +13,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
 from stainbake.stain import RUNOFF_LENGTH, StainVolume, WaterScale, build_stain_volume, surface_geometry
 
-VERSION = 9   # 9: wetness as coverage per area; 8: the insoluble pre-deposit evaluated at the texel (survived / settled channels); 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
+VERSION = 10  # 10: no insoluble_kept (the drops carry the dirt); 9: wetness as coverage per area; 8: the insoluble pre-deposit evaluated at the texel (survived / settled channels); 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
