@@ -89,7 +89,7 @@ def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes)
     corner (x = 0.4 and 0.6 m), each narrower than 15 mm (the rivulet is at most 2 l_c = 5.4 mm
     wide; the 512 px draft map blurs it) and more than 10x longer than wide (measured: 3.5 mm x
     5 cm at the left corner, 7.5 mm x the whole 0.3 m looked at on the right, where the top's
-    filament drained); with the rain off (control) no streak below the block at all.
+    filament drained); with the rain off (control) no streak below the block at all."""
     on = streaks_below_block(bakes[30.0])
     corners = {c: [s for s in on if abs(s[0] + 0.5 * s[1] - c) < 0.01] for c in BLOCK_X}
     assert all(corners.values()), on
