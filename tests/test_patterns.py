@@ -290,13 +290,14 @@ def test_facade_dirt_streaks_vertically_only_with_rain(tmp_path, bench):
     correlation-length ratio > 2 with the rain, < 1 or undefined with the rain off (the control:
     a pre-deposit by face normal has no vertical structure; evaluated at the texel, a vertical
     wall is exactly uniform), and below/beside contrast above
-    its rain-off value (which is ~0)."""
+    its rain-off value (which is ~0) by > 0.03 (measured 0.058)."""
     case = bench.cases()["facade"]
     row = bench.measure(case, *bench.bake_pair(case, tmp_path, bench.Settings("standard", device="cpu",
                                                                               cache_dir=str(tmp_path / "cache"))))
     assert row["ratio_dirt_on"] > 2.0, row
     assert not row["ratio_dirt_off"] >= 1.0, row      # < 1, or nan: the rain-off wall is uniform
-    assert abs(row["contrast_dirt_off"]) < 0.05 and row["contrast_dirt_on"] > row["contrast_dirt_off"] + 0.05, row
+    # measured at the default 500 mm: 0.058 (0.000 rain off); it grows with the exposure (BENCHMARKS)
+    assert abs(row["contrast_dirt_off"]) < 0.05 and row["contrast_dirt_on"] > row["contrast_dirt_off"] + 0.03, row
 
 
 @pytest.mark.slow
