@@ -467,6 +467,19 @@ def take_dirt(dirt: Dirt, e: int, want: wp.float64) -> wp.float64:
 
 
 @wp.func
+def footprint_entry(grid: FineGrid, x: wp.vec3, across: wp.vec3, n: wp.vec3, w: float, k: int,
+                    points: int, layer: int, norm: float, total_w: float):
+    """Point k of ``points`` across +-w of a drop's footprint at layer ``layer``: (its fine entry,
+    -1 if none, and its weight: Gaussian share exp(-2 t^2) / norm x the layer's weight / total_w)."""
+    t = 2.0 * (float(k) + 0.5) / float(points) - 1.0          # -1 .. 1 across
+    wl = layer_weight(n, layer)
+    e = int(-1)
+    if wl > 0.0:
+        e = entry_near(grid, nearest_cell(grid, x + (t * w) * across), layer)
+    return e, wp.exp(-2.0 * t * t) / norm * wl / total_w
+
+
+@wp.func
 def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load: wp.float64,
                   lay: float, pick_area_time: float) -> wp.float64:
     """One step's dirt exchange of a drop (centre x, normal n, velocity v, carrying ``load`` kg,
@@ -491,36 +504,27 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
     covered = float(0.0)
     if laid_total > wp.float64(0.0):
         for k in range(points):
-            t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
-            c = nearest_cell(dirt.grid, x + (t * w) * across)
             for layer in range(6):
-                wl = layer_weight(n, layer)
-                if wl > 0.0:
-                    e = entry_near(dirt.grid, c, layer)
-                    if e >= 0:
-                        covered += wp.exp(-2.0 * t * t) / norm * wl / total_w * dirt.grid.area[e]
+                e, weight = footprint_entry(dirt.grid, x, across, n, w, k, points, layer, norm, total_w)
+                if e >= 0:
+                    covered += weight * dirt.grid.area[e]
     picked = wp.float64(0.0)
     laid = wp.float64(0.0)
     for k in range(points):
-        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0          # -1 .. 1 across, Gaussian weights
-        share = wp.exp(-2.0 * t * t) / norm
-        c = nearest_cell(dirt.grid, x + (t * w) * across)
         for layer in range(6):
-            wl = layer_weight(n, layer)
-            if wl > 0.0:
-                e = entry_near(dirt.grid, c, layer)
-                if e >= 0:
-                    part = wp.float64(share * wl / total_w)
-                    put = wp.float64(0.0)
-                    if covered > 0.0:
-                        put = laid_total * part * wp.float64(dirt.grid.area[e] / covered)
-                    if put > wp.float64(0.0):
-                        wp.atomic_add(dirt.ground, e, put)
-                        laid += put
-                    a = dirt.grid.area[e]
-                    if a > 0.0 and pick_area_time > 0.0:
-                        frac = wp.float64(wp.min(dirt.pickup * pick_area_time * share * wl / total_w / a, 1.0))
-                        picked += take_dirt(dirt, e, frac * dirt.ground[e])
+            e, weight = footprint_entry(dirt.grid, x, across, n, w, k, points, layer, norm, total_w)
+            if e >= 0:
+                part = wp.float64(weight)
+                put = wp.float64(0.0)
+                if covered > 0.0:
+                    put = laid_total * part * wp.float64(dirt.grid.area[e] / covered)
+                if put > wp.float64(0.0):
+                    wp.atomic_add(dirt.ground, e, put)
+                    laid += put
+                a = dirt.grid.area[e]
+                if a > 0.0 and pick_area_time > 0.0:
+                    frac = wp.float64(wp.min(dirt.pickup * pick_area_time * weight / a, 1.0))
+                    picked += take_dirt(dirt, e, frac * dirt.ground[e])
     wp.atomic_add(dirt.book, DIRT_PICKED, picked)
     wp.atomic_add(dirt.book, DIRT_LAID, laid)
     return load - laid + picked
