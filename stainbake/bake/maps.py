@@ -33,7 +33,7 @@ from stainbake.asset.images import data_image, metallic_roughness
 from stainbake.bake import BakedMaps, BakeSettings, LookSettings
 from stainbake.bake import raster
 from stainbake.errors import BakeError
-from stainbake.mesh import Model
+from stainbake.mesh import Model, corner_normals
 from stainbake.effects.base import Tint
 from stainbake.grid import SIDES, as_sided, sided_shape
 from stainbake.stain import CORE_CHANNELS, StainVolume
@@ -173,10 +173,11 @@ def rasterize_on_device(model: Model, parts: list[int], volume: StainVolume, siz
                 image = (linear_texture(part.base_color) if part.base_color is not None
                          else np.ones((1, 1, 4), dtype=np.float32))
                 cache[key] = (part.base_color, wp.array(image, dtype=wp.vec4))   # keeps the PIL alive: id stays unique
+            sim_points = model.sim_vertices(part)
             launch_rows(raster.resample_texels, size, size, device, [
                 mesh.id, wp.array(faces32, dtype=wp.int32),
-                wp.array(model.sim_vertices(part).astype(np.float32), dtype=wp.vec3),
-                wp.array(texel_normals(model, part, deposit), dtype=wp.vec3),
+                wp.array(sim_points.astype(np.float32), dtype=wp.vec3),
+                wp.array(texel_normals(sim_points, part.faces, deposit), dtype=wp.vec3),
                 wp.array(np.asarray(base_uv, dtype=np.float32), dtype=wp.vec2),
                 cache[key][1],
                 wp.vec4(*[float(v) for v in part.base_color_factor]),
@@ -220,14 +221,13 @@ def deposit_look(deposits: list, names: tuple[str, ...]) -> raster.DepositLook:
     return s
 
 
-def texel_normals(model: Model, part, deposit: raster.DepositLook) -> np.ndarray:
-    """(3 M,) float32 smooth normals at the part's face corners in the sim frame
-    (:func:`stainbake.mesh.corner_normals`); one zero normal when no texel deposit needs them."""
+def texel_normals(vertices: np.ndarray, faces: np.ndarray, deposit: raster.DepositLook) -> np.ndarray:
+    """(3 M,) float32 smooth normals at the face corners of a part (vertices (N, 3) in the sim
+    frame, faces (M, 3); :func:`stainbake.mesh.corner_normals`); one zero normal when no texel
+    deposit needs them."""
     if deposit.channel < 0:
         return np.zeros((1, 3), np.float32)
-    from stainbake.mesh import corner_normals
-
-    normals = corner_normals(model.sim_vertices(part), part.faces)
+    normals = corner_normals(vertices, faces)
     return np.ascontiguousarray(normals.reshape(-1, 3), dtype=np.float32)
 
 
