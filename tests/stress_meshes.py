@@ -163,7 +163,7 @@ def speed_bound(solver) -> float:
     lower, upper = solver.wall.spec.lower, solver.wall.spec.upper
     fall = math.sqrt(2.0 * GRAVITY * float(upper[2] - lower[2]))
     wind = float(np.linalg.norm(solver.effects["wind"].velocity)) if "wind" in solver.effects else 0.0
-    emission = float(np.linalg.norm(solver.rain_velocity))
+    emission = float(np.linalg.norm(solver.rain_velocities, axis=1).max())
     physical = emission + fall + adhesion_well_speed(solver) + wind
     return min(solver.settings.speed_cap, physical)
 

@@ -69,3 +69,19 @@ def test_azimuths_share_the_rain_between_opposite_faces(scene):
     assert minus > 5 * max(plus, 1e-12)
     minus, plus = faces(azimuths=4)
     assert plus > 0 and 1 / 3 < minus / plus < 3
+
+
+def test_the_exposure_reads_rain_mm_as_a_gauge_does():
+    """A gauge measures the flux through a horizontal plane: rate x cos(theta) for rain at theta
+    from the vertical, so 500 mm of slanted rain take 1 / cos(theta) longer (here 1.118x)."""
+    from types import SimpleNamespace
+
+    from stainbake.stages.expose import exposure_seconds
+
+    def seconds(**rain):
+        scene = SimpleNamespace(effects=_rain(**rain), world=SimpleNamespace(rain_mm=500.0))
+        return exposure_seconds(SimpleNamespace(scene=scene))
+
+    assert seconds() == pytest.approx(500.0 / 60.0)
+    assert seconds(direction=[0.5, 0.0, -1.0], azimuths=8) == pytest.approx(500.0 / 60.0 * np.sqrt(1.25))
+    assert seconds(rate=0.0) == 0.0

@@ -84,8 +84,10 @@ def test_scene_tables_are_overridable_and_change_only_their_stages(tmp_path):
     size = job_with(tmp_path, "world.object_size=2")
     assert size.scene.world.object_size == 2.0
     assert keys(size, tmp_path)["load"] != base["load"]
-    wind = job_with(tmp_path, "effects.wind.drag_time=0.5")   # naming an effect switches it on
+    wind = job_with(tmp_path, "effects.rain.azimuths=1", "effects.wind.drag_time=0.5")   # naming an effect switches it on
     assert "wind" in wind.scene.effects
+    with pytest.raises(ConfigError, match="azimuths = 1"):   # the default's wind rose and one wind: refused
+        job_with(tmp_path, "effects.wind.drag_time=0.5")
     off = job_with(tmp_path, "effects.evaporation.enabled=false")
     assert "evaporation" not in off.scene.effects
 

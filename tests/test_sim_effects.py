@@ -135,8 +135,9 @@ def test_slanted_rain_enters_through_the_upwind_face_and_wets_the_windward_side(
     windward = wet[(x < -0.18) & (x > -0.26)].sum()       # the -x face of the block
     lee = wet[(x > 0.18) & (x < 0.26)].sum()              # the +x face (below and above the ledge)
     assert windward > 5 * max(lee, 1e-12)
-    areas = result.diagnostics["emitter"]["face_areas_m2"]
-    assert areas[1] > 0.0 and areas[2] == 0.0            # the upwind x face emits, no y face
+    faces = result.diagnostics["emitter"]["faces"]        # the top and the upwind x face, no y face
+    assert len(faces) == 2 and faces[1]["area_m2"] > 0.0
+    assert faces[1]["u"][0] == 0.0 and faces[1]["origin"][0] < 0.0
     assert result.diagnostics["warnings"] == []
 
 

@@ -69,6 +69,9 @@ def parse_effects(table: dict | None, where: str) -> dict[str, object]:
         for needed in REGISTRY[name].requires:
             if needed not in out:
                 raise ConfigError(f"effect {where}.{name} needs effect {needed}; add [{where}.{needed}]")
+    if "wind" in out and out["rain"].azimuths > 1:
+        raise ConfigError(f"{where}.rain.azimuths = {out['rain'].azimuths} with effect {where}.wind: "
+                          "the wind blows from one direction; set azimuths = 1 (or remove the wind)")
     return out
 
 

@@ -92,15 +92,17 @@ class Surface:
 
 @wp.struct
 class Rain:
-    """Emitter: up to three faces where rain enters the domain (the top rectangle over the
-    footprint and the upwind side faces), each ``origin + [0,1] u + [0,1] v``, picked with the
-    cumulative flux fractions ``face_cdf``; velocity v0; counter-based positions."""
+    """Emitter: the faces where rain enters the domain, each ``origin + [0,1] u + [0,1] v`` with
+    the velocity of the rain that enters through it (per wind direction: the top rectangle over
+    the footprint and the upwind side faces), picked with the cumulative flux fractions
+    ``face_cdf``; counter-based positions."""
 
-    face_origin: wp.mat33      # row f: a corner of face f, m
-    face_u: wp.mat33           # row f: first edge of face f, m
-    face_v: wp.mat33           # row f: second edge of face f, m
-    face_cdf: wp.vec3          # cumulative flux fraction of faces 0..2
-    velocity: wp.vec3
+    face_origin: wp.array(dtype=wp.vec3)     # (faces,) a corner of each face, m
+    face_u: wp.array(dtype=wp.vec3)          # (faces,) first edge, m
+    face_v: wp.array(dtype=wp.vec3)          # (faces,) second edge, m
+    face_velocity: wp.array(dtype=wp.vec3)   # (faces,) emission velocity, m/s
+    face_cdf: wp.array(dtype=float)          # (faces,) cumulative flux fraction, last = 1
+    face_count: int
     seed: int
     drop_particles: int
     offsets: wp.array(dtype=wp.vec3)    # cluster offsets of a drop's particles, m
@@ -340,7 +342,8 @@ def make_kernels(module: str, Fx, hooks: dict):
              x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
              age: wp.array(dtype=float), water: wp.array(dtype=wp.float64),
              emission: wp.array(dtype=int), book: wp.array(dtype=wp.float64),
-             counters: wp.array(dtype=int), last_cell: wp.array(dtype=int), fx: Fx):
+             counters: wp.array(dtype=int), last_cell: wp.array(dtype=int),
+             falling: wp.array(dtype=int), fx: Fx):
         """The clock's emissions of this substep (launched on its capacity; threads past the
         count return): emission number first + tid takes a free slot; drop (number //
         drop_particles) enters the domain at time drop / R through one of the emitter's faces
@@ -362,17 +365,19 @@ def make_kernels(module: str, Fx, hooks: dict):
         a = wp.randf(state)
         b = wp.randf(state)
         face = int(0)
-        for f in range(2):
+        for f in range(rain.face_count - 1):
             if pick > rain.face_cdf[f]:
                 face = f + 1
         start = rain.face_origin[face] + a * rain.face_u[face] + b * rain.face_v[face]
         t_drop = wp.float64(drop) / rain.drops_per_second
         flight = float(wp.max(clock.time[TIME_NOW] - t_drop, wp.float64(0.0)))
-        x[i] = start + rain.offsets[member] + flight * rain.velocity
-        v[i] = rain.velocity
+        velocity = rain.face_velocity[face]
+        x[i] = start + rain.offsets[member] + flight * velocity
+        v[i] = velocity
         alive[i] = 1
         emission[i] = n
         last_cell[i] = -1
+        falling[i] = 1
         age[i] = flight
         w = wp.float64(rain.water)
         water[i] = w
@@ -427,12 +432,15 @@ def make_kernels(module: str, Fx, hooks: dict):
                pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
                x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
                cell: wp.array(dtype=int), stats: wp.array(dtype=float),
-               penetration: wp.array(dtype=float), counters: wp.array(dtype=int), fx: Fx):
+               penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
+               falling: wp.array(dtype=int), fx: Fx):
         """Pressure, viscosity, wall and effect forces; symplectic Euler; speed cap; projection
         out of the wall; the contact cell (-1 when d >= r_c) at the new position, and the
         effects' contact hooks there.  The new state goes to x_out, v_out (live particles only;
         `finish` copies it back); the largest speed and acceleration to stats (read by the next
-        substep's clock)."""
+        substep's clock).  A raindrop still falling (``falling[i]`` = 1: no neighbour and no wall
+        within h since its emission) is at its terminal velocity, gravity balanced by air drag:
+        it keeps its emission velocity; its first neighbour or wall ends that for good."""
         dt = clock.dt[0]
         if dt <= 0.0:
             return
@@ -450,12 +458,14 @@ def make_kernels(module: str, Fx, hooks: dict):
         f_v = wp.vec3(0.0, 0.0, 0.0)
         f_av = wp.vec3(0.0, 0.0, 0.0)
         h2 = h * h
+        neighbours = int(0)
         for j in wp.hash_grid_query(grid, xi, h):
             if j != i:
                 pj = pos4[j]                     # (x_j, p_j / rho_j^2): one 16-byte load
                 r_vec = xi - wp.vec3(pj[0], pj[1], pj[2])
                 r2 = wp.length_sq(r_vec)
                 if r2 < h2:
+                    neighbours += 1
                     r = wp.sqrt(r2)
                     vj = vel4[j]                 # (v_j, rho_j)
                     rj = vj[3]
@@ -484,9 +494,12 @@ def make_kernels(module: str, Fx, hooks: dict):
             f_v -= fluid.mu * table_lookup(tables.viscosity, tables.inv_step, d) * vi
             for k in range(wp.static(len(WALL_ACCEL))):
                 a += wp.static(WALL_ACCEL[k])(tables, surf, xi, d, n, fx)
-        a += (f_p + f_v) / rho_i + fluid.gravity
-        for k in range(wp.static(len(ACCEL))):
-            a += wp.static(ACCEL[k])(vi, has_wall and d < fluid.contact, fx)
+        if falling[i] == 1 and (neighbours > 0 or (has_wall and d < h)):
+            falling[i] = 0
+        if falling[i] == 0:
+            a += (f_p + f_v) / rho_i + fluid.gravity
+            for k in range(wp.static(len(ACCEL))):
+                a += wp.static(ACCEL[k])(vi, has_wall and d < fluid.contact, fx)
         v_new = vi + dt * a
         speed = wp.length(v_new)
         if speed > fluid.speed_cap:
@@ -503,16 +516,25 @@ def make_kernels(module: str, Fx, hooks: dict):
         d = ws[0]
         n = wp.vec3(ws[1], ws[2], ws[3])
         has_wall = wp.length_sq(n) > 0.0
+        blocked = False
         if has_wall and d < fluid.d_min:
             if d < 0.0:
                 wp.atomic_max(penetration, 0, -d)
-            x_new = x_new + (fluid.d_min - d) * n
-            vn = wp.dot(v_new, n)
-            if vn < 0.0:
-                v_new = v_new - (1.0 + fluid.restitution) * vn * n
-            d = fluid.d_min
+            x_out_of_wall = x_new + (fluid.d_min - d) * n
+            if sample_wall(field, x_out_of_wall)[0] < 0.0:
+                # a crevice (two faces meeting at an acute angle): the normal of one face
+                # pushes into the other: do not move in
+                blocked = True
+            else:
+                x_new = x_out_of_wall
+                vn = wp.dot(v_new, n)
+                if vn < 0.0:
+                    v_new = v_new - (1.0 + fluid.restitution) * vn * n
+                d = fluid.d_min
         elif d < 0.0 and not has_wall:
             # inside a feature too thin for a normal (knife edge, |n| < 0.5): do not move in
+            blocked = True
+        if blocked:
             wp.atomic_add(counters, COUNT_BLOCKED, 1)
             x_new = xi
             v_new = -fluid.restitution * v_new

@@ -16,7 +16,8 @@ class Particles:
     """Per-particle device arrays for ``n`` slots (all free and parked at first).
 
     x, v (m, m/s) and their next values; alive (0 free, 1 live, 2 non-finite); age (s); water
-    (kg, float64); emission (the particle's id); rho, pressure, wall samples (d, n), packed
+    (kg, float64); emission (the particle's id); falling (1: a raindrop still at its
+    terminal velocity, see sph.forces); rho, pressure, wall samples (d, n), packed
     neighbour state pos4 = (x, p/rho^2), vel4 = (v, rho), contact cell; the free-slot stack;
     the water ledger ``book`` (sph.BOOK_*), counters and per-step stats.
     """
@@ -40,6 +41,7 @@ class Particles:
         self.vel4 = zeros("vel4", n, wp.vec4)        # (v, rho)
         self.cell = zeros("cell", n, int)
         self.last_cell = zeros("last_cell", n, int)   # contact cell last substep, -(k+2) airborne since k, -1 never
+        self.falling = zeros("falling", n, int)       # 1: a raindrop still at its terminal velocity
         self.free_stack = zeros("free_stack", n, int)
         self.free_top = zeros("free_top", 1, int)
         self.sort_keys = zeros("sort_keys", 2 * n, int)   # radix sort needs 2n
@@ -61,7 +63,7 @@ class Particles:
     def carried_arrays(self) -> list[wp.array]:
         """Every per-particle array that carries state from one substep to the next."""
         return [self.x, self.v, self.alive, self.age, self.water, self.emission,
-                self.last_cell] + self.effect_arrays
+                self.last_cell, self.falling] + self.effect_arrays
 
     def sort_by_cell(self, sort: bool = True) -> None:
         """Quarantine non-finite particles, sort the slots by hash cell (free slots last),
@@ -127,6 +129,9 @@ class Particles:
         emission[free] = self.next_placed_id - np.arange(len(free))
         self.next_placed_id -= len(free)
         self.emission.assign(emission)
+        falling = self.falling.numpy()
+        falling[free] = 0                 # placed water moves under gravity from the start
+        self.falling.assign(falling)
         self.rebuild_free_stack(alive)
 
     def rebuild_free_stack(self, alive: np.ndarray) -> None:

@@ -26,7 +26,7 @@ from stainbake.kernels import sph
 from stainbake.sdf import SdfGrid
 from stainbake.sim import diagnostics as diag
 from stainbake.sim.compose import kernels_for
-from stainbake.sim.emitter import make_rain, rain_velocity
+from stainbake.sim.emitter import make_rain, rain_velocities
 from stainbake.sim.model import SimModel
 from stainbake.sim.particles import Particles
 from stainbake.sim.result import SimResult
@@ -77,9 +77,9 @@ class Solver:
         self.particles = Particles(self.n, model, self, settings.hash_grid_dim)
         self.surface_inputs = dict(surface_inputs or {})
         rain = self.effects["rain"]
-        self.rain_velocity = rain_velocity(rain, self.active, settings.speed_cap)
+        self.rain_velocities = rain_velocities(rain, self.active, settings.speed_cap)
         self.rain, self.drops_per_second, self.emitter = make_rain(
-            model, rain, self.rain_velocity, self.seed, model.surface_distance(self.launch), self.alloc)
+            model, rain, self.rain_velocities, self.seed, model.surface_distance(self.launch), self.alloc)
         self.drop_particles = rain.drop_particles
         self.kw_multiplier_max = 1.0      # set by effect adhesion_map
         self.window_start = 0.0           # s: when the surface statistics were last zeroed
@@ -248,12 +248,14 @@ class Solver:
         self.launch(clk.advance_clock, 1, [self.limits, self.clock, p.step_stats])
         self.launch(k["emit"], self.emit_capacity,
                     [m.fluid, self.rain, self.clock, p.free_stack, p.free_top, p.x, p.v, p.alive,
-                     p.age, p.water, p.emission, p.book, p.counters, p.last_cell, self.fx])
+                     p.age, p.water, p.emission, p.book, p.counters, p.last_cell, p.falling,
+                     self.fx])
         self.compute_density()
         self.launch(k["forces"], self.n, [p.grid.id, self.grid_order, m.fluid, m.tables, m.field,
                                           m.surf, self.clock, p.x, p.v, p.alive, p.rho, p.pressure,
                                           p.wall_sample, p.pos4, p.vel4, p.x_next, p.v_next, p.cell,
-                                          p.step_stats, p.penetration, p.counters, self.fx])
+                                          p.step_stats, p.penetration, p.counters, p.falling,
+                                          self.fx])
         if k["exchange"] is not None:
             self.launch(k["exchange"], self.n, [m.surf, self.clock, p.alive, p.cell, self.fx])
         self.launch(k["finish"], self.n, [m.fluid, m.surf, self.clock, p.x_next, p.v_next, p.x,

@@ -19,7 +19,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.simulate import scene_dir
 from stainbake.surface_maps import texture_digests
 
-VERSION = 7   # 7: the rivulets: drops carry the dirt, corners gather and drain water, drops run until they stop; 6: pick-up by the water's coverage per area (was: time some water touched the cell); 5: the dirt's survived / settled parts (the texel's pre-deposit); 4: the rivulets write their concentration to the fine store; 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
+VERSION = 8   # 8: rain_mm read as gauge millimetres (slanted rain); 7: the rivulets: drops carry the dirt, corners gather and drain water, drops run until they stop; 6: pick-up by the water's coverage per area (was: time some water touched the cell); 5: the dirt's survived / settled parts (the texel's pre-deposit); 4: the rivulets write their concentration to the fine store; 3: two-sided slots (a thin feature's faces apart); 2: water statistics averaged at the particle spacing
 
 
 @dataclass
@@ -74,9 +74,12 @@ class Context:
 
 
 def exposure_seconds(job) -> float:
-    """The exposure in seconds of the simulation's rain: rain_mm / rate (mm/s)."""
-    rate = job.scene.effects["rain"].rate
-    return job.scene.world.rain_mm / rate if rate > 0 else 0.0
+    """The exposure in seconds of the simulation's rain: rain_mm (what a rain gauge reads, the
+    flux through a horizontal plane) / (rate |cos theta|) mm/s, theta the rain's angle from the
+    vertical (``rate`` is the flux across the rain)."""
+    rain = job.scene.effects["rain"]
+    gauge_rate = rain.rate * abs(float(rain.directions()[0, 2]))
+    return job.scene.world.rain_mm / gauge_rate if gauge_rate > 0 else 0.0
 
 
 def statistics_sigma(job) -> float:
