@@ -64,6 +64,9 @@ class DropParams:
     film_thickness: float = 2.0e-6       # residual film h_f, m (0: no film, no path memory)
     evaporation: float = 0.0             # kg / (m^2 s) of contact area (pi w^2 / 4)
     edge_angle: float = 30.0             # convex edges sharper than this can throw drops off, deg
+    advancing_angle: float = 90.0        # advancing contact angle theta_a, deg (with hysteresis 0.5:
+                                         # receding theta_r = 60 deg, cos theta_r - cos theta_a = 0.5)
+    edge_pinning: bool = True            # Gibbs pinning of contact lines at convex edges
     corner_capture: float = 1.0          # concave corners hold drops with corner_capture c_a gamma w (0: off), -
     corner_angle: float = 30.0           # concave edges sharper than this are corners, deg
     corner_resistance: float = 50.0      # viscous resistance per length of water flowing along a
@@ -117,6 +120,9 @@ class DropParams:
         p.film_thickness = self.film_thickness
         p.evaporation = self.evaporation
         p.edge_angle = math.radians(self.edge_angle)
+        p.pinning = (self.k_w / KW_NOMINAL) if self.edge_pinning else 0.0
+        p.advancing = math.radians(self.advancing_angle)
+        p.cos_advancing = math.cos(p.advancing)
         p.detach = int(self.detach)
         p.air_drag = self.air_drag
         p.wander = self.wander
@@ -146,6 +152,31 @@ def pinning_mass(params: DropParams, slope_deg: float) -> float:
     g = float(np.linalg.norm(params.gravity)) * math.sin(math.radians(slope_deg))
     c = params.c_r * params.gamma * 2.0 * (3.0 / (2.0 * math.pi * params.rho)) ** (1 / 3)
     return (c / g) ** 1.5
+
+
+def edge_pinning_force(params: DropParams, phi_deg: float, w: float) -> float:
+    """Gibbs pinning's extra hold at a convex edge turning by phi_deg (N) for contact width w (m):
+    k gamma w (cos theta_a - cos(min(theta_a + phi, pi))), k = k_w / 2500 (0 when off)."""
+    if not params.edge_pinning or phi_deg <= 0:
+        return 0.0
+    a = math.radians(params.advancing_angle)
+    turned = min(a + math.radians(phi_deg), math.pi)
+    return params.k_w / KW_NOMINAL * params.gamma * w * (math.cos(a) - math.cos(turned))
+
+
+def edge_pinned_mass(params: DropParams, phi_deg: float, drive: float | None = None) -> float:
+    """The largest drop (kg) a convex edge of turning angle phi_deg holds on a dry face when
+    gravity pulls it straight over the edge with ``drive`` m/s^2 (default |g|: down a vertical
+    face): m drive = c_r gamma w(m) + pinning (Gibbs: k gamma w (cos theta_r - cos(theta_a + phi)),
+    theta_a + phi at most pi), w(m) the hemispherical cap's contact width, at most 2 l_c."""
+    g = float(np.linalg.norm(params.gravity)) if drive is None else float(drive)
+    lo, hi = 1e-12, 1e-2
+    for _ in range(200):                      # bisection: hold / m falls as m grows
+        mid = math.sqrt(lo * hi)
+        w = float(contact_width(mid, params.rho, params.max_width))
+        hold = params.c_r * params.gamma * w + edge_pinning_force(params, phi_deg, w)
+        lo, hi = (mid, hi) if hold >= mid * g else (lo, mid)
+    return lo
 
 
 def hanging_mass(params: DropParams) -> float:

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-from stainbake.drops import (DropMesh, DropParams, DropSim, contact_width, hanging_mass, pinning_mass,
+from stainbake.drops import (DropMesh, DropParams, DropSim, contact_width, edge_pinned_mass, edge_pinning_force,
+                             hanging_mass, pinning_mass,
                              run_drops, steady_speed)
 from stainbake.kernels import drops as K
 
@@ -491,3 +492,70 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
     # was laid (a drop's whole load in its last footprint would be ~10 %)
     assert added.max() < 0.02 * led["laid"], (added.max(), led["laid"])
     assert np.array_equal(results[0][0], initial)                # no drops: nothing moves
+
+
+# --- Gibbs pinning at convex edges ------------------------------------------------------------
+
+def bent_wall(phi_deg: float, cell: float = 0.01):
+    """A vertical wall (normal -y, x in +-0.05, z in [0, 0.1]) whose lower edge at z = 0 turns
+    convexly by phi_deg into a second face 0.05 m long that leans back under the wall (normal
+    (0, -cos phi, -sin phi): an overhang for phi > 0; phi = 90: a box's lower front edge).
+    (V, 3), (F, 3), split into cell squares."""
+    a = math.radians(phi_deg)
+    xs = np.linspace(-0.05, 0.05, int(round(0.1 / cell)) + 1)
+    up = np.linspace(0.0, 0.1, int(round(0.1 / cell)) + 1)
+    down = np.linspace(0.0, 0.05, int(round(0.05 / cell)) + 1)[1:]
+    # profile points (y, z) from the top of the wall down over the edge
+    prof = [(0.0, z) for z in up[::-1]] + [(s * math.sin(a), -s * math.cos(a)) for s in down]
+    prof = np.asarray(prof)
+    v = np.array([[x, y, z] for (y, z) in prof for x in xs])
+    n = len(xs)
+    f = []
+    for i in range(len(prof) - 1):
+        for j in range(n - 1):
+            p00, p01, p10, p11 = i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1
+            f += [(p00, p10, p11), (p00, p11, p01)]
+    f = np.asarray(f)
+    tri = v[f]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    if normal[0, 1] > 0:                      # the wall's normal must point to -y
+        f = f[:, ::-1]
+    return v, f
+
+
+@pytest.mark.parametrize("phi", [90.0, 30.0])
+def test_a_convex_edge_pins_a_drop_until_its_weight_beats_gibbs(phi, device):
+    """Gibbs' inequality at a convex edge (Oliver, Huh & Mason 1977): a drop's advancing line
+    stays at the edge until its apparent angle exceeds theta_a + phi, so a drop on a vertical
+    wall at an edge turning by phi is held there while m g <= k gamma w (cos theta_r -
+    cos(min(theta_a + phi, pi))) (theta_a = 90, theta_r = 60 deg: 1.5 gamma w at 90 deg, the
+    critical mass 59.7 uL; 1.0 gamma w at 30 deg, 38.9 uL).  Expected, for drops seeded at rest
+    at the edge (0.5 mm above it): at 0.9 of the critical mass it stays (attached, z < 1 mm,
+    speed exactly 0); at 1.1 it goes over: at 90 deg the underside cannot hold it (its weight
+    is beyond the hanging hold gamma w) and it drips (an edge detachment); at 30 deg the leaning
+    face holds it (m g sin 30 < gamma w) and it runs on down it and off its open end.  A 0.9 drop run in
+    from 8 cm above arrives at its steady speed (~0.2 / 0.1 m/s), whose kinetic energy exceeds
+    the work left over half a contact width, and goes over too.  Control: with the pinning off
+    the 0.9 drop at the edge goes over as well."""
+    p = DropParams(**NO_FILM)
+    m_c = edge_pinned_mass(p, phi)
+    assert m_c == pytest.approx({90.0: 5.965e-5, 30.0: 3.886e-5}[phi], rel=2e-3)
+    w = contact_width(m_c, p.rho, p.max_width)
+    assert m_c * 9.81 == pytest.approx(p.c_r * p.gamma * w + edge_pinning_force(p, phi, w), rel=1e-6)
+    mesh = DropMesh(*bent_wall(phi))
+    start = [[-0.03, 0.0, 5e-4], [0.0, 0.0, 5e-4], [0.03, 0.0, 0.08]]
+    gone = {}
+    for pin in (True, False):
+        sim = DropSim(mesh, DropParams(edge_pinning=pin, **NO_FILM), device)
+        sim.seed(start, np.array([0.9, 1.1, 0.9]) * m_c)
+        sim.run(3000)
+        st, c = sim.state(), sim.counters()
+        over = ~((st.status == K.ATTACHED) & (st.position[:, 2] >= -1e-3))
+        if phi == 90.0:                          # over the edge: dripped
+            assert c["detach_edge"] == over.sum() and c["detach_boundary"] == 0, c
+        else:                                    # over the edge: ran on down the leaning face, off its end
+            assert c["detach_edge"] == 0 and c["detach_boundary"] == over.sum(), c
+        gone[pin] = over.tolist()
+        if pin:
+            assert 0.0 <= st.position[0, 2] < 1e-3 and not st.velocity[0].any() and c["pinned"] > 0, st.position[0]
+    assert gone == {True: [False, True, True], False: [True, True, True]}, gone

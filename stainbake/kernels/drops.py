@@ -58,9 +58,10 @@ COUNT_CROSSINGS = wp.constant(8)          # edges crossed
 COUNT_STUCK = wp.constant(9)              # steps that used up max_crossings (motion cut short)
 COUNT_NONFINITE = wp.constant(10)
 COUNT_CORNER_TURN = wp.constant(11)       # held by a corner's other face where one face fell away
-COUNT_SIZE = 12
+COUNT_PINNED = wp.constant(12)            # drop-steps held at a convex edge (Gibbs pinning)
+COUNT_SIZE = 13
 COUNT_NAMES = ("detach_underside", "detach_edge", "detach_boundary", "landed", "landed_back", "lost",
-               "merged", "dried", "crossings", "stuck", "nonfinite", "corner_turns")
+               "merged", "dried", "crossings", "stuck", "nonfinite", "corner_turns", "pinned")
 
 
 # --- structs ----------------------------------------------------------------------------------
@@ -111,6 +112,9 @@ class Physics:
     film_thickness: float   # residual film thickness h_f, m
     evaporation: float      # kg / (m^2 s) of contact area
     edge_angle: float       # convex edges sharper than this can throw drops off, rad
+    pinning: float          # Gibbs pinning at convex edges: k_w / 2500 (0: off), -
+    advancing: float        # advancing contact angle theta_a, rad
+    cos_advancing: float    # cos(theta_a), -
     detach: int             # 0: adhesion always holds (detachment off, except open boundaries)
     air_drag: float         # linear air drag of airborne drops, 1/s
     wander: float           # random tangential acceleration of moving drops, m/s^1.5
@@ -379,6 +383,21 @@ def filament_span(surf: Surface, phys: Physics, f: int, c: int, m: float) -> flo
     if wp.abs(wp.dot(e, phys.gravity)) > wp.length(phys.gravity) * wp.sin(phys.corner_angle):
         return 0.0
     return m / (phys.rho * phys.corner_section)
+
+
+@wp.func
+def edge_pinning(phys: Physics, bend: float, w: float) -> float:
+    """Gibbs pinning at a convex edge of bend (turning) angle phi (rad), N: the extra force a
+    contact line takes to advance over the edge, k gamma w (cos theta_a - cos(min(theta_a + phi,
+    pi))).  Gibbs' inequality (Oliver, Huh & Mason 1977): a contact line at an edge stays put
+    while its apparent angle on the face it leaves is below theta_a + phi, so the Furmidge
+    retention k gamma w (cos theta_r - cos theta_a) of the line's advancing side becomes k gamma w
+    (cos theta_r - cos(theta_a + phi)) there (theta_a + phi at most pi: beyond, the line cannot
+    be held more, the edge is a knife edge)."""
+    if phys.pinning <= 0.0 or bend <= 0.0:
+        return 0.0
+    turned = wp.min(phys.advancing + bend, wp.pi)
+    return phys.pinning * phys.gamma * w * (phys.cos_advancing - wp.cos(turned))
 
 
 @wp.func
@@ -832,6 +851,37 @@ def make_drop_kernels(sink=None) -> dict:
                 crossed += 1
                 wp.atomic_add(led.counters, COUNT_CORNER_TURN, 1)
                 continue
+            extra = edge_pinning(phys, bend, w)
+            if extra > 0.0:
+                # Gibbs pinning: the drop's advancing contact line is held at the edge by the
+                # extra force ``extra``.  What pushes it over is its surplus drive across the
+                # edge, gravity's pull out over it less its share of the retention, g . u -
+                # a_r (v . u) / |v| (u the face's in-plane normal out through the edge; at
+                # steady speed this is the drag c_d mu w (v . u) / m), and its kinetic energy
+                # across the edge, which must pay the rest of the work over half a contact
+                # width.  Pinned, it keeps only its way along the edge (none if the edge's
+                # slope does not beat the retention): it waits there, and grows by merging.
+                out = -planes[k]
+                vo = wp.dot(v, out)
+                lv = wp.length(v)
+                share = float(1.0)
+                if lv > 0.0:
+                    share = wp.max(vo, 0.0) / lv
+                surplus = wp.max(wp.dot(phys.gravity, out) - a_r * share, 0.0)
+                short = extra / m - surplus                      # m/s^2 still needed to advance
+                if short > 0.0 and vo * vo <= short * w:         # 1/2 vo^2 <= short w / 2
+                    el = wp.normalize(wp.cross(planes[k], n))
+                    ga = wp.dot(phys.gravity, el)
+                    v = wp.where(wp.abs(ga) > a_r, wp.dot(v, el) * el, wp.vec3(0.0, 0.0, 0.0))
+                    rest = (1.0 - t_exit) * d
+                    d = wp.where(wp.abs(ga) > a_r, wp.dot(rest, el) * el, wp.vec3(0.0, 0.0, 0.0))
+                    x = xe
+                    skip = k
+                    wp.atomic_add(led.counters, COUNT_PINNED, 1)
+                    continue
+                if short > 0.0:                                  # forced over by its momentum
+                    vo2 = wp.sqrt(wp.max(vo * vo - short * w, 0.0))
+                    v = v + (vo2 - vo) * out
             if phys.detach != 0 and bend > phys.edge_angle:
                 need = wp.length_sq(v) * bend / w + wp.max(wp.dot(phys.gravity, n2), 0.0)
                 if m * need > hold:                         # thrown off a sharp convex edge
