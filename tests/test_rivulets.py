@@ -16,12 +16,12 @@ from stainbake import patterns as pt
 SCENE = ROOT / "pipelines" / "scenes" / "streaks.toml"
 
 
-def _bake(tmp_path, name, rate):
+def _bake(tmp_path, name, rate, model="plate.obj"):
     scene = tmp_path / f"{name}.toml"
     text = SCENE.read_text().replace("rate = 30.0", f"rate = {rate}")
     scene.write_text(text)
     out = tmp_path / name
-    proc = subprocess.run([sys.executable, "-m", "stainbake.cli", str(SAMPLES / "plate.obj"), "--scene", str(scene),
+    proc = subprocess.run([sys.executable, "-m", "stainbake.cli", str(SAMPLES / model), "--scene", str(scene),
                            "--preset", "draft", "--set", "effects.rivulets.drops=4000", "-o", str(out),
                            "--cache-dir", str(tmp_path / "cache"), "--quiet"],
                           cwd=ROOT, capture_output=True, text=True)
@@ -88,7 +88,7 @@ def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes)
     lower corners (docs/physics.md 5.5): expected with rain, a streak within 1 cm of each lower
     corner (x = 0.4 and 0.6 m), each narrower than 15 mm (the rivulet is at most 2 l_c = 5.4 mm
     wide; the 512 px draft map blurs it) and more than 10x longer than wide (measured: 3.5 mm x
-    5 cm at the left corner, 7.5 mm x the whole 0.3 m looked at on the right, where the top's
+    5 cm at the left corner, 4.5 mm x the whole 0.3 m looked at on the right, where the top's
     filament drained); with the rain off (control) no streak below the block at all."""
     on = streaks_below_block(bakes[30.0])
     corners = {c: [s for s in on if abs(s[0] + 0.5 * s[1] - c) < 0.01] for c in BLOCK_X}
@@ -96,6 +96,24 @@ def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes)
     for x, width, length in (s for found in corners.values() for s in found):
         assert width < 0.015 and length > 10 * width, on
     assert streaks_below_block(bakes[0.0]) == []
+
+
+@pytest.mark.xfail(strict=True, reason="issue 19 target not met: the block's front water drips from its lower "
+                   "edge (Gibbs: it holds 1.5 gamma w, more than the underside's gamma w) and nothing feeds the "
+                   "underside/wall corner line, so only the two side corners reach the wall (docs/physics.md 5.5)")
+def test_at_least_three_streaks_below_the_block(bakes):
+    """Issue 19's target: at least 3 distinct streaks below the block, each narrow and more than
+    10x longer than wide.  Width is read on the 512 px draft map (a texel ~2 mm: the issue's 3
+    texels at 2048 px, 1.5 mm, cannot be resolved there), so narrow means < 15 mm here.
+    Measured with rain (the fixture's bake, Gibbs pinning on): 2 streaks, 3.5 mm x 51 mm at the
+    left lower corner and 4.5 mm x 298 mm at the right (2 before the pinning too: the pinning
+    holds the front face's drops at its lower edge until they drip, ~60 uL, and sends no water
+    under the block).  Control: with the rain off no streak at all (expected 0, measured 0; also
+    asserted, without xfail, by the corner test above)."""
+    on = streaks_below_block(bakes[30.0])
+    narrow = [s for s in on if s[1] < 0.015 and s[2] > 10 * s[1]]
+    assert streaks_below_block(bakes[0.0]) == []
+    assert len(narrow) >= 3, on
 
 
 def test_streaks_wash_the_dirt_they_run_over(bakes):
@@ -179,3 +197,66 @@ def test_the_concentration_says_where_runoff_goes_not_how_much():
     assert r[stripe & middle].mean() > 3.0 and r[middle & ~stripe].mean() < 0.3
     assert np.average(r[middle], weights=store.area[middle]) == pytest.approx(1.0, rel=0.1)
     assert np.allclose(concentration(store, 7.0 * flow, spec, reference, sigma=0.02), r, rtol=1e-5)
+
+
+# --- the car: streaks below the mirror -------------------------------------------------------
+
+#: The car's mirror (sample_meshes/make_samples.py CAR_MIRROR) in the baked frame (y up, the door
+#: facing +z): x span of its base, m.
+MIRROR_X = (0.095, 0.205)
+
+
+def door_streak_columns(out, spacing=0.0005, heights=(-0.115, -0.017), level=0.2, occupancy=0.3):
+    """The streak map on the car's door seen from the side (rays along -z onto faces whose normal
+    is within 25 deg of +z), over x in [-0.4, 0.4] m and ``heights`` m (2 mm to 10 cm below the
+    lowest point of the mirror's base, at -0.015 m); a column is in a streak where the map
+    exceeds ``level`` at more than ``occupancy`` of its door points.  (x (K,), in a streak (K,))."""
+    import trimesh
+
+    surface = pt.read_baked(out / "car.glb")
+    image = pt.read_map(out / "car_streak.png")
+    mesh = trimesh.Trimesh(surface.vertices, surface.faces, process=False)
+    xs = np.arange(-0.4, 0.4, spacing)
+    hs = np.arange(heights[0], heights[1], spacing)
+    gx, gh = np.meshgrid(xs, hs)
+    origins = np.c_[gx.ravel(), gh.ravel(), np.ones(gx.size)]
+    tri, ray, loc = mesh.ray.intersects_id(origins, np.tile([0.0, 0.0, -1.0], (len(origins), 1)),
+                                           multiple_hits=False, return_locations=True)
+    door = mesh.face_normals[tri][:, 2] > 0.9
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[tri[door]], loc[door])
+    above = np.zeros(len(origins))
+    seen = np.zeros(len(origins))
+    above[ray[door]] = pt.map_at(surface, image, tri[door], bary) > level
+    seen[ray[door]] = 1.0
+    share = above.reshape(gx.shape).sum(axis=0) / np.maximum(seen.reshape(gx.shape).sum(axis=0), 1)
+    return xs, share > occupancy
+
+
+@pytest.fixture(scope="module")
+def car_bakes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rivulets_car")
+    return {rate: _bake(root, f"car{int(rate)}", rate, model="car.obj") for rate in (30.0, 0.0)}
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 19 target not met: drops on the mirror housing are held at its "
+                   "faceted rim (Gibbs) and drip from it, none reaches the crease under it, and the roof's "
+                   "runoff streaks the whole door (docs/physics.md 5.5)")
+def test_streaks_form_below_the_mirror_and_not_elsewhere(car_bakes):
+    """Issue 19's target on the car (draft, 4000 drops; ~4 min: slow).  Below the mirror: the
+    door under the housing, x in its base's span (0.095-0.205 m), 2 mm to 10 cm below the base's
+    lowest point; elsewhere: the door at the same heights more than 6 cm beside that span (x in
+    [-0.4, 0.035] and [0.265, 0.4]).  Expected with rain: a streak column below the mirror more
+    than 1 cm inside the span (its edges get the water that runs down beside the housing) and a
+    share of streak columns below more than 3x that elsewhere.  Measured (Gibbs pinning on, the
+    same bake from the command line): below, 2 runs only at the span's edges (x = 0.095, 5 mm
+    wide, and x = 0.202, 3 mm), 7 % of the columns; elsewhere 75 % of the columns in 20 runs (the
+    roof's runoff washes the whole door).  Control: with the rain off no streak column anywhere
+    (expected 0)."""
+    xs, on = door_streak_columns(car_bakes[30.0])
+    inner = (xs > MIRROR_X[0] + 0.01) & (xs < MIRROR_X[1] - 0.01)
+    below = (xs >= MIRROR_X[0]) & (xs <= MIRROR_X[1])
+    beside = (xs <= MIRROR_X[0] - 0.06) | (xs >= MIRROR_X[1] + 0.06)
+    _, off = door_streak_columns(car_bakes[0.0])
+    assert not off.any()
+    assert on[inner].any() and on[below].mean() > 3.0 * on[beside].mean(), (on[below].mean(), on[beside].mean())
