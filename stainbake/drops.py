@@ -67,6 +67,8 @@ class DropParams:
     advancing_angle: float = 90.0        # advancing contact angle theta_a, deg (with hysteresis 0.5:
                                          # receding theta_r = 60 deg, cos theta_r - cos theta_a = 0.5)
     edge_pinning: bool = True            # Gibbs pinning of contact lines at convex edges
+    overhang_drips: bool = True          # level corners under an overhang shed their water at
+                                         # drip points drip_spacing apart (Rayleigh-Taylor)
     corner_capture: float = 1.0          # concave corners hold drops with corner_capture c_a gamma w (0: off), -
     corner_angle: float = 30.0           # concave edges sharper than this are corners, deg
     corner_resistance: float = 50.0      # viscous resistance per length of water flowing along a
@@ -97,6 +99,13 @@ class DropParams:
         & Limat 2001), m."""
         g = float(np.linalg.norm(self.gravity))
         return 2.0 * math.sqrt(self.gamma / (self.rho * max(g, 1e-30)))
+
+    @property
+    def drip_spacing(self) -> float:
+        """The drip spacing of water hanging under an overhang, the fastest-growing wavelength of
+        the Rayleigh-Taylor instability of a hanging film, 2 pi sqrt(2) l_c (24.1 mm for water;
+        Fermigier, Limat, Wesfreid, Boudinet & Quilliet 1992), m."""
+        return 2.0 * math.pi * math.sqrt(2.0) * 0.5 * self.max_width
 
     @property
     def c_a(self) -> float:
@@ -422,7 +431,70 @@ class DropMesh:
             back[fi[row], ki[row]] = beyond(int(e), int(a[row]))
             ahead[fi[row], ki[row]] = beyond(int(e), int(b[row]))
             chain[fi[row], ki[row]] = line[e]
+        self._corner_lines = dict(edges=edges, link=link, line=line, fi=fi, ki=ki, a=a, b=b, length=length,
+                                  inverse=inverse, down=down, angle=angle)
         return back, ahead, chain
+
+    def overhang_cells(self, spacing: float, first_slot: int = 0):
+        """The drip cells of the level corner lines under an overhang (call :meth:`corner_runs`
+        first).  A line is under an overhang where, along most of its length, one of its two
+        faces is an underside (its normal more than ``corner_angle`` below level) and the other
+        goes on down from it (a wall below: its in-plane normal into the face points more than
+        ``corner_angle`` below level).  Such a line of length l is cut into n = max(1, round(l /
+        spacing)) equal cells of l / n; the water of a cell gathers into one bead at its middle
+        (the Rayleigh-Taylor drip spacing of a hanging film, docs/physics.md 5.5).  For each
+        half-edge k of each face (F, 3): the positions (m) of its vertices k and k+1 along its
+        line (``s0``, ``s1``), its line's cell length (``cell``, 0 where the line is not under an
+        overhang, or is a closed ring) and the merge slot of its line's first cell (``slot``,
+        ``first_slot`` + a running index, -1 where none); and the number of cells in all."""
+        f = self.faces
+        s0, s1, cell = np.zeros(f.shape), np.zeros(f.shape), np.zeros(f.shape)
+        slot = np.full(f.shape, -1, np.int64)
+        info = getattr(self, "_corner_lines", None)
+        if info is None or spacing <= 0:
+            return s0, s1, cell, slot, 0
+        edges, link, line, length = info["edges"], info["link"], info["line"], info["length"]
+        fi, ki, a, b, inverse, down = info["fi"], info["ki"], info["a"], info["b"], info["inverse"], info["down"]
+        level = math.sin(info["angle"])
+        # which edges are under an overhang: one face an underside, the other a wall going down
+        g = self.neighbours[fi, ki]
+        n1, n2 = self.normals[fi], self.normals[g]
+        in1 = self.edge_normals[fi, ki]
+        in2 = self.edge_normals[g, self.neighbour_edges[fi, ki]]
+        over = ((n1 @ down > level) & (in2 @ down > level)) | ((n2 @ down > level) & (in1 @ down > level))
+        edge_over = np.zeros(len(edges), bool)
+        edge_over[inverse[over]] = True
+        # positions along each line, walked from one of its ends
+        pos = {}
+        total = 0
+        cells = {}
+        for ln in np.unique(line):
+            members = np.flatnonzero(line == ln)
+            ends = [(int(e), int(v)) for e in members for v in edges[e] if (int(e), int(v)) not in link]
+            if not ends:
+                continue                                  # a closed ring: no ends, no cells
+            e, v = ends[0]
+            run, seen = 0.0, set()
+            while e not in seen:
+                seen.add(e)
+                other = int(edges[e, 1] if edges[e, 0] == v else edges[e, 0])
+                pos[(e, v)], pos[(e, other)] = run, run + float(length[e])
+                run += float(length[e])
+                if (e, other) not in link:
+                    break
+                e, v = link[(e, other)], other
+            if length[members][edge_over[members]].sum() < 0.5 * length[members].sum():
+                continue
+            count = max(1, int(round(run / spacing)))
+            cells[ln] = (run / count, first_slot + total)
+            total += count
+        for row, e in enumerate(inverse):
+            ln = line[e]
+            if ln in cells and (int(e), int(a[row])) in pos:
+                s0[fi[row], ki[row]] = pos[(int(e), int(a[row]))]
+                s1[fi[row], ki[row]] = pos[(int(e), int(b[row]))]
+                cell[fi[row], ki[row]], slot[fi[row], ki[row]] = cells[ln]
+        return s0, s1, cell, slot, total
 
     # --- device side ---
 
@@ -531,6 +603,13 @@ class DropSim:
         s.corner_ahead = wp.array(ahead.astype(np.float32), dtype=wp.vec3, device=self.device)
         s.corner_chain = wp.array(chain.astype(np.int32), dtype=wp.vec3i, device=self.device)
         lines = int(chain.max()) + 1 if chain.size else 0
+        s0, s1, cell, slot0, cells = mesh.overhang_cells(p.drip_spacing if p.overhang_drips else 0.0,
+                                                        n_faces + lines)
+        s.corner_s0 = wp.array(s0.astype(np.float32), dtype=wp.vec3, device=self.device)
+        s.corner_s1 = wp.array(s1.astype(np.float32), dtype=wp.vec3, device=self.device)
+        s.corner_cell = wp.array(cell.astype(np.float32), dtype=wp.vec3, device=self.device)
+        s.corner_slot = wp.array(slot0.astype(np.int32), dtype=wp.vec3i, device=self.device)
+        self.drip_cells = cells
         s.lower = wp.vec3(*(mesh.lower - p.box_pad))
         s.upper = wp.vec3(*(mesh.upper + p.box_pad))
         self.surface = s
@@ -552,7 +631,7 @@ class DropSim:
         self.sink_state = sink_state
         self.dirt = dirt if dirt is not None else no_dirt(self.device)
         self.dirt_initial = float(self.dirt.ground.numpy().sum()) if self.dirt.on else 0.0
-        self.resident = wp.full(n_faces + lines, -1, dtype=int, device=self.device)
+        self.resident = wp.full(n_faces + lines + cells, -1, dtype=int, device=self.device)
         self.seeded = 0.0            # kg (float64 sum of the float32 masses)
         self.steps_done = 0
         self._allocate(0)

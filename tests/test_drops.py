@@ -559,3 +559,57 @@ def test_a_convex_edge_pins_a_drop_until_its_weight_beats_gibbs(phi, device):
         if pin:
             assert 0.0 <= st.position[0, 2] < 1e-3 and not st.velocity[0].any() and c["pinned"] > 0, st.position[0]
     assert gone == {True: [False, True, True], False: [True, True, True]}, gone
+
+
+# --- drips along a corner under an overhang ---------------------------------------------------
+
+def overhang_sample() -> DropMesh:
+    """sample_meshes/overhang.obj in the z-up frame: a 0.8 m wide wall (its face at y = 0, normal
+    -y) under a slab whose underside (z = 0.6) meets it in a level corner from x = 0 to 0.8 m;
+    split to 1 cm."""
+    import trimesh
+
+    from conftest import SAMPLES
+
+    mesh = trimesh.load(SAMPLES / "overhang.obj", force="mesh")
+    v = np.asarray(mesh.vertices)
+    return DropMesh(np.c_[v[:, 0], -v[:, 2], v[:, 1]], np.asarray(mesh.faces), max_edge=0.01)
+
+
+def test_water_in_a_corner_under_an_overhang_drips_at_the_rayleigh_taylor_spacing(device):
+    """Drops of 20 uL seeded along the corner under the slab (on the wall 1 mm below it, x
+    uniform over 0.05-0.75 m) hang in it; the corner line (0.8 m) is cut into cells of the drip
+    spacing of a hanging film, lambda = 2 pi sqrt(2) l_c = 24.1 mm (the Rayleigh-Taylor
+    wavelength; 33 cells of 24.2 mm), whose water gathers into one bead in the cell's middle;
+    a bead heavier than the corner holds (~39 uL) runs down the wall.  Expected: the drops that
+    ran down the wall left from the cells' middles (where they passed 5 cm below the corner:
+    >= 85 % within a quarter cell, 6 mm, of one, where a uniform spread gives 50 %; from at least
+    10 cells; measured 26 of 28 drops, from 28 cells: a bead settles where the pull toward the
+    middle meets its retention, ~2 mm off, and leaves with what is left of its way along the
+    line); control, the drips off: the water merges end to end into filaments along the line,
+    which hold it (fewer than a quarter as many drops leave; measured 1)."""
+    mesh = overhang_sample()
+    p = DropParams()
+    assert p.drip_spacing == pytest.approx(0.02407, rel=1e-3)
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.05, 0.75, 160)
+    points = np.c_[x, np.full_like(x, -1e-4), np.full_like(x, 0.599)]
+    results = {}
+    for drips in (True, False):
+        sim = DropSim(mesh, DropParams(overhang_drips=drips), device)
+        if drips:
+            assert sim.drip_cells == 33
+        sim.seed(points, 2.0e-5)
+        xs, status = sim.run(3000, record_every=20)
+        # where each drop that ran down the wall was when it passed 5 cm below the corner
+        below = (xs[..., 2] < 0.55) & (status == K.ATTACHED)
+        left = below.any(axis=0)
+        x_left = xs[np.argmax(below, axis=0), np.arange(len(points)), 0][left]
+        cell = 0.8 / 33
+        off = np.abs((x_left / cell) % 1.0 - 0.5) * cell
+        results[drips] = (int(left.sum()), float((off < 0.25 * cell).mean()) if left.any() else 0.0,
+                          len(np.unique(np.floor(x_left / cell))))
+        assert sim.ledger()["relative"] < 1e-6
+    on, control = results[True], results[False]
+    assert on[0] >= 10 and on[1] >= 0.85 and on[2] >= 10, results
+    assert control[0] < 0.25 * on[0], results

@@ -87,6 +87,11 @@ class Surface:
                                                 #      beyond its vertex k, m (0: not a corner)
     corner_ahead: wp.array(dtype=wp.vec3)       # (F,) ... beyond its vertex k+1, m
     corner_chain: wp.array(dtype=wp.vec3i)      # (F,) component k: edge k's corner line, -1 if none
+    corner_s0: wp.array(dtype=wp.vec3)          # (F,) component k: position of vertex k along its line
+                                                #      (lines under an overhang), m
+    corner_s1: wp.array(dtype=wp.vec3)          # (F,) ... of vertex k+1, m
+    corner_cell: wp.array(dtype=wp.vec3)        # (F,) drip cell length of edge k's line, m (0: none)
+    corner_slot: wp.array(dtype=wp.vec3i)       # (F,) merge slot of the line's first drip cell (-1)
     lower: wp.vec3                              # bounding box for airborne drops, m
     upper: wp.vec3
 
@@ -325,13 +330,18 @@ def corner_accel(surf: Surface, phys: Physics, f: int, c: wp.vec3i, x: wp.vec3, 
     the underside alone), and runs along it where the corner slopes: the corner is a gutter."""
     g = c[0]
     k = c[1]
-    planes = surf.edge_normal[g]
-    u = 2.0 * wp.max(wp.dot(planes[k], x) - surf.edge_offset[g][k], 0.0) / w
+    t = surf.faces[g]
+    va = surf.vertices[t[k]]
+    e = wp.normalize(surf.vertices[t[(k + 1) % 3]] - va)
+    r = (x - va) - wp.dot(x - va, e) * e                # from the corner line to the drop
+    u = 2.0 * wp.length(r) / w
     n = surf.normal[f]
-    toward = -planes[k]
-    toward = toward - wp.dot(toward, n) * n
+    # toward the line in the drop's own face (the corner's edge may be that of the face across:
+    # its in-plane normal would point along this face's normal, e.g. for a drop on the wall
+    # below an overhang's corner)
+    toward = -r + wp.dot(r, n) * n
     lt = wp.length(toward)
-    if lt < 1.0e-6 or u >= 1.0:
+    if lt < 1.0e-9 or u >= 1.0:
         return wp.vec3(0.0, 0.0, 0.0)
     return (phys.corner * phys.gamma * w / m * 4.0 * u * (1.0 - u) / lt) * toward
 
@@ -355,8 +365,24 @@ def filament_accel(surf: Surface, phys: Physics, f: int, c: int, x: wp.vec3, m: 
     if wp.abs(wp.dot(e, phys.gravity)) > g * wp.sin(phys.corner_angle):
         drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
         return wp.vec3(0.0, 0.0, 0.0)                   # a sloping corner: gravity runs it
-    L = m / (phys.rho * phys.corner_section)
     along = wp.dot(x - va, e)
+    cell = surf.corner_cell[f][c]
+    if cell > 0.0:
+        # under an overhang: the hanging water gathers into the bead of its drip cell (the
+        # Rayleigh-Taylor instability of the hanging film, wavelength ~ the cell), drawn along
+        # the corner by the hanging film's head, |g|, toward the cell's middle (ramped to 0 over
+        # half a contact width there, where it settles); the bead leaves down the wall when the
+        # corner can no longer hold it
+        drops.drain[i] = wp.vec3(0.0, 0.0, 0.0)
+        s0 = surf.corner_s0[f][c]
+        s1 = surf.corner_s1[f][c]
+        span = s1 - s0
+        s = wp.clamp(s0 + wp.sign(span) * along, wp.min(s0, s1) + 1.0e-6, wp.max(s0, s1) - 1.0e-6)
+        j = wp.floor(s / cell)
+        gap = ((j + 0.5) * cell - s) * wp.sign(span)        # along e, m
+        w = contact_width(m, phys)
+        return (g * wp.clamp(gap / (0.5 * w), -1.0, 1.0)) * e
+    L = m / (phys.rho * phys.corner_section)
     o_ahead = wp.max(0.5 * L - (wp.length(vb - va) - along + surf.corner_ahead[f][c]), 0.0)
     o_back = wp.max(0.5 * L - (along + surf.corner_back[f][c]), 0.0)
     if o_ahead <= 0.0 and o_back <= 0.0:
@@ -743,6 +769,23 @@ def make_drop_kernels(sink=None) -> dict:
         w = contact_width(m, phys)
         hold = phys.c_a * phys.gamma * w                    # adhesion capacity F_a, N
         gn = wp.dot(phys.gravity, n)
+        if phys.detach != 0 and m * gn > hold and phys.corner > 0.0:
+            # an underside that cannot hold it, in a corner whose other face can (a wall below an
+            # overhang): the water touches both, so it goes on on that face, as at a face's end
+            cu = corner_near(surf, phys, f, x, w)
+            if cu[0] >= 0:
+                fa = cu[0]
+                fb = surf.neighbour[fa][cu[1]]
+                other = wp.where(wp.dot(phys.gravity, surf.normal[fb]) < wp.dot(phys.gravity, surf.normal[fa]), fb, fa)
+                n_o = surf.normal[other]
+                if other != f and m * wp.max(wp.dot(phys.gravity, n_o), 0.0) <= hold:
+                    f = other
+                    n = n_o
+                    x = settle_on_face(surf, f, x)
+                    v = v - wp.dot(v, n) * n
+                    gn = wp.dot(phys.gravity, n)
+                    drops.wet[i] = wetness(surf, f)
+                    wp.atomic_add(led.counters, COUNT_CORNER_TURN, 1)
         if phys.detach != 0 and m * gn > hold:              # underside: gravity pulls it off
             book_detach(drops, led, i, f, x + phys.eps * n, v, m, COUNT_DETACH_UNDERSIDE)
             return
@@ -957,7 +1000,20 @@ def make_drop_kernels(sink=None) -> dict:
             if cn[0] >= 0:
                 span = filament_span(surf, phys, cn[0], cn[1], m_new)
             drops.span[i] = span
-            if span > 0.0:
+            cell = surf.corner_cell[cn[0]][cn[1]]
+            if span > 0.0 and cell > 0.0:
+                # a bead of a drip cell: it merges with the water of its cell, not along the line
+                ta = surf.faces[cn[0]]
+                va = surf.vertices[ta[cn[1]]]
+                line_dir = wp.normalize(surf.vertices[ta[(cn[1] + 1) % 3]] - va)
+                s0 = surf.corner_s0[cn[0]][cn[1]]
+                s1 = surf.corner_s1[cn[0]][cn[1]]
+                sj = wp.clamp(s0 + wp.sign(s1 - s0) * wp.dot(x - va, line_dir), wp.min(s0, s1) + 1.0e-6,
+                              wp.max(s0, s1) - 1.0e-6)
+                span = wp.min(span, 0.5 * cell)
+                drops.span[i] = span
+                drops.slot[i] = surf.corner_slot[cn[0]][cn[1]] + wp.max(int(wp.floor(sj / cell)), 0)
+            elif span > 0.0:
                 drops.slot[i] = surf.faces.shape[0] + surf.corner_chain[cn[0]][cn[1]]
         wp.static(sink)(x, n, f, m_new, speed, wp.max(w, drops.spread[i]), dt, sink_state)
 
