@@ -895,10 +895,14 @@ def make_drop_kernels(sink=None) -> dict:
                 wp.atomic_add(led.counters, COUNT_CORNER_TURN, 1)
                 continue
             extra = edge_pinning(phys, bend, w)
+            if extra > 0.0 and phys.corner > 0.0:
+                if corner_near(surf, phys, f, xe, w)[0] >= 0:
+                    extra = 0.0         # water in a corner: the corner's other face goes on past the edge
             if extra > 0.0:
                 # Gibbs pinning: the drop's advancing contact line is held at the edge by the
                 # extra force ``extra``.  What pushes it over is its surplus drive across the
-                # edge, gravity's pull out over it less its share of the retention, g . u -
+                # edge, its drive's pull out over it (gravity's, and on the first face of the
+                # step the corners' and trails' too) less its share of the retention, a . u -
                 # a_r (v . u) / |v| (u the face's in-plane normal out through the edge; at
                 # steady speed this is the drag c_d mu w (v . u) / m), and its kinetic energy
                 # across the edge, which must pay the rest of the work over half a contact
@@ -910,7 +914,10 @@ def make_drop_kernels(sink=None) -> dict:
                 share = float(1.0)
                 if lv > 0.0:
                     share = wp.max(vo, 0.0) / lv
-                surplus = wp.max(wp.dot(phys.gravity, out) - a_r * share, 0.0)
+                drive = phys.gravity
+                if crossed == 0:
+                    drive = a                   # this face's drive (gravity, corners, trails), m/s^2
+                surplus = wp.max(wp.dot(drive, out) - a_r * share, 0.0)
                 short = extra / m - surplus                      # m/s^2 still needed to advance
                 if short > 0.0 and vo * vo <= short * w:         # 1/2 vo^2 <= short w / 2
                     el = wp.normalize(wp.cross(planes[k], n))
