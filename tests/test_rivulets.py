@@ -84,20 +84,16 @@ def streaks_below_block(out, spacing=0.0005, depth=0.3, margin=0.006, level=0.2,
 
 def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes):
     """The wall water the block's top catches drains along the corner where the top meets the
-    wall, down the corners of its sides with the wall, and on down the wall from the block's
-    lower corners (docs/physics.md 5.5): expected with rain, a streak within 1 cm of a lower
-    corner (x = 0.4 or 0.6 m), every streak below the block narrower than 15 mm (the rivulet is
-    at most 2 l_c = 5.4 mm wide; the 512 px draft map blurs it) and more than 10x longer than
-    wide.  Measured: 4.0 mm x the whole 0.3 m looked at, at the right corner, where the top's
-    filament drained (a filament drains at one end, drawn by the odds of its overhangs); the
-    left corner's one drop (30 uL) is held in the corner under the block, a bead of its first
-    drip cell lighter than the ~39 uL that drips (it drew a 3.5 mm x 5 cm streak before the
-    corner held drops below an overhang).  Control: with the rain off no streak below the
-    block at all."""
+    wall, down the corners of its sides with the wall, and on down the wall from the block's two
+    lower corners (docs/physics.md 5.5): expected with rain, a streak within 1 cm of each lower
+    corner (x = 0.4 and 0.6 m), each narrower than 15 mm (the rivulet is at most 2 l_c = 5.4 mm
+    wide; the 512 px draft map blurs it) and more than 10x longer than wide (measured: 11.5 mm x
+    the whole 0.3 m looked at, at each corner; the same with the Gibbs pinning and the drip
+    cells as without); with the rain off (control) no streak below the block at all."""
     on = streaks_below_block(bakes[30.0])
-    corners = [s for s in on if min(abs(s[0] + 0.5 * s[1] - c) for c in BLOCK_X) < 0.01]
-    assert corners, on
-    for x, width, length in on:
+    corners = {c: [s for s in on if abs(s[0] + 0.5 * s[1] - c) < 0.01] for c in BLOCK_X}
+    assert all(corners.values()), on
+    for x, width, length in (s for found in corners.values() for s in found):
         assert width < 0.015 and length > 10 * width, on
     assert streaks_below_block(bakes[0.0]) == []
 
@@ -109,13 +105,13 @@ def test_at_least_three_streaks_below_the_block(bakes):
     """Issue 19's target: at least 3 distinct streaks below the block, each narrow and more than
     10x longer than wide.  Width is read on the 512 px draft map (a texel ~2 mm: the issue's 3
     texels at 2048 px, 1.5 mm, cannot be resolved there), so narrow means < 15 mm here.
-    Measured with rain (the fixture's bake): 1 streak, 4.0 mm x 298 mm at the right lower corner
-    (2 before the pinning and the drip cells, 3.5 mm x 51 mm and 7.5 mm x 298 mm at the two
-    corners; with 12000 drops 1, 3 mm x 208 mm at the right): the block's front drops are pinned
-    at its lower edge until they drip (~60 uL), none wraps onto the underside, and the corner
-    under the block is fed only at its ends, by the side corners, so only its end cells could
-    drip.  Control: with the rain off no streak at all (expected 0, measured 0; also asserted,
-    without xfail, by the corner test above)."""
+    Measured with rain (the fixture's bake): 2 streaks, 11.5 mm x 298 mm at each lower corner
+    (as on main before the pinning and the drip cells): the block's front drops are pinned at
+    its lower edge until they drip (~60 uL), none wraps onto the underside, and the corner
+    under the block is fed only at its ends, by the side corners, whose water passes straight
+    down (heavier than the corner holds), so none of its drip cells drips.  Control: with the
+    rain off no streak at all (expected 0, measured 0; also asserted, without xfail, by the
+    corner test above)."""
     on = streaks_below_block(bakes[30.0])
     narrow = [s for s in on if s[1] < 0.015 and s[2] > 10 * s[1]]
     assert streaks_below_block(bakes[0.0]) == []
@@ -255,9 +251,10 @@ def test_streaks_form_below_the_mirror_and_not_elsewhere(car_bakes):
     [-0.4, 0.035] and [0.265, 0.4]).  Expected with rain: a streak column below the mirror more
     than 1 cm inside the span (its edges get the water that runs down beside the housing) and a
     share of streak columns below more than 3x that elsewhere.  Measured (the same bake from the
-    command line): below, 2 runs only at the span's edges (x = 0.095, 7 mm wide, and x = 0.2025,
-    2.5 mm), 9 % of the columns; elsewhere 75 % of the columns in 20 runs (the roof's runoff
-    washes the whole door); before the pinning and the drip cells 7 % and 75 %.  Control: with the rain off no streak column anywhere
+    command line): below, 1 run only, at the span's right edge (x = 0.201, 4 mm wide: the water
+    running down beside the housing), 3.6 % of the columns; elsewhere 79 % of the columns in 20
+    runs (the roof's runoff washes the whole door); on main before the pinning and the drip
+    cells 3.2 % and 87 %.  Control: with the rain off no streak column anywhere
     (expected 0)."""
     xs, on = door_streak_columns(car_bakes[30.0])
     inner = (xs > MIRROR_X[0] + 0.01) & (xs < MIRROR_X[1] - 0.01)
