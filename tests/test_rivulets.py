@@ -240,12 +240,11 @@ def car_bakes(tmp_path_factory):
     return {rate: _bake(root, f"car{int(rate)}", rate, model="car.obj") for rate in (30.0, 0.0)}
 
 
-@pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 19 target not met: drops on the mirror housing are held at its "
                    "faceted rim (Gibbs) and drip from it, none reaches the crease under it, and the roof's "
                    "runoff streaks the whole door (docs/physics.md 5.5)")
 def test_streaks_form_below_the_mirror_and_not_elsewhere(car_bakes):
-    """Issue 19's target on the car (draft, 4000 drops; ~4 min: slow).  Below the mirror: the
+    """Issue 19's target on the car (draft, 4000 drops; the two bakes ~1.5 min).  Below the mirror: the
     door under the housing, x in its base's span (0.095-0.205 m), 2 mm to 10 cm below the base's
     lowest point; elsewhere: the door at the same heights more than 6 cm beside that span (x in
     [-0.4, 0.035] and [0.265, 0.4]).  Expected with rain: a streak column below the mirror more
