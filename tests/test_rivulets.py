@@ -244,16 +244,16 @@ def car_bakes(tmp_path_factory):
                    "faceted rim (Gibbs) and drip from it, none reaches the crease under it, and the roof's "
                    "runoff streaks the whole door (docs/physics.md 5.5)")
 def test_streaks_form_below_the_mirror_and_not_elsewhere(car_bakes):
-    """Issue 19's target on the car (draft, 4000 drops; the two bakes ~1.5 min).  Below the mirror: the
-    door under the housing, x in its base's span (0.095-0.205 m), 2 mm to 10 cm below the base's
-    lowest point; elsewhere: the door at the same heights more than 6 cm beside that span (x in
-    [-0.4, 0.035] and [0.265, 0.4]).  Expected with rain: a streak column below the mirror more
-    than 1 cm inside the span (its edges get the water that runs down beside the housing) and a
-    share of streak columns below more than 3x that elsewhere.  Measured (the same bake from the
-    command line): below, 1 run only, at the span's right edge (x = 0.201, 4 mm wide: the water
-    running down beside the housing), 3.6 % of the columns; elsewhere 79 % of the columns in 20
-    runs (the roof's runoff washes the whole door); on main before the pinning and the drip
-    cells 3.2 % and 87 %.  Control: with the rain off no streak column anywhere
+    """Issue 19's target on the car (draft, 4000 drops; the two bakes ~1.5 min). Below the mirror:
+    the door under the housing, x in its base's span (0.095-0.205 m), 2 mm to 10 cm below the
+    base's lowest point; elsewhere: the door at the same heights more than 6 cm beside that span
+    (x in [-0.4, 0.035] and [0.265, 0.4]). Expected with rain: a streak column below the mirror
+    more than 1 cm inside the span (its edges get the water that runs down beside the housing)
+    and a share of streak columns below more than 3x that elsewhere. Measured (the same bake
+    from the command line): below, 1 run only, at the span's right edge (x = 0.201, 4 mm wide:
+    the water running down beside the housing), 3.6 % of the columns; elsewhere 79 % of the
+    columns in 20 runs (the roof's runoff washes the whole door); on main before the pinning and
+    the drip cells 3.2 % and 87 %. Control: with the rain off no streak column anywhere
     (expected 0)."""
     xs, on = door_streak_columns(car_bakes[30.0])
     inner = (xs > MIRROR_X[0] + 0.01) & (xs < MIRROR_X[1] - 0.01)
