@@ -77,9 +77,9 @@ def make_solver(n: int, device: str, l0: float = 0.01, shuffled: bool = False):
 def count_bytes(solver) -> int:
     """Bytes one substep's launches must move: each per-particle array argument once."""
     total = 0
-    original = solver.launch
+    original, original_split = solver.launch, solver.launch_split
 
-    def tally(kernel, dim, inputs):
+    def tally(inputs):
         nonlocal total
         for a in inputs:
             if isinstance(a, wp.array) and a.shape and a.shape[0] == solver.n:
@@ -88,12 +88,19 @@ def count_bytes(solver) -> int:
                 for v in vars(a).values():
                     if isinstance(v, wp.array) and v.shape and v.shape[0] == solver.n:
                         total += v.capacity
+
+    def launch(kernel, dim, inputs):
+        tally(inputs)
         original(kernel, dim, inputs)
 
-    solver.launch = tally
+    def launch_split(kernel, inputs):
+        tally(inputs)
+        original_split(kernel, inputs)
+
+    solver.launch, solver.launch_split = launch, launch_split
     solver._record_step()
     wp.synchronize_device(solver.device)
-    solver.launch = original
+    solver.launch, solver.launch_split = original, original_split
     return total
 
 
@@ -164,13 +171,16 @@ def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]
         wp.synchronize_device(device)
         samples.setdefault(name, []).append(time.perf_counter() - t0)
 
+    original_split = solver.launch_split
     solver.launch = lambda kernel, dim, inputs: timed(kernel.key.split("__")[-1], original_launch, kernel, dim, inputs)
+    solver.launch_split = lambda kernel, inputs: timed(kernel.key.split("__")[-1], original_split, kernel, inputs)
     solver.particles.grid.build = lambda x, h: timed("hash_grid_build", original_build, x, h)
     try:
         for _ in range(repeats):
             solver._record_step()
     finally:
-        solver.launch, solver.particles.grid.build = original_launch, original_build
+        solver.launch, solver.launch_split = original_launch, original_split
+        solver.particles.grid.build = original_build
     parts = {k: statistics.median(v) * len(v) / repeats for k, v in samples.items()}
     sort = []
     for _ in range(repeats):
@@ -210,6 +220,29 @@ def variant_table(sizes: list[int], device: str, repeats: int) -> list[str]:
                 cells.append(f"{seconds * 1e3:.3f} ({solver.neighbour_samples[-1]:.1f})")
                 print(f"{device} {name:24} {'shuffled' if shuffled else 'lattice':8} n={n}: {cells[-1]}", flush=True)
             lines.append(f"| {name} | {'shuffled' if shuffled else 'lattice'} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def cpu_thread_table(sizes: list[int], repeats: int) -> list[str]:
+    """ms per substep on the CPU with one thread and with every core (the neighbour passes split
+    over threads, stainbake/sim/threads.py), measured on the same solver in one run."""
+    from stainbake.sim.threads import SplitLauncher, cpu_threads
+
+    threads = cpu_threads()
+    lines = ["", f"One CPU bake on all cores ({threads} threads; ms / substep as a bake runs them):", "",
+             "| particles | 1 thread | all threads | ratio |", "|---|---|---|---|"]
+    for n in sizes:
+        solver = make_solver(n, "cpu")
+        p = solver.particles
+        reps = max(2, min(repeats, int(1e5 // n)))
+        timings: dict[int, list[float]] = {}
+        for count in (1, threads, 1, threads):           # interleaved: load drifts hit both alike
+            solver.split = SplitLauncher("cpu", count, [p.counters], [p.step_stats, p.penetration])
+            timings.setdefault(count, []).append(time_chunks(solver, "cpu", reps, graphs=False))
+        one, every = min(timings[1]), min(timings[threads])
+        lines.append(f"| {n} | {one * 1e3:.2f} | {every * 1e3:.2f} | {every / one:.2f} |")
+        print(f"cpu threads n={n}: 1 thread {one * 1e3:.2f} ms, {threads} threads {every * 1e3:.2f} ms, "
+              f"ratio {every / one:.2f}", flush=True)
     return lines
 
 
@@ -288,6 +321,8 @@ def run(argv=None) -> int:
               "| device | particles | " + " | ".join(KERNELS) + " |", "|---|---|" + "---|" * len(KERNELS)]
     for (device, n), parts in breakdown.items():
         lines.append(f"| {device} | {n} | " + " | ".join(f"{parts.get(k, 0.0) * 1e3:.3f}" for k in KERNELS) + " |")
+    if "cpu" in devices:
+        lines += cpu_thread_table([n for n in sizes if n <= args.cpu_max], args.repeats)
     if args.variants:
         lines += variant_table(args.variants, devices[-1], max(3, args.repeats // 3))
     text = "\n".join(lines) + "\n"

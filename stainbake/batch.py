@@ -326,6 +326,15 @@ def _gpu_env(gpus: list[str], slot: int) -> dict[str, str]:
     return {"CUDA_VISIBLE_DEVICES": gpus[slot % len(gpus)]}
 
 
+def _cpu_env(jobs: int):
+    """Worker environment for CPU bakes: each of ``jobs`` parallel bakes gets its share of the
+    cores for its neighbour passes (``STAINBAKE_CPU_THREADS``), so together they use each core once."""
+    from stainbake.sim.threads import THREADS_ENV, cpu_threads
+
+    share = str(max(1, cpu_threads() // max(1, jobs)))
+    return lambda slot: {THREADS_ENV: share}
+
+
 def run_batch(root, out=None, options: Options | None = None, jobs: int | None = None,
               executor: str = "local", address: str | None = None, pattern: str | list[str] = "*",
               contact_sheet: bool = True, **fields) -> dict:
@@ -435,7 +444,7 @@ def run_batch(root, out=None, options: Options | None = None, jobs: int | None =
             from stainbake.executors import run_local
 
             run_local(tasks, jobs, on_done, bake_task,
-                      worker_env=functools.partial(_gpu_env, gpus) if gpus else (lambda slot: {}))
+                      worker_env=functools.partial(_gpu_env, gpus) if gpus else _cpu_env(jobs))
         else:
             from stainbake.executors import run_ray
 

@@ -387,7 +387,7 @@ def make_kernels(module: str, Fx, hooks: dict):
             wp.static(EMIT[k])(i, w, fx)
 
     @kernel
-    def density(grid: wp.uint64, grid_order: int, fluid: Fluid, tables: Tables, field: WallField,
+    def density(grid: wp.uint64, grid_order: int, offset: int, fluid: Fluid, tables: Tables, field: WallField,
                 x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                 rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
                 wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int),
@@ -395,8 +395,9 @@ def make_kernels(module: str, Fx, hooks: dict):
         """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0.
         Neighbour positions come from pos4 = (x, .) (`pack_positions`); packs what `forces` reads
         of each neighbour into two 16-byte loads: pos4 = (x, p / rho^2), vel4 = (v, rho).  (A
-        neighbour may read pos4[i] while it is rewritten: its x part does not change.)"""
-        i = particle_of_thread(grid, grid_order, wp.tid())
+        neighbour may read pos4[i] while it is rewritten: its x part does not change.)  Thread
+        tid works on slot tid + offset (the CPU runs ranges of slots at once, :mod:`stainbake.sim.threads`)."""
+        i = particle_of_thread(grid, grid_order, wp.tid() + offset)
         if alive[i] != 1:
             vel4[i] = wp.vec4(0.0, 0.0, 0.0, 0.0)
             return
@@ -424,7 +425,7 @@ def make_kernels(module: str, Fx, hooks: dict):
         vel4[i] = wp.vec4(vi[0], vi[1], vi[2], value)
 
     @kernel
-    def forces(grid: wp.uint64, grid_order: int, fluid: Fluid, tables: Tables, field: WallField,
+    def forces(grid: wp.uint64, grid_order: int, offset: int, fluid: Fluid, tables: Tables, field: WallField,
                surf: Surface,
                clock: Clock, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                alive: wp.array(dtype=int), rho: wp.array(dtype=float),
@@ -440,11 +441,12 @@ def make_kernels(module: str, Fx, hooks: dict):
         `finish` copies it back); the largest speed and acceleration to stats (read by the next
         substep's clock).  A raindrop still falling (``falling[i]`` = 1: no neighbour and no wall
         within h since its emission) is at its terminal velocity, gravity balanced by air drag:
-        it keeps its emission velocity; its first neighbour or wall ends that for good."""
+        it keeps its emission velocity; its first neighbour or wall ends that for good.  Thread
+        tid works on slot tid + offset, as in `density`."""
         dt = clock.dt[0]
         if dt <= 0.0:
             return
-        i = particle_of_thread(grid, grid_order, wp.tid())
+        i = particle_of_thread(grid, grid_order, wp.tid() + offset)
         if alive[i] != 1:
             cell[i] = -1
             return

@@ -31,6 +31,7 @@ from stainbake.sim.model import SimModel
 from stainbake.sim.particles import Particles
 from stainbake.sim.result import SimResult
 from stainbake.sim.settings import SimSettings
+from stainbake.sim.threads import SplitLauncher, cpu_threads
 
 #: Substeps per chunk: one sort by cell and one host read-back (time, steps) per chunk.
 CHUNK_STEPS = 32
@@ -75,6 +76,10 @@ class Solver:
         self.h, self.l0, self.mass = model.h, model.l0, model.mass
         self.n = settings.max_particles
         self.particles = Particles(self.n, model, self, settings.hash_grid_dim)
+        #: the neighbour passes on the CPU run on all cores (threads.py); CUDA launches whole
+        self.split = SplitLauncher(device, 1 if wp.get_device(device).is_cuda else cpu_threads(),
+                                   [self.particles.counters],
+                                   [self.particles.step_stats, self.particles.penetration])
         self.surface_inputs = dict(surface_inputs or {})
         rain = self.effects["rain"]
         self.rain_velocities = rain_velocities(rain, self.active, settings.speed_cap)
@@ -159,6 +164,12 @@ class Solver:
     def launch(self, kernel, dim: int, inputs: list) -> None:
         """Launch ``kernel`` on the run's device and count it in ``launches``."""
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
+        self.launches[kernel.key.split("__")[-1]] += 1
+
+    def launch_split(self, kernel, inputs: list) -> None:
+        """Launch a neighbour pass (its third argument the slot offset) over every slot: on the
+        CPU over ranges of slots at once on all cores (:mod:`stainbake.sim.threads`)."""
+        self.split.launch(kernel, self.n, inputs)
         self.launches[kernel.key.split("__")[-1]] += 1
 
     def surface_input(self, name: str, default: float) -> np.ndarray:
@@ -251,7 +262,7 @@ class Solver:
                      p.age, p.water, p.emission, p.book, p.counters, p.last_cell, p.falling,
                      self.fx])
         self.compute_density()
-        self.launch(k["forces"], self.n, [p.grid.id, self.grid_order, m.fluid, m.tables, m.field,
+        self.launch_split(k["forces"], [p.grid.id, self.grid_order, m.fluid, m.tables, m.field,
                                           m.surf, self.clock, p.x, p.v, p.alive, p.rho, p.pressure,
                                           p.wall_sample, p.pos4, p.vel4, p.x_next, p.v_next, p.cell,
                                           p.step_stats, p.penetration, p.counters, p.falling,
@@ -268,7 +279,7 @@ class Solver:
         p.grid.build(p.x, self.grid_cell)
         self.launches["hash_grid_build"] += 1
         self.launch(sph.pack_positions, self.n, [p.x, p.pos4])
-        self.launch(self.kernels["density"], self.n, [p.grid.id, self.grid_order, m.fluid, m.tables,
+        self.launch_split(self.kernels["density"], [p.grid.id, self.grid_order, m.fluid, m.tables,
                                                       m.field, p.x, p.v, p.alive, p.rho, p.pressure,
                                                       p.wall_sample, p.counters, p.pos4, p.vel4])
 

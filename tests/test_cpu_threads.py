@@ -1,0 +1,65 @@
+"""One CPU bake on all cores: the neighbour passes split over threads give the same run, to the bit."""
+
+import numpy as np
+import pytest
+
+from stainbake.effects import parse_effects
+from stainbake.sim import SimSettings
+from stainbake.sim.analytic import ledge_scene
+from stainbake.sim.solver import Solver
+from stainbake.sim.threads import THREADS_ENV, SplitLauncher, cpu_threads
+
+def EFFECTS():
+    return parse_effects({"rain": {"rate": 80.0, "direction": [0.5, 0.0, -1.0], "azimuths": 4},
+                          "adhesion": {}, "evaporation": {"rate": 2.0}}, "effects")
+
+
+SETTINGS = SimSettings(particle_spacing=0.02, max_particles=12288, duration=0.25, spinup_max=0.25)
+
+
+def _run(monkeypatch, threads: int):
+    monkeypatch.setenv(THREADS_ENV, str(threads))
+    wall, spec = ledge_scene(0.05)
+    solver = Solver(wall, spec, SETTINGS, EFFECTS(), 5, "cpu")
+    solver.run(SETTINGS.duration)
+    return solver
+
+
+def test_threads_split_the_slots_and_change_nothing(monkeypatch):
+    """Expected: 3 threads split the 12288 slots into 3 ranges and the run (positions, velocities,
+    counters, time steps, surface statistics) is identical to the one-thread run; control: a
+    different rain seed differs (so the comparison can fail)."""
+    one = _run(monkeypatch, 1)
+    three = _run(monkeypatch, 3)
+    assert one.split.threads == 1 and three.split.threads == 3
+    assert len(three.split.ranges(three.n)) == 3
+    a, b = one.live_state(), three.live_state()
+    assert len(a["x"]) > 300
+    assert np.array_equal(a["id"], b["id"]) and np.array_equal(a["x"], b["x"]) and np.array_equal(a["v"], b["v"])
+    assert np.array_equal(one.particles.counters.numpy(), three.particles.counters.numpy())
+    assert one.dts == three.dts and one.steps == three.steps
+    assert float(one.particles.penetration.numpy()[0]) == float(three.particles.penetration.numpy()[0])
+    ra, rb = one.result(), three.result()
+    assert all(np.array_equal(ra.fields[k], rb.fields[k]) for k in ra.fields)
+    wall, spec = ledge_scene(0.05)
+    other = Solver(wall, spec, SETTINGS, EFFECTS(), 6, "cpu")
+    other.run(SETTINGS.duration)
+    assert not np.array_equal(other.result().fields["wetness"], ra.fields["wetness"])
+
+
+def test_cpu_threads_reads_the_environment(monkeypatch):
+    monkeypatch.setenv(THREADS_ENV, "2")
+    assert cpu_threads() == 2
+    monkeypatch.setenv(THREADS_ENV, "0")
+    assert cpu_threads() == 1
+    monkeypatch.delenv(THREADS_ENV)
+    assert cpu_threads() >= 1
+
+
+def test_ranges_cover_the_slots_once():
+    launcher = SplitLauncher("cpu", 4, [], [])
+    for n in (1, 4095, 10000, 65536):
+        ranges = launcher.ranges(n)
+        assert sum(c for _, c in ranges) == n and ranges[0][0] == 0
+        assert all(o + c == ranges[k + 1][0] for k, (o, c) in enumerate(ranges[:-1]))
+        assert len(ranges) == max(1, min(4, n // 4096))
