@@ -50,9 +50,10 @@ def water_block(n: int, l0: float) -> tuple[np.ndarray, float, float]:
     return pos.astype(np.float32), 2 * side_x * l0 + 4 * l0, side_z * l0
 
 
-def make_solver(n: int, device: str, l0: float = 0.01, shuffled: bool = False):
-    """The block of ``n`` particles in a solver; ``shuffled``: in random slot order (as rain
-    arrives), else in lattice order (already sorted along x, then y, then z)."""
+def make_solver(n: int, device: str, l0: float = 0.01, shuffled: bool = False, slots: int | None = None):
+    """The block of ``n`` particles in a solver of ``slots`` slots (default n; a bake's are
+    mostly free); ``shuffled``: in random slot order (as rain arrives), else in lattice order
+    (already sorted along x, then y, then z)."""
     from stainbake.sim.solver import Solver
 
     pos, width, height = water_block(n, l0)
@@ -67,7 +68,7 @@ def make_solver(n: int, device: str, l0: float = 0.01, shuffled: bool = False):
     surface = GridSpec.around(lo, hi, int(math.ceil((hi - lo).max() / (2 * voxel))) + 1, 0.0)
     effects = default_effects(*ALL_EFFECTS)
     effects["rain"] = type(effects["rain"])(rate=0.0)    # the block is the water: no new rain
-    settings = SimSettings(particle_spacing=l0, max_particles=n, duration=1.0,
+    settings = SimSettings(particle_spacing=l0, max_particles=slots or n, duration=1.0,
                            hash_grid_dim=min(256, max(32, int(round(width / (2 * l0))))))
     solver = Solver(wall, surface, settings, effects, seed=0, device=device)
     solver.place(pos)
@@ -229,19 +230,21 @@ def cpu_thread_table(sizes: list[int], repeats: int) -> list[str]:
     from stainbake.sim.threads import SplitLauncher, cpu_threads
 
     threads = cpu_threads()
-    lines = ["", f"One CPU bake on all cores ({threads} threads; ms / substep as a bake runs them):", "",
-             "| particles | 1 thread | all threads | ratio |", "|---|---|---|---|"]
-    for n in sizes:
-        solver = make_solver(n, "cpu")
+    lines = ["", f"One CPU bake on all cores ({threads} threads; ms / substep as a bake runs them; "
+             "slots: the solver's particle slots, live ones sorted first as in a bake):", "",
+             "| particles | slots | 1 thread | all threads | ratio |", "|---|---|---|---|---|"]
+    for n, slots in [(n, n) for n in sizes] + [(sizes[-1], 4 * sizes[-1])]:
+        solver = make_solver(n, "cpu", slots=slots)
         p = solver.particles
         reps = max(2, min(repeats, int(1e5 // n)))
+        p = solver.particles
         timings: dict[int, list[float]] = {}
         for count in (1, threads, 1, threads):           # interleaved: load drifts hit both alike
             solver.split = SplitLauncher("cpu", count, [p.counters], [p.step_stats, p.penetration])
             timings.setdefault(count, []).append(time_chunks(solver, "cpu", reps, graphs=False))
         one, every = min(timings[1]), min(timings[threads])
-        lines.append(f"| {n} | {one * 1e3:.2f} | {every * 1e3:.2f} | {every / one:.2f} |")
-        print(f"cpu threads n={n}: 1 thread {one * 1e3:.2f} ms, {threads} threads {every * 1e3:.2f} ms, "
+        lines.append(f"| {n} | {slots} | {one * 1e3:.2f} | {every * 1e3:.2f} | {every / one:.2f} |")
+        print(f"cpu threads n={n} slots={slots}: 1 thread {one * 1e3:.2f} ms, {threads} threads {every * 1e3:.2f} ms, "
               f"ratio {every / one:.2f}", flush=True)
     return lines
 

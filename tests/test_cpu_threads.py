@@ -32,7 +32,7 @@ def test_threads_split_the_slots_and_change_nothing(monkeypatch):
     one = _run(monkeypatch, 1)
     three = _run(monkeypatch, 3)
     assert one.split.threads == 1 and three.split.threads == 3
-    assert len(three.split.ranges(three.n)) == 3
+    assert three.split.parts(three.n) == 3
     a, b = one.live_state(), three.live_state()
     assert len(a["x"]) > 300
     assert np.array_equal(a["id"], b["id"]) and np.array_equal(a["x"], b["x"]) and np.array_equal(a["v"], b["v"])
@@ -56,10 +56,31 @@ def test_cpu_threads_reads_the_environment(monkeypatch):
     assert cpu_threads() >= 1
 
 
-def test_ranges_cover_the_slots_once():
-    launcher = SplitLauncher("cpu", 4, [], [])
-    for n in (1, 4095, 10000, 65536):
-        ranges = launcher.ranges(n)
-        assert sum(c for _, c in ranges) == n and ranges[0][0] == 0
-        assert all(o + c == ranges[k + 1][0] for k, (o, c) in enumerate(ranges[:-1]))
-        assert len(ranges) == max(1, min(4, n // 4096))
+def test_parts_take_every_slot_once_and_share_the_live_ones():
+    """The block-dealt parts cover 0..n-1 exactly once (checked by running a kernel that counts
+    each slot), and slots live only at the front (as a bake's, free slots sorted last) are
+    shared: 3 parts of 65536 slots with 20000 live get 6144-7712 each (blocks of 2048 slots
+    dealt in turn; contiguous thirds would give 20000, 0, 0)."""
+    import warp as wp
+
+    from stainbake.kernels.sph import slot_of_thread
+
+    @wp.kernel
+    def mark(part: int, parts: int, seen: wp.array(dtype=int), owner: wp.array(dtype=int)):
+        slot = slot_of_thread(wp.tid(), part, parts)
+        if slot >= seen.shape[0]:
+            return
+        seen[slot] = seen[slot] + 1
+        owner[slot] = part
+
+    launcher = SplitLauncher("cpu", 3, [], [])
+    for n in (1, 4095, 10000, 65536, 65537):
+        parts = launcher.parts(n)
+        assert parts == max(1, min(3, n // 4096))
+        seen, owner = wp.zeros(n, dtype=int, device="cpu"), wp.zeros(n, dtype=int, device="cpu")
+        for part, dim in enumerate(launcher.dims(n, parts)):
+            wp.launch(mark, dim=dim, inputs=[part, parts, seen, owner], device="cpu")
+        assert (seen.numpy() == 1).all(), n
+        if n == 65536:
+            live = np.bincount(owner.numpy()[:20000], minlength=3)
+            assert live.min() >= 6144 and live.max() <= 7712, live

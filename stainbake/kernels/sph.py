@@ -173,6 +173,21 @@ def table_lookup(table: wp.array(dtype=float), inv_step: float, d: float) -> flo
     return table[i] * (1.0 - t) + table[i + 1] * t
 
 
+#: Slots per block of a split launch (:func:`slot_of_thread`): 8 KiB of float32 per array, so
+#: two parts never write the same cache line and each walks long runs of neighbouring slots
+#: (measured on 2 cores at 64k: 0.63x of one thread with blocks of 256, 0.59x with 2048).
+SPLIT_BLOCK = wp.constant(2048)
+
+
+@wp.func
+def slot_of_thread(tid: int, part: int, parts: int) -> int:
+    """The slot thread ``tid`` of launch ``part`` of ``parts`` takes: the slots in blocks of
+    SPLIT_BLOCK, dealt to the parts in turn (block b to part b % parts), so each part gets about
+    as many live particles wherever they sit among the slots; parts = 1: slot = tid."""
+    block = tid // SPLIT_BLOCK
+    return (block * parts + part) * SPLIT_BLOCK + tid - block * SPLIT_BLOCK
+
+
 @wp.func
 def particle_of_thread(grid: wp.uint64, grid_order: int, tid: int) -> int:
     """The particle thread ``tid`` works on: the hash grid's order (grid_order = 1) or the
@@ -387,7 +402,7 @@ def make_kernels(module: str, Fx, hooks: dict):
             wp.static(EMIT[k])(i, w, fx)
 
     @kernel
-    def density(grid: wp.uint64, grid_order: int, offset: int, fluid: Fluid, tables: Tables, field: WallField,
+    def density(grid: wp.uint64, grid_order: int, part: int, parts: int, fluid: Fluid, tables: Tables, field: WallField,
                 x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                 rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
                 wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int),
@@ -395,9 +410,13 @@ def make_kernels(module: str, Fx, hooks: dict):
         """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0.
         Neighbour positions come from pos4 = (x, .) (`pack_positions`); packs what `forces` reads
         of each neighbour into two 16-byte loads: pos4 = (x, p / rho^2), vel4 = (v, rho).  (A
-        neighbour may read pos4[i] while it is rewritten: its x part does not change.)  Thread
-        tid works on slot tid + offset (the CPU runs ranges of slots at once, :mod:`stainbake.sim.threads`)."""
-        i = particle_of_thread(grid, grid_order, wp.tid() + offset)
+        neighbour may read pos4[i] while it is rewritten: its x part does not change.)  Launch
+        ``part`` of ``parts`` (:func:`slot_of_thread`; the CPU runs the parts at once,
+        :mod:`stainbake.sim.threads`)."""
+        slot = slot_of_thread(wp.tid(), part, parts)
+        if slot >= x.shape[0]:
+            return
+        i = particle_of_thread(grid, grid_order, slot)
         if alive[i] != 1:
             vel4[i] = wp.vec4(0.0, 0.0, 0.0, 0.0)
             return
@@ -425,7 +444,7 @@ def make_kernels(module: str, Fx, hooks: dict):
         vel4[i] = wp.vec4(vi[0], vi[1], vi[2], value)
 
     @kernel
-    def forces(grid: wp.uint64, grid_order: int, offset: int, fluid: Fluid, tables: Tables, field: WallField,
+    def forces(grid: wp.uint64, grid_order: int, part: int, parts: int, fluid: Fluid, tables: Tables, field: WallField,
                surf: Surface,
                clock: Clock, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                alive: wp.array(dtype=int), rho: wp.array(dtype=float),
@@ -441,12 +460,15 @@ def make_kernels(module: str, Fx, hooks: dict):
         `finish` copies it back); the largest speed and acceleration to stats (read by the next
         substep's clock).  A raindrop still falling (``falling[i]`` = 1: no neighbour and no wall
         within h since its emission) is at its terminal velocity, gravity balanced by air drag:
-        it keeps its emission velocity; its first neighbour or wall ends that for good.  Thread
-        tid works on slot tid + offset, as in `density`."""
+        it keeps its emission velocity; its first neighbour or wall ends that for good.  Launch
+        ``part`` of ``parts``, as `density`."""
         dt = clock.dt[0]
         if dt <= 0.0:
             return
-        i = particle_of_thread(grid, grid_order, wp.tid() + offset)
+        slot = slot_of_thread(wp.tid(), part, parts)
+        if slot >= x.shape[0]:
+            return
+        i = particle_of_thread(grid, grid_order, slot)
         if alive[i] != 1:
             cell[i] = -1
             return

@@ -1,12 +1,14 @@
-"""One CPU bake on all cores: the neighbour passes split into ranges of slots run at once.
+"""One CPU bake on all cores: the neighbour passes split into parts run at once.
 
 Warp's CPU backend runs a launch on one core, but a launch releases Python's GIL, so launches
 from several threads run in parallel.  The passes split here (density, forces: 90 % of a
 substep) write only their own particle's outputs; what they share are the run's counters (sums),
 the substep's maxima (speed, acceleration) and the deepest penetration (a maximum), which Warp's
-CPU atomics update without locking.  So each range but the first gets its own copy of those
+CPU atomics update without locking.  So each part but the first gets its own copy of those
 three arrays, added or maxed into the run's after the launch: the results are the same to the
-bit as one launch (each particle's sums are taken in the same order).  CUDA launches are not split.
+bit as one launch (each particle's sums are taken in the same order).  A part is every
+``parts``-th block of 256 slots (``sph.slot_of_thread``), so the parts share the live particles
+evenly wherever they sit (a bake's slots are mostly free, sorted last).  CUDA launches are not split.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ import warp as wp
 
 #: Environment variable that caps the threads of one CPU bake (a batch gives each worker its share).
 THREADS_ENV = "STAINBAKE_CPU_THREADS"
-#: Fewer slots than this per range are not worth a thread.
+#: Fewer slots than this per part are not worth a thread.
 MIN_SLOTS_PER_THREAD = 4096
+#: Slots per block dealt to the parts in turn (= sph.SPLIT_BLOCK).
+BLOCK = 2048
 
 
 def cpu_threads() -> int:
@@ -39,9 +43,9 @@ def cpu_threads() -> int:
 
 
 class SplitLauncher:
-    """Launches a per-slot kernel whose third argument is the slot offset over ``threads`` ranges
-    at once, each with private copies of the ``shared`` arrays (counters: added; the others:
-    maxed), merged into the originals after every launch."""
+    """Launches a neighbour pass (its third and fourth arguments ``part``, ``parts``) in
+    ``threads`` parts at once, each with private copies of the shared arrays (``shared_sums``:
+    added, ``shared_maxima``: maxed), merged into the originals after every launch."""
 
     def __init__(self, device, threads: int, shared_sums: list[wp.array], shared_maxima: list[wp.array]):
         self.device, self.threads = device, max(1, int(threads))
@@ -51,38 +55,42 @@ class SplitLauncher:
         self.pool = ThreadPoolExecutor(self.threads - 1) if self.threads > 1 else None
         self.loaded: set[str] = set()
 
-    def ranges(self, n: int) -> list[tuple[int, int]]:
-        """(offset, count) of each thread's slots: contiguous, about equal."""
-        parts = max(1, min(self.threads, n // MIN_SLOTS_PER_THREAD))
-        bounds = np.linspace(0, n, parts + 1).astype(int)
-        return [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    def parts(self, n: int) -> int:
+        """How many parts ``n`` slots are split into."""
+        return max(1, min(self.threads, n // MIN_SLOTS_PER_THREAD))
+
+    def dims(self, n: int, parts: int) -> list[int]:
+        """Threads of each part's launch: its blocks of BLOCK slots (the last may run past n:
+        those threads return)."""
+        if parts == 1:
+            return [n]
+        blocks = -(-n // BLOCK)
+        return [-(-(blocks - part) // parts) * BLOCK for part in range(parts)]
 
     def launch(self, kernel, n: int, inputs: list) -> None:
-        """``kernel`` over slots 0..n-1; ``inputs`` without the offset (inserted third)."""
-        ranges = self.ranges(n)
-        if self.pool is None or len(ranges) == 1 or kernel.key not in self.loaded:
-            wp.launch(kernel, dim=n, inputs=inputs[:2] + [0] + inputs[2:], device=self.device)
+        """``kernel`` over slots 0..n-1; ``inputs`` without (part, parts), inserted third."""
+        parts = self.parts(n)
+        if self.pool is None or parts == 1 or kernel.key not in self.loaded:
+            wp.launch(kernel, dim=n, inputs=inputs[:2] + [0, 1] + inputs[2:], device=self.device)
             self.loaded.add(kernel.key)        # the first launch loads the module, alone
             return
+        dims = self.dims(n, parts)
 
         def run(part: int) -> None:
-            offset, count = ranges[part]
             args = inputs if part == 0 else [self.copies[part - 1].get(id(a), a) for a in inputs]
-            wp.launch(kernel, dim=count, inputs=args[:2] + [offset] + args[2:], device=self.device)
+            wp.launch(kernel, dim=dims[part], inputs=args[:2] + [part, parts] + args[2:], device=self.device)
 
-        futures = [self.pool.submit(run, part) for part in range(1, len(ranges))]
+        futures = [self.pool.submit(run, part) for part in range(1, parts)]
         run(0)
         for f in futures:
             f.result()
-        self.merge(len(ranges) - 1)
+        self.merge(parts - 1)
 
     def merge(self, used: int) -> None:
         """Add (sums) or max (maxima) the first ``used`` copies into the shared arrays; zero them."""
         for copies in self.copies[:used]:
             for shared, combine in [(a, np.add) for a in self.sums] + [(a, np.maximum) for a in self.maxima]:
                 mine = copies[id(shared)]
-                if mine is None:
-                    continue
                 out = shared.numpy()                     # CPU arrays: views, no copy
                 combine(out, mine.numpy(), out=out)
                 mine.zero_()
