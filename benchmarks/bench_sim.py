@@ -8,9 +8,11 @@ is stepped with all effects (rain, adhesion, insoluble and soluble dirt, evapora
 Each size and device: warm-up chunks (compilation, graph capture), then the median of many
 synchronised chunks of ``CHUNK_STEPS`` substeps as a bake runs them (on CUDA: CUDA graphs, the
 per-chunk sort by cell and the host read-back included), and the same chunks launched eagerly.
-Prints ns per particle-substep, the ratio to CPU, and a floor: the bytes the substep's launches
-must move (every per-particle array each launch takes, read or written once) over the card's
-measured copy bandwidth.  Writes benchmarks/results/sim.md.
+Prints ns per particle-substep and ps per neighbour visit, the ratio to CPU, and a floor: the
+bytes the substep's launches must move (every per-particle array each launch takes, read or
+written once) over the card's measured copy bandwidth; then Warp's own SPH example timed on each
+device in the same run (the peer baseline), and on the CPU one thread against all.  Writes
+benchmarks/results/sim.md.
 """
 
 from __future__ import annotations
@@ -249,6 +251,29 @@ def cpu_thread_table(sizes: list[int], repeats: int) -> list[str]:
     return lines
 
 
+def warp_example_row(device: str) -> dict:
+    """Warp's own SPH example (``warp.examples.core.example_sph``: density, pressure and
+    viscosity over a hash grid, no walls, adhesion or dirt) on ``device``, as the peer baseline:
+    its substeps timed over one of its frames after a warm-up frame."""
+    from scipy.spatial import cKDTree
+    from warp.examples.core import example_sph
+
+    with wp.ScopedDevice(device):
+        example = example_sph.Example(stage_path=None)
+        example.step()                                   # compile and warm up
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        example.step()
+        wp.synchronize_device(device)
+        seconds = (time.perf_counter() - t0) / example.sim_step_to_frame_ratio
+        x = example.x.numpy()
+    pairs = cKDTree(x).query_pairs(example.smoothing_length, output_type="ndarray")
+    neighbours = 2.0 * len(pairs) / len(x)
+    return {"device": device, "particles": len(x), "neighbours": neighbours, "ms": seconds * 1e3,
+            "ns_per_particle": seconds * 1e9 / len(x),
+            "ps_per_visit": seconds * 1e12 / max(len(x) * neighbours, 1e-30)}
+
+
 def _sizes(text: str) -> list[int]:
     """A comma list of particle counts (argparse type: a bad one is a usage error, exit 2)."""
     try:
@@ -267,6 +292,8 @@ def run(argv=None) -> int:
     p.add_argument("--cpu-max", type=int, default=64000, help="largest size timed on the CPU")
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--out", default=str(RESULTS / "sim.md"))
+    p.add_argument("--no-peer", dest="peer", action="store_false",
+                   help="skip the peer baseline (Warp's own SPH example on each device)")
     p.add_argument("--variants", type=_sizes, default=[], help="sizes (comma list) at which to time the tuning "
                                                   "variants on the last device (none by default)")
     args = p.parse_args(argv)
@@ -298,6 +325,7 @@ def run(argv=None) -> int:
             floor = nbytes / bw
             rows.append({"device": device, "particles": live, "neighbours": neighbours,
                          "ms": seconds * 1e3, "eager_ms": eager * 1e3, "ns_per_particle": ns,
+                         "ps_per_visit": seconds * 1e12 / max(live * neighbours, 1e-30),
                          "graphs": solver.graph_note,
                          "cpu_ratio": cpu_ns.get(n, float("nan")) / ns,
                          "floor_ms": floor * 1e3, "above_floor": seconds / floor,
@@ -309,11 +337,12 @@ def run(argv=None) -> int:
     name = wp.get_device(devices[-1]).name if devices[-1] != "cpu" else platform.processor() or "cpu"
     lines = [f"# Simulation substep, all effects ({time.strftime('%Y-%m-%d')}, {name}, warp {wp.__version__})",
              "", "| device | particles | neighbours | ms / substep | eager ms | ns / particle-substep "
-             "| x CPU | floor ms | x floor | copy GB/s | launches | empty launches ms |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| ps / neighbour visit | x CPU | floor ms | x floor | copy GB/s | launches | empty launches ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['device']} | {r['particles']} | {r['neighbours']:.1f} | {r['ms']:.3f} | "
-                     f"{r['eager_ms']:.3f} | {r['ns_per_particle']:.2f} | {r['cpu_ratio']:.1f} | {r['floor_ms']:.3f} | "
+                     f"{r['eager_ms']:.3f} | {r['ns_per_particle']:.2f} | {r['ps_per_visit']:.0f} | "
+                     f"{r['cpu_ratio']:.1f} | {r['floor_ms']:.3f} | "
                      f"{r['above_floor']:.1f} | {r['bandwidth_gbs']:.0f} | {r['launches']} | "
                      f"{r['launch_ms']:.3f} |")
     notes = sorted({f"{r['device']}: {r['graphs']}" for r in rows})
@@ -324,6 +353,17 @@ def run(argv=None) -> int:
               "| device | particles | " + " | ".join(KERNELS) + " |", "|---|---|" + "---|" * len(KERNELS)]
     for (device, n), parts in breakdown.items():
         lines.append(f"| {device} | {n} | " + " | ".join(f"{parts.get(k, 0.0) * 1e3:.3f}" for k in KERNELS) + " |")
+    if args.peer:
+        lines += ["", "Peer baseline: Warp's own SPH example (`warp.examples.core.example_sph`: density, "
+                  "pressure, viscosity, no walls, adhesion or dirt), its substeps timed in this run:", "",
+                  "| device | particles | neighbours | ms / substep | ns / particle-substep | ps / neighbour visit |",
+                  "|---|---|---|---|---|---|"]
+        for device in devices:
+            r = warp_example_row(device)
+            print(f"warp example_sph {device}: {r['particles']} particles, {r['neighbours']:.1f} neighbours, "
+                  f"{r['ms']:.3f} ms, {r['ns_per_particle']:.2f} ns/p, {r['ps_per_visit']:.0f} ps/visit", flush=True)
+            lines.append(f"| {device} | {r['particles']} | {r['neighbours']:.1f} | {r['ms']:.3f} | "
+                         f"{r['ns_per_particle']:.2f} | {r['ps_per_visit']:.0f} |")
     if "cpu" in devices:
         lines += cpu_thread_table([n for n in sizes if n <= args.cpu_max], args.repeats)
     if args.variants:
