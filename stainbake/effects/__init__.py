@@ -70,8 +70,9 @@ def parse_effects(table: dict | None, where: str) -> dict[str, object]:
             if needed not in out:
                 raise ConfigError(f"effect {where}.{name} needs effect {needed}; add [{where}.{needed}]")
     if "wind" in out and out["rain"].azimuths > 1:
-        raise ConfigError(f"{where}.rain.azimuths = {out['rain'].azimuths} with effect {where}.wind: "
-                          "the wind blows from one direction; set azimuths = 1 (or remove the wind)")
+        raise ConfigError(f"{where}.rain.azimuths = {out['rain'].azimuths} and {where}.wind do not go "
+                          f"together: the wind blows from one direction; set {where}.rain.azimuths = 1 "
+                          f"(or remove {where}.wind)")
     return out
 
 
