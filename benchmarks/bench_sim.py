@@ -229,7 +229,7 @@ def variant_table(sizes: list[int], device: str, repeats: int) -> list[str]:
 def cpu_thread_table(sizes: list[int], repeats: int) -> list[str]:
     """ms per substep on the CPU with one thread and with every core (the neighbour passes split
     over threads, stainbake/sim/threads.py), measured on the same solver in one run."""
-    from stainbake.sim.threads import SplitLauncher, cpu_threads
+    from stainbake.sim.threads import cpu_threads
 
     threads = cpu_threads()
     lines = ["", f"One CPU bake on all cores ({threads} threads; ms / substep as a bake runs them; "
@@ -237,12 +237,10 @@ def cpu_thread_table(sizes: list[int], repeats: int) -> list[str]:
              "| particles | slots | 1 thread | all threads | ratio |", "|---|---|---|---|---|"]
     for n, slots in [(n, n) for n in sizes] + [(sizes[-1], 4 * sizes[-1])]:
         solver = make_solver(n, "cpu", slots=slots)
-        p = solver.particles
         reps = max(2, min(repeats, int(1e5 // n)))
-        p = solver.particles
         timings: dict[int, list[float]] = {}
         for count in (1, threads, 1, threads):           # interleaved: load drifts hit both alike
-            solver.split = SplitLauncher("cpu", count, [p.counters], [p.step_stats, p.penetration])
+            solver.split = solver.split_launcher(count)
             timings.setdefault(count, []).append(time_chunks(solver, "cpu", reps, graphs=False))
         one, every = min(timings[1]), min(timings[threads])
         lines.append(f"| {n} | {slots} | {one * 1e3:.2f} | {every * 1e3:.2f} | {every / one:.2f} |")

@@ -88,7 +88,7 @@ def make_rain(model, params, velocities: np.ndarray, seed: int, distance: np.nda
     for velocity in velocities:
         for origin, u, v, area in emission_faces(velocity, lo, hi, foot_lo, foot_hi, z, z_top,
                                                  z_bottom, params.margin):
-            if area > 1e-9 * max(abs(params.margin), 1.0):    # not the round-off of a face the rain runs along
+            if area > 1e-12:                      # m^2: not the round-off of a face the rain runs along
                 faces.append((origin, u, v, area / len(velocities)))
                 face_velocity.append(velocity)
     area = np.array([f[3] for f in faces])                # perpendicular-flux areas, m^2

@@ -77,9 +77,7 @@ class Solver:
         self.n = settings.max_particles
         self.particles = Particles(self.n, model, self, settings.hash_grid_dim)
         #: the neighbour passes on the CPU run on all cores (threads.py); CUDA launches whole
-        self.split = SplitLauncher(device, 1 if wp.get_device(device).is_cuda else cpu_threads(),
-                                   [self.particles.counters],
-                                   [self.particles.step_stats, self.particles.penetration])
+        self.split = self.split_launcher(1 if wp.get_device(device).is_cuda else cpu_threads())
         self.surface_inputs = dict(surface_inputs or {})
         rain = self.effects["rain"]
         self.rain_velocities = rain_velocities(rain, self.active, settings.speed_cap)
@@ -166,9 +164,15 @@ class Solver:
         wp.launch(kernel, dim=dim, inputs=inputs, device=self.device)
         self.launches[kernel.key.split("__")[-1]] += 1
 
+    def split_launcher(self, threads: int) -> SplitLauncher:
+        """A launcher of the neighbour passes in ``threads`` parts, with private copies of what
+        the passes share (the counters; the step maxima and the penetration)."""
+        p = self.particles
+        return SplitLauncher(self.device, threads, [p.counters], [p.step_stats, p.penetration])
+
     def launch_split(self, kernel, inputs: list) -> None:
-        """Launch a neighbour pass (its third argument the slot offset) over every slot: on the
-        CPU over ranges of slots at once on all cores (:mod:`stainbake.sim.threads`)."""
+        """Launch a neighbour pass (its third and fourth arguments: part, parts) over every slot:
+        on the CPU in parts at once on all cores (:mod:`stainbake.sim.threads`)."""
         self.split.launch(kernel, self.n, inputs)
         self.launches[kernel.key.split("__")[-1]] += 1
 

@@ -7,7 +7,7 @@ the substep's maxima (speed, acceleration) and the deepest penetration (a maximu
 CPU atomics update without locking.  So each part but the first gets its own copy of those
 three arrays, added or maxed into the run's after the launch: the results are the same to the
 bit as one launch (each particle's sums are taken in the same order).  A part is every
-``parts``-th block of 256 slots (``sph.slot_of_thread``), so the parts share the live particles
+``parts``-th block of ``sph.SPLIT_BLOCK`` slots (``sph.slot_of_thread``), so the parts share the live particles
 evenly wherever they sit (a bake's slots are mostly free, sorted last).  CUDA launches are not split.
 """
 
@@ -19,12 +19,12 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import warp as wp
 
+from stainbake.kernels.sph import SPLIT_BLOCK as BLOCK
+
 #: Environment variable that caps the threads of one CPU bake (a batch gives each worker its share).
 THREADS_ENV = "STAINBAKE_CPU_THREADS"
 #: Fewer slots than this per part are not worth a thread.
 MIN_SLOTS_PER_THREAD = 4096
-#: Slots per block dealt to the parts in turn (= sph.SPLIT_BLOCK).
-BLOCK = 2048
 
 
 def cpu_threads() -> int:
