@@ -494,6 +494,44 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
     assert np.array_equal(results[0][0], initial)                # no drops: nothing moves
 
 
+def test_drops_on_a_curved_wall_wash_every_cell_under_their_footprint(device):
+    """A vertical cylinder (radius 0.1 m, 96 facets, 1 cm drop faces) with 1 g/m^2 of dirt in a
+    2 mm fine store; ten 50 uL drops run down it with a 1 cm footprint and a pick-up strong
+    enough to take all the dirt they pass over.  A footprint point 1 cm across the drop's face
+    lies up to 0.5 mm (a quarter cell) off the curved surface and may round to the cell beside
+    the one the surface crosses: the exchange reads the point's column (the cells along its
+    normal, :func:`stainbake.kernels.fine.column_entry`).  Expected: no entry within 4 mm of a
+    path keeps more than half its dirt (measured: none; 17 % kept all of it when each point
+    took only its nearest cell); with no drops the ground is untouched (control)."""
+    import trimesh
+
+    from stainbake.drops import make_dirt
+    from stainbake.fine import FineStore
+
+    radius = 0.1
+    cylinder = trimesh.creation.cylinder(radius=radius, height=0.2, sections=96)
+    mesh = DropMesh(np.asarray(cylinder.vertices), np.asarray(cylinder.faces), max_edge=0.01)
+    store = FineStore.from_mesh(mesh.vertices, mesh.faces, cell=0.002)
+    initial = 1e-3 * store.area.astype(np.float64)
+    centres, axes = store.entry_geometry()
+    angles = np.radians(np.arange(0.0, 90.0, 9.0))
+    starts = np.c_[radius * np.cos(angles), radius * np.sin(angles), np.full(len(angles), 0.08)]
+    kept = {}
+    for drops in (len(starts), 0):
+        dirt = make_dirt(store, initial, pickup=1e4, device=device)
+        sim = DropSim(mesh, DropParams(), device, dirt=dirt)
+        if drops:
+            sim.seed(starts, np.full(drops, 5e-5), spread=0.01)
+            sim.run(1500)
+        kept[drops] = dirt.ground.numpy() / np.maximum(initial, 1e-30)
+    azimuth = np.arctan2(centres[:, 1], centres[:, 0])
+    off_path = np.min(np.abs(azimuth[:, None] - angles[None, :]), axis=1) * radius
+    under = (np.abs(axes[:, 2]) < 0.5) & (off_path < 0.004) & (np.abs(centres[:, 2]) < 0.06)
+    assert under.sum() > 1000
+    assert (kept[len(starts)][under] > 0.5).mean() == 0.0, (kept[len(starts)][under] > 0.5).mean()
+    assert np.allclose(kept[0][initial > 0], 1.0)                 # no drops: nothing washed
+
+
 # --- Gibbs pinning at convex edges ------------------------------------------------------------
 
 def bent_wall(phi_deg: float, cell: float = 0.01):

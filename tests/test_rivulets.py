@@ -136,6 +136,20 @@ def test_streaks_wash_the_dirt_they_run_over(bakes):
     assert "dirt_kg" not in json.loads((bakes[0.0] / "bake.json").read_text())["exposure"]["rivulets"]
 
 
+def test_no_texel_keeps_more_dirt_than_landed_on_it(bakes):
+    """The drops' ratio r moves a cell's surviving dirt between its texels (r = 20 where they
+    missed a texel among washed ones) but a texel keeps at most what landed on it: its survived
+    share times r is capped at 1 (bake/raster.py, apply_deposit).  Expected: the insoluble map
+    with rain exceeds the rain-off bake's (everything that landed, none washed) nowhere by more
+    than the redeposit where water lingers: < 0.15 in the map's units (measured 0.086; 0.36
+    when r scaled the amount unbounded)."""
+    on = pt.read_map(bakes[30.0] / "plate_dirt_insoluble.png")
+    off = pt.read_map(bakes[0.0] / "plate_dirt_insoluble.png")
+    covered = off > 0
+    assert covered.sum() > 1000
+    assert (on - off)[covered].max() < 0.15, (on - off)[covered].max()
+
+
 def test_only_a_scene_with_rivulets_puts_the_texel_size_in_the_exposure_key():
     from stainbake.config import load_preset, load_scene
     from stainbake.job import Job

@@ -45,11 +45,12 @@ class DepositLook:
 
 
 @wp.func
-def apply_deposit(out: wp.array3d(dtype=wp.float32), y: int, x: int, look: DepositLook, n: wp.vec3):
-    """Texel (y, x)'s amount of the pre-deposit's channel from its smooth normal n (see
-    :func:`resample_texels`); the dirt channel follows it."""
+def apply_deposit(out: wp.array3d(dtype=wp.float32), y: int, x: int, look: DepositLook, n: wp.vec3, r: float):
+    """Texel (y, x)'s amount of the pre-deposit's channel from its smooth normal n and the
+    drops' ratio r (1 without them; see :func:`resample_texels`); the dirt channel follows it."""
     x0 = look.density * (1.0 + look.gain * wp.max(n[2], 0.0))
-    s = wp.clamp(out[y, x, look.survived], 0.0, 1.0)
+    # the drops say where the cell's survivors are; no texel keeps more than landed on it
+    s = wp.clamp(out[y, x, look.survived] * wp.max(r, 0.0), 0.0, 1.0)
     d = wp.clamp(out[y, x, look.settled], 0.0, 1.0)
     a = 1.0 - wp.exp(-x0 * s) * (1.0 - d)
     old = out[y, x, look.channel]
@@ -63,12 +64,14 @@ MAX_RATIO = wp.constant(20.0)
 
 
 @wp.func
-def apply_streaks(out: wp.array3d(dtype=wp.float32), y: int, x: int, look: StreakLook, s: float, r: float):
-    """The streaks' look on texel (y, x) (see :func:`resample_texels`)."""
+def apply_streaks(out: wp.array3d(dtype=wp.float32), y: int, x: int, look: StreakLook, s: float, r: float,
+                  deposit_channel: int):
+    """The streaks' look on texel (y, x) (see :func:`resample_texels`); r scales the insoluble
+    channel here unless the texel deposit (channel ``deposit_channel``) took it."""
     out[y, x, look.streak] = s
     if look.flow >= 0:
         out[y, x, look.flow] = wp.max(out[y, x, look.flow], s)
-    if look.insoluble >= 0:
+    if look.insoluble >= 0 and look.insoluble != deposit_channel:
         # r: the dirt the drops left at this texel over its mean at the water's resolution (the
         # drops carry the dirt, effect rivulets): the texel's deposit is its cell's times r
         a = wp.clamp(out[y, x, look.insoluble], 0.0, 0.999999)
@@ -229,8 +232,10 @@ def resample_texels(
     With a fine store (effect rivulets): each sub-sample reads the drops' runoff q_f and its
     ratio r (the dirt the drops left at the texel over its mean at the water's resolution); the
     texel's streak s = mean of 1 - exp(-q_f / q_ref) is the streak channel and raises the flow
-    channel to at least s; the insoluble channel a becomes the amount of rho r with rho =
-    -ln(1 - a) (r = 1 where the drops carried no dirt), and the dirt channel follows it.
+    channel to at least s; with a texel deposit of the insoluble dirt r scales its survived
+    share, s -> min(s r, 1) (the drops say where a cell's survivors are; no texel keeps more
+    than landed on it), else the insoluble channel a becomes the amount of rho r with rho =
+    -ln(1 - a) (r = 1 where the drops carried no dirt); the dirt channel follows it.
 
     Texels no sub-sample of this part covers are left untouched (other parts of an atlas, or
     background for the dilation pass).
@@ -283,10 +288,13 @@ def resample_texels(
         out_position[y, x] = position_sum * inv
         for c in range(channels):
             out_stain[y, x, c] = out_stain[y, x, c] * inv
-        if deposit.channel >= 0:
-            apply_deposit(out_stain, y, x, deposit, wp.normalize(normal_sum))
+        ratio = float(1.0)
         if streak.streak >= 0:
-            apply_streaks(out_stain, y, x, streak, streak_sum * inv, ratio_sum * inv)
+            ratio = ratio_sum * inv
+        if deposit.channel >= 0:
+            apply_deposit(out_stain, y, x, deposit, wp.normalize(normal_sum), ratio)
+        if streak.streak >= 0:
+            apply_streaks(out_stain, y, x, streak, streak_sum * inv, ratio, deposit.channel)
         out_count[y, x] = count
 
 

@@ -35,7 +35,7 @@ import warp as wp
 
 from stainbake.effects import dust
 from stainbake.effects.base import Effect
-from stainbake.kernels.fine import FineGrid, splat
+from stainbake.kernels.fine import FineGrid, splat_column
 from stainbake.params import param
 
 
@@ -81,11 +81,13 @@ ALONG = wp.constant(4)
 def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
                 state: StreakSink):
     """What a moving attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
-    spread over FOOTPRINT or more points (two a cell) across the width w its water runs over
+    spread over FOOTPRINT or more points (at most a cell apart) across the width w its water runs over
     (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
     Gaussian weights (sigma w / 2, cut at +-w),
     perpendicular to the downhill direction in the face's plane, and, where the step is longer
-    than half a cell, over up to ALONG points back along it (the downhill way it came)."""
+    than half a cell, over up to ALONG points back along it (the downhill way it came); each
+    point goes to its column's entries (:func:`stainbake.kernels.fine.splat_column`: it lies in
+    the face's plane, off a curved surface)."""
     if speed <= 0.0:
         return                                          # at rest: no runoff (and no dot of wet time)
     w = wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0), state.max_width)
@@ -115,8 +117,8 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
             t = 2.0 * (float(k) + 0.5) / float(points) - 1.0       # -1 .. 1 across
             share = wp.exp(-GAUSS * t * t) / (total * float(along))
             p = pj + (t * w) * across
-            splat(state.grid, state.wet, p, n, share * contact * dt)
-            splat(state.grid, state.flow, p, n, share * mass * speed * dt)
+            splat_column(state.grid, state.wet, p, n, share * contact * dt)
+            splat_column(state.grid, state.flow, p, n, share * mass * speed * dt)
 
 
 #: The prior of :func:`concentration`, as a share of the drops' mean runoff per area.

@@ -31,7 +31,7 @@ import itertools
 
 import warp as wp
 
-from stainbake.kernels.fine import FineGrid, entry_near, layer_weight, nearest_cell
+from stainbake.kernels.fine import COLUMN, FineGrid, column_area, column_entry, entry_near, layer_weight, nearest_cell
 
 # drop status
 ATTACHED = wp.constant(0)
@@ -512,16 +512,37 @@ def take_dirt(dirt: Dirt, e: int, want: wp.float64) -> wp.float64:
 
 
 @wp.func
-def footprint_entry(grid: FineGrid, x: wp.vec3, across: wp.vec3, n: wp.vec3, w: float, k: int,
-                    points: int, layer: int, norm: float, total_w: float):
-    """Point k of ``points`` across +-w of a drop's footprint at layer ``layer``: (its fine entry,
-    -1 if none, and its weight: Gaussian share exp(-2 t^2) / norm x the layer's weight / total_w)."""
+def footprint_point(x: wp.vec3, across: wp.vec3, w: float, k: int, points: int, norm: float):
+    """Point k of ``points`` across +-w of a drop's footprint and its Gaussian share
+    exp(-2 t^2) / norm (t = offset / w)."""
     t = 2.0 * (float(k) + 0.5) / float(points) - 1.0          # -1 .. 1 across
-    wl = layer_weight(n, layer)
+    return x + (t * w) * across, wp.exp(-2.0 * t * t) / norm
+
+
+@wp.func
+def footprint_area(grid: FineGrid, p: wp.vec3, n: wp.vec3, layer: int):
+    """The ground under footprint point p at ``layer``: its column's area (m^2,
+    :func:`stainbake.kernels.fine.column_area`) and, where the column holds no entry, the nearest
+    entry of :func:`stainbake.kernels.fine.entry_near` (-1 otherwise, or if none)."""
+    a = column_area(grid, p, n, layer)
     e = int(-1)
-    if wl > 0.0:
-        e = entry_near(grid, nearest_cell(grid, x + (t * w) * across), layer)
-    return e, wp.exp(-2.0 * t * t) / norm * wl / total_w
+    if a <= 0.0:
+        e = entry_near(grid, nearest_cell(grid, p), layer)
+        if e >= 0:
+            a = grid.area[e]
+    return a, e
+
+
+@wp.func
+def exchange_entry(dirt: Dirt, e: int, put_per_area: wp.float64, frac: wp.float64):
+    """Lay ``put_per_area`` (kg/m^2) x entry e's area on it, then take ``frac`` of its dirt: (laid, taken) kg."""
+    put = put_per_area * wp.float64(dirt.grid.area[e])
+    if put > wp.float64(0.0):
+        wp.atomic_add(dirt.ground, e, put)
+    taken = wp.float64(0.0)
+    if frac > wp.float64(0.0):
+        taken = take_dirt(dirt, e, frac * dirt.ground[e])
+    return put, taken
 
 
 @wp.func
@@ -529,11 +550,13 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
                   lay: float, pick_area_time: float) -> wp.float64:
     """One step's dirt exchange of a drop (centre x, normal n, velocity v, carrying ``load`` kg,
     its water running over width w): it lays down the share ``lay`` (0..1) of its load and picks
-    up pickup x (entry's dirt / entry's area) x pick_area_time (m^2 s, its contact area x dt x
-    the water it stands for), both spread over DIRT_POINTS or more points (two a cell) across
-    +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their
-    entries' layers (:mod:`stainbake.kernels.fine`); what is laid is shared in proportion to
-    weight x entry area (the same per area across the footprint).  Returns the new load."""
+    up pickup x (ground's dirt / ground's area) x pick_area_time (m^2 s, its contact area x dt x
+    the water it stands for), both spread over DIRT_POINTS or more points (at most a cell apart) across
+    +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their layers
+    (:mod:`stainbake.kernels.fine`).  The ground under a point is its column's entries (the
+    cells the surface is split between along its normal, :func:`footprint_area`): each is
+    picked at the same fraction and laid on in proportion to its area, so how the surface cuts
+    the lattice leaves no unwashed sliver beside a washed cell.  Returns the new load."""
     across = across_of(n, v)
     points = wp.clamp(int(wp.ceil(2.0 * w * dirt.grid.inv_cell)), DIRT_POINTS, 8 * DIRT_POINTS)
     norm = float(0.0)
@@ -544,32 +567,44 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
     for layer in range(6):
         total_w += layer_weight(n, layer)
     laid_total = wp.float64(lay) * load
-    # what is laid goes to the entries in proportion to share x their area (the same amount per
+    # what is laid goes to the ground in proportion to share x its area (the same amount per
     # area all across the footprint's Gaussian: a sliver of an entry gets a sliver, not a dot)
     covered = float(0.0)
     if laid_total > wp.float64(0.0):
         for k in range(points):
+            p, gauss = footprint_point(x, across, w, k, points, norm)
             for layer in range(6):
-                e, weight = footprint_entry(dirt.grid, x, across, n, w, k, points, layer, norm, total_w)
-                if e >= 0:
-                    covered += weight * dirt.grid.area[e]
+                wl = layer_weight(n, layer)
+                if wl > 0.0:
+                    a, e_near = footprint_area(dirt.grid, p, n, layer)
+                    covered += gauss * wl / total_w * a
     picked = wp.float64(0.0)
     laid = wp.float64(0.0)
     for k in range(points):
+        p, gauss = footprint_point(x, across, w, k, points, norm)
         for layer in range(6):
-            e, weight = footprint_entry(dirt.grid, x, across, n, w, k, points, layer, norm, total_w)
-            if e >= 0:
-                part = wp.float64(weight)
-                put = wp.float64(0.0)
-                if covered > 0.0:
-                    put = laid_total * part * wp.float64(dirt.grid.area[e] / covered)
-                if put > wp.float64(0.0):
-                    wp.atomic_add(dirt.ground, e, put)
-                    laid += put
-                a = dirt.grid.area[e]
-                if a > 0.0 and pick_area_time > 0.0:
-                    frac = wp.float64(wp.min(dirt.pickup * pick_area_time * weight / a, 1.0))
-                    picked += take_dirt(dirt, e, frac * dirt.ground[e])
+            wl = layer_weight(n, layer)
+            if wl > 0.0:
+                weight = gauss * wl / total_w
+                a, e_near = footprint_area(dirt.grid, p, n, layer)
+                if a > 0.0:
+                    put_per_area = wp.float64(0.0)
+                    if covered > 0.0:
+                        put_per_area = laid_total * wp.float64(weight / covered)
+                    frac = wp.float64(0.0)
+                    if pick_area_time > 0.0:
+                        frac = wp.float64(wp.min(dirt.pickup * pick_area_time * weight / a, 1.0))
+                    if e_near >= 0:
+                        put, taken = exchange_entry(dirt, e_near, put_per_area, frac)
+                        laid += put
+                        picked += taken
+                    else:
+                        for c in range(COLUMN):
+                            e = column_entry(dirt.grid, p, n, layer, c)
+                            if e >= 0:
+                                put, taken = exchange_entry(dirt, e, put_per_area, frac)
+                                laid += put
+                                picked += taken
     wp.atomic_add(dirt.book, DIRT_PICKED, picked)
     wp.atomic_add(dirt.book, DIRT_LAID, laid)
     return load - laid + picked

@@ -13,7 +13,9 @@ l with weight ``layer_weight(n, l)`` = max(0, +-n_axis)^2 (the six weights sum t
 below 1 % are dropped and the rest renormalised; opposite normals share no layer, so the two
 faces of a thin sheet stay apart).  Amounts are splatted to
 the nearest cell with those weights; a read is the trilinear, area-weighted ratio
-sum w_tri w_l S / sum w_tri w_l A over the 8 corners and the point's layers.
+sum w_tri w_l S / sum w_tri w_l A over the 8 corners and the point's layers.  A point that may
+lie off the surface by up to half a cell (the drops' footprints) is splatted to its column, the
+cells half a cell along its normal either side, in proportion to their entries' areas.
 """
 
 from __future__ import annotations
@@ -115,6 +117,72 @@ def splat(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, am
                 wp.atomic_add(values, e, amount * w / total)
             else:
                 missed += 1
+    return missed
+
+
+#: A point may lie off the surface by up to half a cell (a drop's footprint point in its face's
+#: plane, away from a curved or faceted surface) and round to the cell beside the one the surface
+#: crosses; its *column* is the cells nearest x - n cell / 2, x and x + n cell / 2, which holds the
+#: surface's entries there however the surface is split between two cells along its normal.
+COLUMN = wp.constant(3)
+
+
+@wp.func
+def column_entry(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int, k: int) -> int:
+    """The entry of ``layer`` in cell k (0..COLUMN-1) of the column at x along n (unit); -1 where
+    that cell has none or repeats an earlier cell of the column."""
+    h = 0.5 / g.inv_cell
+    low = nearest_cell(g, x - h * n)
+    mid = nearest_cell(g, x)
+    c = low
+    if k == 1:
+        c = mid
+        if c[0] == low[0] and c[1] == low[1] and c[2] == low[2]:
+            return -1
+    elif k == 2:
+        c = nearest_cell(g, x + h * n)
+        if (c[0] == low[0] and c[1] == low[1] and c[2] == low[2]) or (c[0] == mid[0] and c[1] == mid[1] and c[2] == mid[2]):
+            return -1
+    return entry_of(g, c[0], c[1], c[2], layer)
+
+
+@wp.func
+def column_area(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int) -> float:
+    """The summed area (m^2) of the column's entries of ``layer`` (0 where it has none)."""
+    total = float(0.0)
+    for k in range(COLUMN):
+        e = column_entry(g, x, n, layer, k)
+        if e >= 0:
+            total += g.area[e]
+    return total
+
+
+@wp.func
+def splat_column(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, amount: float) -> int:
+    """:func:`splat` for a point up to half a cell off the surface: each layer's share goes to the
+    entries of the point's column in proportion to their areas (the same amount per area in the
+    cells the surface is split between), else to :func:`entry_near`; returns how many layers
+    found no entry."""
+    total = float(0.0)
+    for layer in range(6):
+        total += layer_weight(n, layer)
+    missed = int(0)
+    for layer in range(6):
+        wl = layer_weight(n, layer)
+        if wl > 0.0:
+            share = amount * wl / total
+            a = column_area(g, x, n, layer)
+            if a > 0.0:
+                for k in range(COLUMN):
+                    e = column_entry(g, x, n, layer, k)
+                    if e >= 0:
+                        wp.atomic_add(values, e, share * g.area[e] / a)
+            else:
+                e = entry_near(g, nearest_cell(g, x), layer)
+                if e >= 0:
+                    wp.atomic_add(values, e, share)
+                else:
+                    missed += 1
     return missed
 
 

@@ -12,7 +12,7 @@ from PIL import Image
 
 # 3: the data maps are 16-bit (I;16 images, uint16 arrays; an 8-bit entry would bake 8-bit PNGs);
 # 2: images cached as raw pixel arrays (no PNG encoding on the hot path)
-VERSION = 6   # 6: the streaks scale the insoluble deposit by the dirt the drops left (not f^r); 5: the insoluble pre-deposit at the texel's smooth normal; 4: two-sided area-true read and the streaks of the fine store; 3: 16-bit data maps
+VERSION = 7   # 7: the drops move a cell's survivors but no texel keeps more than landed on it (s r <= 1); 6: the streaks scale the insoluble deposit by the dirt the drops left (not f^r); 5: the insoluble pre-deposit at the texel's smooth normal; 4: two-sided area-true read and the streaks of the fine store; 3: 16-bit data maps
 
 
 def _params(job) -> dict:
