@@ -500,7 +500,7 @@ def test_drops_on_a_curved_wall_wash_every_cell_under_their_footprint(device):
     enough to take all the dirt they pass over.  A footprint point 1 cm across the drop's face
     lies up to 0.5 mm (a quarter cell) off the curved surface and may round to the cell beside
     the one the surface crosses: the exchange reads the point's column (the cells along its
-    normal, :func:`stainbake.kernels.fine.column_entry`).  Expected: no entry within 4 mm of a
+    normal, :func:`stainbake.kernels.fine.column`).  Expected: no entry within 4 mm of a
     path keeps more than half its dirt (measured: none; 17 % kept all of it when each point
     took only its nearest cell); with no drops the ground is untouched (control)."""
     import trimesh

@@ -31,7 +31,7 @@ import itertools
 
 import warp as wp
 
-from stainbake.kernels.fine import COLUMN, FineGrid, column_area, column_entry, entry_near, layer_weight, nearest_cell
+from stainbake.kernels.fine import COLUMN, FineGrid, column, entry_near, layer_total, layer_weight, nearest_cell
 
 # drop status
 ATTACHED = wp.constant(0)
@@ -520,17 +520,17 @@ def footprint_point(x: wp.vec3, across: wp.vec3, w: float, k: int, points: int, 
 
 
 @wp.func
-def footprint_area(grid: FineGrid, p: wp.vec3, n: wp.vec3, layer: int):
-    """The ground under footprint point p at ``layer``: its column's area (m^2,
-    :func:`stainbake.kernels.fine.column_area`) and, where the column holds no entry, the nearest
-    entry of :func:`stainbake.kernels.fine.entry_near` (-1 otherwise, or if none)."""
-    a = column_area(grid, p, n, layer)
-    e = int(-1)
+def footprint_ground(grid: FineGrid, p: wp.vec3, n: wp.vec3, layer: int):
+    """The ground under footprint point p at ``layer``: its column's entries and their area (m^2,
+    :func:`stainbake.kernels.fine.column`), or where the column holds none the entry of
+    :func:`stainbake.kernels.fine.entry_near` alone (area 0 if there is none either)."""
+    entries, a = column(grid, p, n, layer)
     if a <= 0.0:
         e = entry_near(grid, nearest_cell(grid, p), layer)
+        entries = wp.vec3i(e, -1, -1)
         if e >= 0:
             a = grid.area[e]
-    return a, e
+    return entries, a
 
 
 @wp.func
@@ -554,7 +554,7 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
     the water it stands for), both spread over DIRT_POINTS or more points (at most a cell apart) across
     +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their layers
     (:mod:`stainbake.kernels.fine`).  The ground under a point is its column's entries (the
-    cells the surface is split between along its normal, :func:`footprint_area`): each is
+    cells the surface is split between along its normal, :func:`footprint_ground`): each is
     picked at the same fraction and laid on in proportion to its area, so how the surface cuts
     the lattice leaves no unwashed sliver beside a washed cell.  Returns the new load."""
     across = across_of(n, v)
@@ -563,9 +563,7 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
     for k in range(points):
         t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
         norm += wp.exp(-2.0 * t * t)
-    total_w = float(0.0)
-    for layer in range(6):
-        total_w += layer_weight(n, layer)
+    total_w = layer_total(n)
     laid_total = wp.float64(lay) * load
     # what is laid goes to the ground in proportion to share x its area (the same amount per
     # area all across the footprint's Gaussian: a sliver of an entry gets a sliver, not a dot)
@@ -576,7 +574,7 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
             for layer in range(6):
                 wl = layer_weight(n, layer)
                 if wl > 0.0:
-                    a, e_near = footprint_area(dirt.grid, p, n, layer)
+                    entries, a = footprint_ground(dirt.grid, p, n, layer)
                     covered += gauss * wl / total_w * a
     picked = wp.float64(0.0)
     laid = wp.float64(0.0)
@@ -586,7 +584,7 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
             wl = layer_weight(n, layer)
             if wl > 0.0:
                 weight = gauss * wl / total_w
-                a, e_near = footprint_area(dirt.grid, p, n, layer)
+                entries, a = footprint_ground(dirt.grid, p, n, layer)
                 if a > 0.0:
                     put_per_area = wp.float64(0.0)
                     if covered > 0.0:
@@ -594,17 +592,12 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
                     frac = wp.float64(0.0)
                     if pick_area_time > 0.0:
                         frac = wp.float64(wp.min(dirt.pickup * pick_area_time * weight / a, 1.0))
-                    if e_near >= 0:
-                        put, taken = exchange_entry(dirt, e_near, put_per_area, frac)
-                        laid += put
-                        picked += taken
-                    else:
-                        for c in range(COLUMN):
-                            e = column_entry(dirt.grid, p, n, layer, c)
-                            if e >= 0:
-                                put, taken = exchange_entry(dirt, e, put_per_area, frac)
-                                laid += put
-                                picked += taken
+                    for c in range(COLUMN):
+                        e = entries[c]
+                        if e >= 0:
+                            put, taken = exchange_entry(dirt, e, put_per_area, frac)
+                            laid += put
+                            picked += taken
     wp.atomic_add(dirt.book, DIRT_PICKED, picked)
     wp.atomic_add(dirt.book, DIRT_LAID, laid)
     return load - laid + picked

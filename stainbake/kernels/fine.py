@@ -58,6 +58,15 @@ def layer_weight(n: wp.vec3, layer: int) -> float:
 
 
 @wp.func
+def layer_total(n: wp.vec3) -> float:
+    """The sum of unit normal n's six :func:`layer_weight` (what they are normalised by)."""
+    total = float(0.0)
+    for layer in range(6):
+        total += layer_weight(n, layer)
+    return total
+
+
+@wp.func
 def entry_of(g: FineGrid, i: int, j: int, k: int, layer: int) -> int:
     """Entry index of (cell (i, j, k), layer), -1 when the store has none."""
     if i < 0 or j < 0 or k < 0 or i >= g.nx or j >= g.ny or k >= g.nz:
@@ -105,9 +114,7 @@ def splat(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, am
     its nearest cell (:func:`entry_near`); returns how many layers found no entry (0 when all
     landed: nothing is lost but what falls off the store)."""
     c = nearest_cell(g, x)
-    total = float(0.0)
-    for layer in range(6):
-        total += layer_weight(n, layer)
+    total = layer_total(n)
     missed = int(0)
     for layer in range(6):
         w = layer_weight(n, layer)
@@ -124,37 +131,38 @@ def splat(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, am
 #: plane, away from a curved or faceted surface) and round to the cell beside the one the surface
 #: crosses; its *column* is the cells nearest x - n cell / 2, x and x + n cell / 2, which holds the
 #: surface's entries there however the surface is split between two cells along its normal.
-COLUMN = wp.constant(3)
+COLUMN = wp.constant(3)                 # cells in a column
 
 
 @wp.func
-def column_entry(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int, k: int) -> int:
-    """The entry of ``layer`` in cell k (0..COLUMN-1) of the column at x along n (unit); -1 where
-    that cell has none or repeats an earlier cell of the column."""
+def same_cell(a: wp.vec3i, b: wp.vec3i) -> bool:
+    return a[0] == b[0] and a[1] == b[1] and a[2] == b[2]
+
+
+@wp.func
+def column(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int):
+    """The entries of ``layer`` in the column at x along n (unit): (wp.vec3i of the entries of
+    the cells nearest x - n cell / 2, x, x + n cell / 2, -1 where a cell has none or repeats an
+    earlier one; their summed area, m^2, 0 where the column has none)."""
     h = 0.5 / g.inv_cell
     low = nearest_cell(g, x - h * n)
     mid = nearest_cell(g, x)
-    c = low
-    if k == 1:
-        c = mid
-        if c[0] == low[0] and c[1] == low[1] and c[2] == low[2]:
-            return -1
-    elif k == 2:
-        c = nearest_cell(g, x + h * n)
-        if (c[0] == low[0] and c[1] == low[1] and c[2] == low[2]) or (c[0] == mid[0] and c[1] == mid[1] and c[2] == mid[2]):
-            return -1
-    return entry_of(g, c[0], c[1], c[2], layer)
-
-
-@wp.func
-def column_area(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int) -> float:
-    """The summed area (m^2) of the column's entries of ``layer`` (0 where it has none)."""
-    total = float(0.0)
-    for k in range(COLUMN):
-        e = column_entry(g, x, n, layer, k)
-        if e >= 0:
-            total += g.area[e]
-    return total
+    high = nearest_cell(g, x + h * n)
+    e0 = entry_of(g, low[0], low[1], low[2], layer)
+    e1 = int(-1)
+    if not same_cell(mid, low):
+        e1 = entry_of(g, mid[0], mid[1], mid[2], layer)
+    e2 = int(-1)
+    if not same_cell(high, low) and not same_cell(high, mid):
+        e2 = entry_of(g, high[0], high[1], high[2], layer)
+    area = float(0.0)
+    if e0 >= 0:
+        area += g.area[e0]
+    if e1 >= 0:
+        area += g.area[e1]
+    if e2 >= 0:
+        area += g.area[e2]
+    return wp.vec3i(e0, e1, e2), area
 
 
 @wp.func
@@ -163,18 +171,16 @@ def splat_column(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.v
     entries of the point's column in proportion to their areas (the same amount per area in the
     cells the surface is split between), else to :func:`entry_near`; returns how many layers
     found no entry."""
-    total = float(0.0)
-    for layer in range(6):
-        total += layer_weight(n, layer)
+    total = layer_total(n)
     missed = int(0)
     for layer in range(6):
         wl = layer_weight(n, layer)
         if wl > 0.0:
             share = amount * wl / total
-            a = column_area(g, x, n, layer)
+            entries, a = column(g, x, n, layer)
             if a > 0.0:
                 for k in range(COLUMN):
-                    e = column_entry(g, x, n, layer, k)
+                    e = entries[k]
                     if e >= 0:
                         wp.atomic_add(values, e, share * g.area[e] / a)
             else:
