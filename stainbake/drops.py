@@ -63,10 +63,10 @@ class DropParams:
     trail_pull: float = 1.0              # strength of the pull toward wetter faces (0: off), -
     film_thickness: float = 2.0e-6       # residual film h_f, m (0: no film, no path memory)
     evaporation: float = 0.0             # kg / (m^2 s) of contact area (pi w^2 / 4)
-    edge_angle: float = 30.0             # convex edges sharper than this can throw drops off, deg
+    edge_angle: float = 30.0             # convex edges sharper than this pin contact lines and can throw drops off, deg
     advancing_angle: float = 90.0        # advancing contact angle theta_a, deg (with hysteresis 0.5:
                                          # receding theta_r = 60 deg, cos theta_r - cos theta_a = 0.5)
-    edge_pinning: bool = True            # Gibbs pinning of contact lines at convex edges
+    edge_pinning: bool = True            # Gibbs pinning of contact lines at convex edges (sharper than edge_angle)
     overhang_drips: bool = True          # level corners under an overhang shed their water at
                                          # drip points drip_spacing apart (Rayleigh-Taylor)
     corner_capture: float = 1.0          # concave corners hold drops with corner_capture c_a gamma w (0: off), -
@@ -165,8 +165,9 @@ def pinning_mass(params: DropParams, slope_deg: float) -> float:
 
 def edge_pinning_force(params: DropParams, phi_deg: float, w: float) -> float:
     """Gibbs pinning's extra hold at a convex edge turning by phi_deg (N) for contact width w (m):
-    k gamma w (cos theta_a - cos(min(theta_a + phi, pi))), k = k_w / 2500 (0 when off)."""
-    if not params.edge_pinning or phi_deg <= 0:
+    k gamma w (cos theta_a - cos(min(theta_a + phi, pi))), k = k_w / 2500 (0 when off, and at
+    an edge no sharper than ``edge_angle``: a facet of a curved surface, not an edge)."""
+    if not params.edge_pinning or phi_deg <= params.edge_angle:
         return 0.0
     a = math.radians(params.advancing_angle)
     turned = min(a + math.radians(phi_deg), math.pi)

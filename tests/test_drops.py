@@ -561,23 +561,25 @@ def bent_wall(phi_deg: float, cell: float = 0.01):
     return v, f
 
 
-@pytest.mark.parametrize("phi", [90.0, 30.0])
+@pytest.mark.parametrize("phi", [90.0, 35.0])
 def test_a_convex_edge_pins_a_drop_until_its_weight_beats_gibbs(phi, device):
     """Gibbs' inequality at a convex edge (Oliver, Huh & Mason 1977): a drop's advancing line
     stays at the edge until its apparent angle exceeds theta_a + phi, so a drop on a vertical
     wall at an edge turning by phi is held there while m g <= k gamma w (cos theta_r -
     cos(min(theta_a + phi, pi))) (theta_a = 90, theta_r = 60 deg: 1.5 gamma w at 90 deg, the
-    critical mass 59.7 uL; 1.0 gamma w at 30 deg, 38.9 uL).  Expected, for drops seeded at rest
+    critical mass 59.7 uL; 1.07 gamma w at 35 deg, 42.7 uL; an edge no sharper than edge_angle,
+    30 deg, is a facet of a curved surface and holds no more than the wall, 13.7 uL).  Expected, for drops seeded at rest
     at the edge (0.5 mm above it): at 0.9 of the critical mass it stays (attached, z < 1 mm,
     speed exactly 0); at 1.1 it goes over: at 90 deg the underside cannot hold it (its weight
-    is beyond the hanging hold gamma w) and it drips (an edge detachment); at 30 deg the leaning
-    face holds it (m g sin 30 < gamma w) and it runs on down it and off its open end.  A 0.9 drop run in
+    is beyond the hanging hold gamma w) and it drips (an edge detachment); at 35 deg the leaning
+    face holds it (m g sin 35 < gamma w) and it runs on down it and off its open end.  A 0.9 drop run in
     from 8 cm above arrives at its steady speed (~0.2 / 0.1 m/s), whose kinetic energy exceeds
     the work left over half a contact width, and goes over too.  Control: with the pinning off
     the 0.9 drop at the edge goes over as well."""
     p = DropParams(**NO_FILM)
     m_c = edge_pinned_mass(p, phi)
-    assert m_c == pytest.approx({90.0: 5.965e-5, 30.0: 3.886e-5}[phi], rel=2e-3)
+    assert m_c == pytest.approx({90.0: 5.965e-5, 35.0: 4.269e-5}[phi], rel=2e-3)
+    assert edge_pinned_mass(p, 30.0) == pytest.approx(edge_pinned_mass(DropParams(edge_pinning=False), 30.0))
     w = contact_width(m_c, p.rho, p.max_width)
     assert m_c * 9.81 == pytest.approx(p.c_r * p.gamma * w + edge_pinning_force(p, phi, w), rel=1e-6)
     mesh = DropMesh(*bent_wall(phi))

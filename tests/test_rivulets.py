@@ -265,9 +265,9 @@ def test_streaks_form_below_the_mirror_and_not_elsewhere(car_bakes):
     more than 1 cm inside the span (its edges get the water that runs down beside the housing)
     and a share of streak columns below more than 3x that elsewhere. Measured (the same bake
     from the command line): below, 1 run only, at the span's right edge (x = 0.201, 4 mm wide:
-    the water running down beside the housing), 3.6 % of the columns; elsewhere 79 % of the
-    columns in 20 runs (the roof's runoff washes the whole door); on main before the pinning and
-    the drip cells 3.2 % and 87 %. Control: with the rain off no streak column anywhere
+    the water running down beside the housing), 3.6 % of the columns; elsewhere 87 % of the
+    columns in 13 runs (the roof's runoff washes the whole door; 79 % in 20 runs while every
+    facet edge pinned); on main before the pinning and the drip cells 3.2 % and 87 %. Control: with the rain off no streak column anywhere
     (expected 0)."""
     xs, on = door_streak_columns(car_bakes[30.0])
     inner = (xs > MIRROR_X[0] + 0.01) & (xs < MIRROR_X[1] - 0.01)

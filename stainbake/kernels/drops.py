@@ -419,8 +419,9 @@ def edge_pinning(phys: Physics, bend: float, w: float) -> float:
     while its apparent angle on the face it leaves is below theta_a + phi, so the Furmidge
     retention k gamma w (cos theta_r - cos theta_a) of the line's advancing side becomes k gamma w
     (cos theta_r - cos(theta_a + phi)) there (theta_a + phi at most pi: beyond, the line cannot
-    be held more, the edge is a knife edge)."""
-    if phys.pinning <= 0.0 or bend <= 0.0:
+    be held more, the edge is a knife edge).  0 at a bend no sharper than edge_angle: a facet of a
+    curved surface, not an edge."""
+    if phys.pinning <= 0.0 or bend <= phys.edge_angle:
         return 0.0
     turned = wp.min(phys.advancing + bend, wp.pi)
     return phys.pinning * phys.gamma * w * (phys.cos_advancing - wp.cos(turned))
