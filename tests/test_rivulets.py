@@ -1,9 +1,13 @@
 """Effect rivulets: the runoff continued as surface drops draws streaks at texel scale.
 
 Pattern tests with the rain off as the control (the streaks must come from the rain's water).
-Bakes at the draft preset on the shipped vertical plate with a protruding block."""
+Bakes at the draft preset on the shipped vertical plate with a protruding block, with the
+streaks scene's effects under vertical rain: the walls are then wetted only by runoff from
+above, so each drop's trail and where the geometry leads the water can be measured (under the
+scene's driving rain the walls' own rain washes them evenly, docs/physics.md 5.5)."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -19,6 +23,9 @@ SCENE = ROOT / "pipelines" / "scenes" / "streaks.toml"
 def _bake(tmp_path, name, rate, model="plate.obj"):
     scene = tmp_path / f"{name}.toml"
     text = SCENE.read_text().replace("rate = 30.0", f"rate = {rate}")
+    text = re.sub(r"direction = \[[^]]*\]", "direction = [0.0, 0.0, -1.0]", text)
+    text = re.sub(r"\nazimuths = \d+", "\n", text)
+    assert "[0.0, 0.0, -1.0]" in text and "azimuths" not in text
     scene.write_text(text)
     out = tmp_path / name
     proc = subprocess.run([sys.executable, "-m", "stainbake.cli", str(SAMPLES / model), "--scene", str(scene),
