@@ -31,7 +31,7 @@ import itertools
 
 import warp as wp
 
-from stainbake.kernels.fine import COLUMN, FineGrid, column, entry_near, layer_total, layer_weight, nearest_cell
+from stainbake.kernels.fine import COLUMN, FineGrid, column_or_near, layer_total, layer_weight
 
 # drop status
 ATTACHED = wp.constant(0)
@@ -521,20 +521,6 @@ def footprint_point(x: wp.vec3, across: wp.vec3, w: float, k: int, points: int, 
 
 
 @wp.func
-def footprint_ground(grid: FineGrid, p: wp.vec3, n: wp.vec3, layer: int):
-    """The ground under footprint point p at ``layer``: its column's entries and their area (m^2,
-    :func:`stainbake.kernels.fine.column`), or where the column holds none the entry of
-    :func:`stainbake.kernels.fine.entry_near` alone (area 0 if there is none either)."""
-    entries, a = column(grid, p, n, layer)
-    if a <= 0.0:
-        e = entry_near(grid, nearest_cell(grid, p), layer)
-        entries = wp.vec3i(e, -1, -1)
-        if e >= 0:
-            a = grid.area[e]
-    return entries, a
-
-
-@wp.func
 def exchange_entry(dirt: Dirt, e: int, put_per_area: wp.float64, frac: wp.float64):
     """Lay ``put_per_area`` (kg/m^2) x entry e's area on it, then take ``frac`` of its dirt: (laid, taken) kg."""
     put = put_per_area * wp.float64(dirt.grid.area[e])
@@ -555,7 +541,7 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
     the water it stands for), both spread over DIRT_POINTS or more points (at most a cell apart) across
     +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their layers
     (:mod:`stainbake.kernels.fine`).  The ground under a point is its column's entries (the
-    cells the surface is split between along its normal, :func:`footprint_ground`): each is
+    cells the surface is split between along its normal, :func:`stainbake.kernels.fine.column_or_near`): each is
     picked at the same fraction and laid on in proportion to its area, so how the surface cuts
     the lattice leaves no unwashed sliver beside a washed cell.  Returns the new load."""
     across = across_of(n, v)
@@ -575,7 +561,7 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
             for layer in range(6):
                 wl = layer_weight(n, layer)
                 if wl > 0.0:
-                    entries, a = footprint_ground(dirt.grid, p, n, layer)
+                    entries, a = column_or_near(dirt.grid, p, n, layer)
                     covered += gauss * wl / total_w * a
     picked = wp.float64(0.0)
     laid = wp.float64(0.0)
@@ -585,7 +571,7 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
             wl = layer_weight(n, layer)
             if wl > 0.0:
                 weight = gauss * wl / total_w
-                entries, a = footprint_ground(dirt.grid, p, n, layer)
+                entries, a = column_or_near(dirt.grid, p, n, layer)
                 if a > 0.0:
                     put_per_area = wp.float64(0.0)
                     if covered > 0.0:

@@ -166,29 +166,37 @@ def column(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int):
 
 
 @wp.func
+def column_or_near(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int):
+    """The surface's entries of ``layer`` at a point up to half a cell off it: its :func:`column`
+    (entries, summed area m^2), or where the column holds none the entry of :func:`entry_near`
+    alone (area 0 if there is none either)."""
+    entries, a = column(g, x, n, layer)
+    if a <= 0.0:
+        e = entry_near(g, nearest_cell(g, x), layer)
+        entries = wp.vec3i(e, -1, -1)
+        if e >= 0:
+            a = g.area[e]
+    return entries, a
+
+
+@wp.func
 def splat_column(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, amount: float) -> int:
     """:func:`splat` for a point up to half a cell off the surface: each layer's share goes to the
-    entries of the point's column in proportion to their areas (the same amount per area in the
-    cells the surface is split between), else to :func:`entry_near`; returns how many layers
-    found no entry."""
+    entries of :func:`column_or_near` in proportion to their areas (the same amount per area in
+    the cells the surface is split between); returns how many layers found no entry."""
     total = layer_total(n)
     missed = int(0)
     for layer in range(6):
         wl = layer_weight(n, layer)
         if wl > 0.0:
-            share = amount * wl / total
-            entries, a = column(g, x, n, layer)
+            entries, a = column_or_near(g, x, n, layer)
             if a > 0.0:
                 for k in range(COLUMN):
                     e = entries[k]
                     if e >= 0:
-                        wp.atomic_add(values, e, share * g.area[e] / a)
+                        wp.atomic_add(values, e, amount * wl / total * g.area[e] / a)
             else:
-                e = entry_near(g, nearest_cell(g, x), layer)
-                if e >= 0:
-                    wp.atomic_add(values, e, share)
-                else:
-                    missed += 1
+                missed += 1
     return missed
 
 
