@@ -37,6 +37,9 @@ class Part:
     tile-local layout and ``base_uv`` the file's UVs).
     albedo_px: texels per side the albedo needs on ``uv`` to keep the base texture's texel
     density (0: no base texture).
+    alpha_mode: the glTF alphaMode an OBJ part's MTL asks for (d, Tr, map_d; the alpha is then
+    in ``base_color`` and ``base_color_factor``): "OPAQUE", "MASK" (cutoff 0.5) or "BLEND"; a
+    glTF part keeps its material's in ``Model.gltf`` (this stays "OPAQUE").
     UVs follow the OpenGL/trimesh convention: v = 0 at the bottom row of the image.
     """
 
@@ -59,6 +62,7 @@ class Part:
     source_index: np.ndarray | None = None
     udim: int = 0
     albedo_px: int = 0
+    alpha_mode: str = "OPAQUE"
 
     def world_vertices(self) -> np.ndarray:
         """(N, 3) float64 vertices in model world coordinates."""

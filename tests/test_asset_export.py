@@ -576,3 +576,92 @@ def test_a_cut_out_material_keeps_its_alpha(tmp_path, device):
     material = parse(data).doc["materials"][0]
     assert material["alphaMode"] == "MASK" and material["alphaCutoff"] == 0.3
     assert material["pbrMetallicRoughness"]["baseColorFactor"][3] == 1.0
+
+
+def _leaf_card(folder, mtl: str, rgba_kd: bool = False):
+    """An OBJ card (one quad, UVs over the whole image) with a 64 px orange texture whose
+    alpha is a disc of radius 24 px, the material's statements ``mtl`` (map_Kd leaf.png, and
+    map_d leaf_alpha.png, a greyscale disc, where ``mtl`` names it); ``rgba_kd``: the disc is
+    also the map_Kd's own alpha."""
+    yy, xx = np.mgrid[:64, :64]
+    disc = np.where((xx - 31.5) ** 2 + (yy - 31.5) ** 2 < 24 ** 2, 255, 0).astype(np.uint8)
+    rgba = np.dstack([np.full_like(disc, 200), np.full_like(disc, 120), np.full_like(disc, 40),
+                      disc if rgba_kd else np.full_like(disc, 255)])
+    Image.fromarray(rgba, "RGBA").save(folder / "leaf.png")
+    Image.fromarray(disc, "L").save(folder / "leaf_alpha.png")
+    (folder / "leaf.mtl").write_text("newmtl leaf\nKd 1 1 1\nmap_Kd leaf.png\n" + mtl)
+    (folder / "leaf.obj").write_text(
+        "mtllib leaf.mtl\no card\nv -0.5 0 0\nv 0.5 0 0\nv 0.5 1 0\nv -0.5 1 0\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvn 0 0 1\nusemtl leaf\nf 1/1/1 2/2/1 3/3/1\nf 1/1/1 3/3/1 4/4/1\n")
+    return folder / "leaf.obj", disc
+
+
+def _albedo_alpha_at(model, sets, device, size):
+    """The baked albedo's alpha on the card's covered texels, and the texels' UVs' image rows
+    and columns in the 64 px source (the card's UVs map the whole image)."""
+    from stainbake.asset.materials import _sample
+
+    albedo = sets[0].images["albedo"]
+    _, covered = _sample(model, [0], albedo.size[0], 1, device, "base")
+    rows, cols = np.nonzero(covered)
+    return albedo, np.asarray(albedo)[..., 3][covered] if albedo.mode == "RGBA" else None, \
+        (rows * 64) // albedo.size[1], (cols * 64) // albedo.size[0]
+
+
+def test_an_obj_cut_out_comes_back_with_its_alpha(tmp_path, device):
+    """A leaf card's MTL names a cut-out alpha (map_d, a disc): the GLB's material is alphaMode
+    MASK and the baked albedo carries the disc (inside opaque, outside transparent; expected
+    exactly 255 and 0 away from its edge).  Control: the same card without map_d comes back
+    opaque (RGB albedo, no alphaMode), as before this was read."""
+    path, disc = _leaf_card(tmp_path, "map_d leaf_alpha.png\n")
+    model, sets, _, data = bake(path, device, size=64, volume=clean_volume)
+    assert_valid(data)
+    assert model.parts[0].alpha_mode == "MASK"
+    albedo, alpha, r, c = _albedo_alpha_at(model, sets, device, 64)
+    assert albedo.mode == "RGBA"
+    radius = np.hypot(c - 31.5, 63 - r - 31.5)          # image rows count down, v up
+    assert np.all(alpha[radius < 21] == 255) and np.all(alpha[radius > 27] == 0)
+    assert (radius < 21).sum() > 500 and (radius > 27).sum() > 500
+    material = parse(data).doc["materials"][0]
+    assert material["alphaMode"] == "MASK" and material["name"] == "leaf"
+
+    (tmp_path / "opaque").mkdir()
+    control, _ = _leaf_card(tmp_path / "opaque", "")
+    model, sets, _, data = bake(control, device, size=64, volume=clean_volume)
+    assert model.parts[0].alpha_mode == "OPAQUE" and sets[0].images["albedo"].mode == "RGB"
+    assert "alphaMode" not in parse(data).doc["materials"][0]
+
+
+@pytest.mark.parametrize("mtl, expected", [("d 0.5\n", 0.5), ("Tr 0.25\n", 0.75)])
+def test_an_obj_dissolve_is_blended(tmp_path, device, mtl, expected):
+    """``d`` (or ``Tr`` = 1 - d) below 1: the material is alphaMode BLEND and every covered
+    texel's alpha is d (to the 8-bit step)."""
+    path, _ = _leaf_card(tmp_path, mtl)
+    model, sets, _, data = bake(path, device, size=64, volume=clean_volume)
+    assert_valid(data)
+    assert model.parts[0].alpha_mode == "BLEND"
+    _, alpha, _, _ = _albedo_alpha_at(model, sets, device, 64)
+    assert np.abs(alpha / 255.0 - expected).max() <= 1 / 255 + 1e-6
+    assert parse(data).doc["materials"][0]["alphaMode"] == "BLEND"
+
+
+def test_an_obj_map_kd_alpha_is_unused_without_map_d(tmp_path, device):
+    """A map_Kd with its own alpha but an MTL that states no transparency stays opaque (the MTL's
+    meaning, and Blender's reading); with map_d naming the same RGBA file, the image's own alpha
+    is the cut-out (exporters write it so)."""
+    path, _ = _leaf_card(tmp_path, "", rgba_kd=True)
+    model = load_model(path)
+    assert model.parts[0].alpha_mode == "OPAQUE"
+    (tmp_path / "leaf.mtl").write_text("newmtl leaf\nKd 1 1 1\nmap_Kd leaf.png\nmap_d leaf.png\n")
+    model = load_model(path)
+    assert model.parts[0].alpha_mode == "MASK"
+    alpha = np.asarray(model.parts[0].base_color)[..., 3]
+    assert alpha[32, 32] == 255 and alpha[0, 0] == 0
+
+
+def test_an_obj_map_d_that_cannot_be_read_is_a_note(tmp_path):
+    """A map_d naming a missing file: a note naming it, and the card is baked opaque."""
+    path, _ = _leaf_card(tmp_path, "map_d missing_alpha.png\n")
+    model = load_model(path)
+    assert model.parts[0].alpha_mode == "OPAQUE"
+    assert any("missing_alpha.png" in w for w in model.warnings), model.warnings

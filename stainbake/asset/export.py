@@ -127,7 +127,8 @@ def _synthesise(model: Model):
         label = part.material_name or "stainbake"
         if label not in materials:
             materials[label] = len(doc["materials"])
-            doc["materials"].append({"name": label, **_obj_map_slots(doc, out, part.maps)})
+            alpha = {} if part.alpha_mode == "OPAQUE" else {"alphaMode": part.alpha_mode}
+            doc["materials"].append({"name": label, **alpha, **_obj_map_slots(doc, out, part.maps)})
         file_uv = part.base_uv if part.base_uv is not None else part.uv
         attributes = {"POSITION": out.accessor(np.asarray(part.vertices, dtype=np.float32)),
                       "NORMAL": out.accessor(_normals(part).astype(np.float32)),

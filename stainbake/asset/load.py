@@ -488,21 +488,21 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
             if colors is not None:   # each welded vertex takes the mean colour of its copies
                 colors = _mean_per_target(colors, faces, faces_welded, len(welded))
         vertices, faces = welded, faces_welded
-    maps = {}
-    if uv is not None and path.suffix.lower() == ".obj":
-        maps = _obj_maps(mesh, path, name, notes, images, allow_outside)
-        tiles = _udim_textures(path, material_name, images, allow_outside)
+    maps, alpha_mode = {}, "OPAQUE"
+    if path.suffix.lower() == ".obj":
+        tiles = {}
+        if uv is not None:
+            maps = _obj_maps(mesh, path, name, notes, images, allow_outside)
+            tiles = _udim_textures(path, material_name, images, allow_outside)
         if tiles:         # the tile set replaces the one tile trimesh read (or its folded colour)
             maps.update(tiles)
             base_color, factor = tiles[min(tiles)], (1.0, 1.0, 1.0, 1.0)
+        # a tile set takes d but not map_d (which would need a tile set of its own)
+        base_color, factor, alpha_mode = _obj_alpha(mesh, path, name, base_color, factor, notes, images,
+                                                    allow_outside, textured=uv is not None and not tiles)
     return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
                 base_color=base_color, base_color_factor=factor, material_name=material_name,
-                normals=normals, colors=colors, maps=maps)
-
-
-#: MTL statements of the maps an OBJ material may carry besides map_Kd, and the glTF slot each
-#: becomes (map_Bump/bump/norm as a tangent-space normal map, as Blender reads it).
-OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
+                normals=normals, colors=colors, maps=maps, alpha_mode=alpha_mode)
 
 
 #: A UDIM tile set's file name: ``wall.1001.png``, ``wall_1001.png`` or ``wall.<UDIM>.png``.
@@ -575,40 +575,103 @@ def _udim_textures(path: Path, material: str, images: dict, allow_outside: bool 
 OBJ_MAPS = {"norm": "normal", "map_bump": "normal", "bump": "normal", "map_ke": "emissive"}
 
 
-def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict, allow_outside: bool = False) -> dict:
-    """{"normal" | "emissive": PIL RGB image} named by the part's MTL material (trimesh keeps
-    the raw statements in ``material.kwargs``; the files are found through asset/refs.py); one
-    that cannot be used is a note, and the bake goes on without it."""
+def _obj_statements(mesh) -> dict:
+    """The raw MTL statements of a trimesh OBJ part's material (``material.kwargs``: lower-case
+    keywords, values as trimesh split them), or {}."""
+    return getattr(getattr(mesh.visual, "material", None), "kwargs", None) or {}
+
+
+def _obj_map_image(path: Path, name: str, words, what: str, mode: str, notes: list[str], images: dict,
+                   allow_outside: bool):
+    """The PIL image (``mode``) an MTL map statement names, found through asset/refs.py and
+    decoded once per file and mode (``images``), or None with a note (the bake goes on
+    without it)."""
     import io
 
     from PIL import Image
 
     from stainbake.asset import refs
 
-    statements = getattr(getattr(mesh.visual, "material", None), "kwargs", None) or {}
+    text = refs.mtl_map_file(" ".join(words) if isinstance(words, (list, tuple)) else str(words))
+    ref = refs.locate(path, text, "map", allow_outside=allow_outside) if text else None
+    if ref is None or ref.problem:
+        notes.append(f"{path.name}: part {name!r}: its {what} map {Path(text).name} cannot be used "
+                     f"({ref.problem if ref else 'no file name'}); baked without it")
+        return None
+    if (ref.path, mode) not in images:
+        try:
+            with Image.open(io.BytesIO(refs.read_ref(path, ref))) as im:
+                images[(ref.path, mode)] = im.convert(mode)
+                images[(ref.path, mode)].load()
+        except (OSError, ValueError, InputError) as exc:
+            notes.append(f"{path.name}: part {name!r}: its {what} map {ref.path.name} cannot be read "
+                         f"({type(exc).__name__}); baked without it")
+            images[(ref.path, mode)] = None
+    return images[(ref.path, mode)]
+
+
+def _obj_maps(mesh, path: Path, name: str, notes: list[str], images: dict, allow_outside: bool = False) -> dict:
+    """{"normal" | "emissive": PIL RGB image} named by the part's MTL material; one that cannot
+    be used is a note, and the bake goes on without it."""
+    statements = _obj_statements(mesh)
     out = {}
     for key, slot in OBJ_MAPS.items():
         words = statements.get(key)
         if not words or slot in out:
             continue
-        text = refs.mtl_map_file(" ".join(words) if isinstance(words, (list, tuple)) else str(words))
-        ref = refs.locate(path, text, "map", allow_outside=allow_outside) if text else None
-        if ref is None or ref.problem:
-            notes.append(f"{path.name}: part {name!r}: its {slot} map {Path(text).name} cannot be used "
-                         f"({ref.problem if ref else 'no file name'}); baked without it")
-            continue
-        if (ref.path, "RGB") not in images:
-            try:
-                with Image.open(io.BytesIO(refs.read_ref(path, ref))) as im:
-                    images[(ref.path, "RGB")] = im.convert("RGB")
-                    images[(ref.path, "RGB")].load()
-            except (OSError, ValueError, InputError) as exc:
-                notes.append(f"{path.name}: part {name!r}: its {slot} map {ref.path.name} cannot be read "
-                             f"({type(exc).__name__}); baked without it")
-                images[(ref.path, "RGB")] = None
-        if images[(ref.path, "RGB")] is not None:
-            out[slot] = images[(ref.path, "RGB")]
+        image = _obj_map_image(path, name, words, slot, "RGB", notes, images, allow_outside)
+        if image is not None:
+            out[slot] = image
     return out
+
+
+#: Share of a map_d's texels that may be partly transparent (alpha in 0.05-0.95: antialiased
+#: edges) for the material to be a cut-out (glTF alphaMode MASK, cutoff 0.5); more, and it is
+#: blended (BLEND).  A glTF must say which; an MTL does not.
+CUTOUT_PARTIAL_SHARE = 0.1
+
+
+def _obj_alpha(mesh, path: Path, name: str, base_color, factor: tuple, notes: list[str], images: dict,
+               allow_outside: bool = False, textured: bool = True) -> tuple:
+    """(base colour image, linear RGBA factor, glTF alphaMode) of an OBJ part with its MTL
+    transparency applied: ``d`` (or ``Tr`` = 1 - d) is the factor's alpha; ``map_d`` is the
+    texture's alpha (the image's own alpha where it has one that varies, as exporters that name
+    the RGBA map_Kd again write it, else its luminance, the MTL default), resized to the base
+    colour's image or, without one, on a white image (the factor keeps the colour).  Mode:
+    "OPAQUE" when the MTL states neither (a map_Kd's own alpha is then unused, as in Blender),
+    "BLEND" for d < 1 or a map_d with soft alpha, "MASK" for a cut-out map_d.  ``textured``:
+    the part has UVs (a map_d needs them; without, only d applies)."""
+    from PIL import Image
+
+    statements = _obj_statements(mesh)
+    d = 1.0
+    for key, flip in (("d", False), ("tr", True)):
+        words = statements.get(key)
+        try:
+            value = float((words if isinstance(words, (list, tuple)) else [words])[-1]) if words else None
+        except (TypeError, ValueError):
+            value = None
+        if value is not None and 0.0 <= value <= 1.0:
+            d = 1.0 - value if flip else value
+            break
+    words = statements.get("map_d") if textured else None
+    mask = _obj_map_image(path, name, words, "alpha (map_d)", "RGBA", notes, images, allow_outside) if words else None
+    if mask is None:
+        if d >= 1.0:
+            return base_color, factor, "OPAQUE"
+        return base_color, (*factor[:3], factor[3] * d), "BLEND"
+    rgba = np.asarray(mask)
+    alpha = rgba[..., 3] if np.ptp(rgba[..., 3]) > 0 else np.asarray(mask.convert("L"))
+    if base_color is None:
+        base = np.full(alpha.shape + (4,), 255, np.uint8)
+    else:
+        base = np.array(base_color.convert("RGBA"))
+        if alpha.shape != base.shape[:2]:
+            alpha = np.asarray(Image.fromarray(alpha, "L").resize(base_color.size, Image.BILINEAR))
+    base[..., 3] = alpha
+    partial = float(np.mean((alpha > 0.05 * 255) & (alpha < 0.95 * 255)))
+    mode = "MASK" if d >= 1.0 and partial <= CUTOUT_PARTIAL_SHARE else "BLEND"
+    return Image.fromarray(base, "RGBA"), (*factor[:3], factor[3] * d), mode
 
 
 def _mean_per_target(values: np.ndarray, faces_from: np.ndarray, faces_to: np.ndarray, count: int) -> np.ndarray:

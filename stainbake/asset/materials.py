@@ -147,10 +147,10 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
 
 
 def _alpha_mode(model: Model, i: int) -> str:
-    """The glTF alphaMode of part ``i``'s material ("OPAQUE" for other formats)."""
+    """The glTF alphaMode of part ``i``'s material (an OBJ's from its MTL, ``Part.alpha_mode``)."""
     part = model.parts[i]
     if model.gltf is None or part.source is None:
-        return "OPAQUE"
+        return part.alpha_mode
     prim = model.gltf.doc["meshes"][part.source[1]]["primitives"][part.source[2]]
     if "material" not in prim:
         return "OPAQUE"
