@@ -665,3 +665,46 @@ def test_an_obj_map_d_that_cannot_be_read_is_a_note(tmp_path):
     model = load_model(path)
     assert model.parts[0].alpha_mode == "OPAQUE"
     assert any("missing_alpha.png" in w for w in model.warnings), model.warnings
+
+
+def _box_with_second_uv_set(path, tex_coord: int | None):
+    """BoxTextured with its UVs moved to TEXCOORD_1 and TEXCOORD_0 replaced by half of them (a
+    different layout), the base colour reading set ``tex_coord`` (None: no texCoord, i.e. 0)."""
+    src = read_source(asset("box-textured/BoxTextured.glb"))
+    doc = copy.deepcopy(src.doc)
+    prim = doc["meshes"][0]["primitives"][0]
+    uv = accessor(src, prim["attributes"]["TEXCOORD_0"]).astype(np.float32)
+    binary = src.buffers[0] + bytes(-len(src.buffers[0]) % 4)
+    half = (0.5 * uv).astype(np.float32)
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary), "byteLength": half.nbytes})
+    binary += half.tobytes()
+    doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": 5126,
+                             "count": len(half), "type": "VEC2"})
+    prim["attributes"]["TEXCOORD_1"] = prim["attributes"]["TEXCOORD_0"]
+    prim["attributes"]["TEXCOORD_0"] = len(doc["accessors"]) - 1
+    info = doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]
+    if tex_coord is not None:
+        info["texCoord"] = tex_coord
+    write_glb(path, GltfSource(doc=doc, buffers=[binary]))
+    return uv
+
+
+def test_a_gltf_base_colour_on_a_second_uv_set_is_looked_up_through_it(tmp_path, device):
+    """A base colour texture with ``texCoord: 1`` is read through TEXCOORD_1 (expected: the
+    lookup UVs are that set exactly, v flipped to our convention), and the GLB stays valid.
+    Control: without texCoord the same file's base colour is read through TEXCOORD_0, the
+    other layout.  A texCoord naming a set the primitive lacks is a note, and TEXCOORD_0 is used."""
+    uv = _box_with_second_uv_set(tmp_path / "box1.glb", 1)
+    part = load_model(tmp_path / "box1.glb").parts[0]
+    expected = np.c_[uv[:, 0], 1.0 - uv[:, 1]]
+    assert part.base_uv is not None and np.allclose(part.base_uv, expected)
+    assert not np.allclose(part.uv, expected)                  # the bake layout is TEXCOORD_0's
+    _, _, _, data = bake(tmp_path / "box1.glb", device, size=64, volume=clean_volume)
+    assert_valid(data)
+
+    _box_with_second_uv_set(tmp_path / "box0.glb", None)
+    assert load_model(tmp_path / "box0.glb").parts[0].base_uv is None
+    _box_with_second_uv_set(tmp_path / "box2.glb", 2)
+    model = load_model(tmp_path / "box2.glb")
+    assert model.parts[0].base_uv is None
+    assert any("TEXCOORD_2" in w and "missing" in w for w in model.warnings), model.warnings

@@ -349,13 +349,7 @@ def _parts_from_gltf(src, path: Path, notes: list[str]) -> list[Part]:
                 raw = accessor(src, attributes["TEXCOORD_0"])
                 if np.all(np.isfinite(raw)):
                     uv = np.c_[raw[:, 0], 1.0 - raw[:, 1]].astype(np.float32)
-                    base_info = pbr.get("baseColorTexture")
-                    if base_info and (base_info.get("extensions") or {}).get("KHR_texture_transform"):
-                        from stainbake.asset.gltf import texture_transform
-
-                        moved = texture_transform(base_info, raw[:, :2])
-                        if not np.allclose(moved, raw[:, :2]):        # an identity transform is none
-                            base_uv = np.c_[moved[:, 0], 1.0 - moved[:, 1]].astype(np.float32)
+                    base_uv = _gltf_base_uv(src, attributes, pbr.get("baseColorTexture"), raw, path, name, notes)
                 else:
                     notes.append(f"{path.name}: part {name!r} has NaN UVs; they were dropped and will be re-unwrapped")
             normals = None
@@ -427,6 +421,31 @@ def _check_part(path: Path, name: str, vertices: np.ndarray, faces: np.ndarray, 
                          "coordinates; fix or remove them in your modelling tool")
     if not np.all(np.isfinite(transform)):
         raise InputError(f"{path.name}: node {name!r} has a NaN or infinite transform; fix the node in your modelling tool")
+
+
+def _gltf_base_uv(src, attributes: dict, info: dict | None, raw_uv: np.ndarray, path: Path, name: str,
+                  notes: list[str]) -> np.ndarray | None:
+    """(N, 2) float32 UVs (v up) that look the base colour texture up when they are not the
+    primitive's TEXCOORD_0 (``raw_uv``, glTF convention): the set the textureInfo names
+    (``texCoord``) through its KHR_texture_transform, or None when that is TEXCOORD_0 itself."""
+    from stainbake.asset.gltf import accessor, texture_transform
+
+    if not info:
+        return None
+    n = int(info.get("texCoord", 0) or 0)
+    lookup = raw_uv
+    if n:
+        key = f"TEXCOORD_{n}"
+        other = accessor(src, attributes[key]) if key in attributes else None
+        if other is None or len(other) != len(raw_uv) or not np.all(np.isfinite(other)):
+            notes.append(f"{path.name}: part {name!r}: its base colour reads {key}, which is "
+                         f"{'missing' if other is None else 'unusable'}; looked up through TEXCOORD_0")
+        else:
+            lookup = other
+    moved = texture_transform(info, lookup[:, :2])
+    if np.allclose(moved, raw_uv[:, :2]):        # TEXCOORD_0 itself (an identity transform is none)
+        return None
+    return np.c_[moved[:, 0], 1.0 - moved[:, 1]].astype(np.float32)
 
 
 def _obj_objects(path: Path) -> dict[str, str]:
