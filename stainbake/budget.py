@@ -32,9 +32,10 @@ SURFACE_AREA_FACTOR = 2.0
 
 #: Per particle, the SPH core: x, v and their next values (4 vec3), wall sample and the packed
 #: neighbour state (3 vec4), water f64, age/rho/pressure f32, alive/emission/cell/free-stack
-#: i32, the sort by cell's keys and permutation (2 x 2 i32) and f64 scratch, and the hash grid's
-#: per-point sort buffers (4 i32, 2x for radix sort).  Effects add ``Effect.particle_bytes``.
-PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32
+#: i32, the sort by cell's keys and permutation (2 x 2 i32) and f64 scratch, the hash grid's
+#: per-point sort buffers (4 i32, 2x for radix sort) and the neighbour list with its count
+#: (48 + 1 i32).  Effects add ``Effect.particle_bytes``.
+PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32 + 49 * 4
 
 #: Per stain cell (two-sided: :data:`stainbake.grid.SIDES` slots a cell): on the device, the six
 #: water statistics f32, the flow vector vec3 and the wet-step marker i32 for both sides, and

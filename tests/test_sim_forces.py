@@ -39,19 +39,27 @@ def reference_accelerations(x, v, solver):
     return (f_p + f_v + f_av) / rho[:, None]
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_one_substep_matches_brute_force_and_conserves_momentum(monkeypatch, seed):
+@pytest.mark.parametrize("seed, squeeze", [(0, 0.95), (1, 0.95), (2, 0.8)])
+def test_one_substep_matches_brute_force_and_conserves_momentum(monkeypatch, seed, squeeze):
+    """squeeze 0.95: every particle's neighbours fit the list `density` writes for `forces`
+    (sph.NEIGHBOUR_SLOTS); 0.8: the block's inner particles have more, and `forces` walks the
+    hash grid for them (both paths asserted taken)."""
+    from stainbake.kernels.sph import NEIGHBOUR_SLOTS
+
     monkeypatch.setattr(solver_module, "GRAVITY", 0.0)
     rng = np.random.default_rng(seed)
     ax = L0 * (np.arange(6) - 2.5)
     x = np.array(np.meshgrid(ax, ax, ax, indexing="ij")).reshape(3, -1).T
-    x = x * 0.95 + rng.normal(0, 0.1 * L0, x.shape)            # compressed and disordered
+    x = x * squeeze + rng.normal(0, 0.1 * L0, x.shape)          # compressed and disordered
     v = rng.normal(0, 0.1, x.shape)
-    s = SimSettings(particle_spacing=L0, max_particles=len(x), speed_cap=20.0)  # no capping here
+    s = SimSettings(particle_spacing=L0, max_particles=len(x), speed_cap=20.0,    # no capping here:
+                    dt_max=0.005 if squeeze > 0.9 else 1e-5)               # a short step when squeezed
     solver = Solver(NO_WALL, WALL, s, parse_effects({"rain": {"rate": 0.0}}, "effects"), 0, "cpu")
     solver.place(x, v)
     before = by_id(solver.live_state())
     dt = solver.step()
+    counts = solver.particles.neighbour_count.numpy()
+    assert counts.min() > 0 and (counts.max() > NEIGHBOUR_SLOTS) == (squeeze < 0.9), (counts.min(), counts.max())
     after = by_id(solver.live_state())
     assert np.array_equal(before["id"], after["id"])
     a_kernel = (after["v"] - before["v"]) / dt

@@ -163,6 +163,36 @@ def visc_lap(r: float, h: float, coef: float) -> float:
     return coef * (h - r)
 
 
+#: Neighbours a particle's list holds (``density`` writes it, ``forces`` reads it: the hash
+#: grid is walked once a substep, not twice).  A bulk particle has ~30 (h = 2 l0); one with
+#: more than this walks the hash grid again in ``forces`` (same neighbours, same order).
+NEIGHBOUR_SLOTS = wp.constant(48)
+
+
+@wp.func
+def pair_forces(fluid: Fluid, xi: wp.vec3, vi: wp.vec3, pi_over_rho2: float, rho_i: float, h2: float,
+                pj: wp.vec4, vj: wp.vec4):
+    """One neighbour's share of ``forces``' sums for particle i: (pressure, viscosity,
+    artificial viscosity) terms before the common factors, and 1 when j is within h (else the
+    terms are 0).  pj = (x_j, p_j / rho_j^2), vj = (v_j, rho_j)."""
+    zero = wp.vec3(0.0, 0.0, 0.0)
+    r_vec = xi - wp.vec3(pj[0], pj[1], pj[2])
+    r2 = wp.length_sq(r_vec)
+    if r2 >= h2:
+        return zero, zero, zero, 0
+    r = wp.sqrt(r2)
+    rj = vj[3]
+    grad = spiky_grad(r_vec, r, fluid.h, fluid.spiky_coef)
+    v_ij = vi - wp.vec3(vj[0], vj[1], vj[2])
+    f_av = zero
+    approach = wp.dot(v_ij, r_vec)
+    if approach < 0.0:
+        # Monaghan: Pi_ij = -alpha c h (v_ij . r_ij) / ((r^2 + 0.01 h^2) rho_ij);
+        # f_av -= Pi_ij grad (m and rho_i applied by the caller)
+        f_av = (fluid.alpha_c_h * approach / ((r2 + 0.01 * h2) * 0.5 * (rho_i + rj))) * grad
+    return -(pi_over_rho2 + pj[3]) * grad, -(visc_lap(r, fluid.h, fluid.spiky_coef) / rj) * v_ij, f_av, 1
+
+
 @wp.func
 def table_lookup(table: wp.array(dtype=float), inv_step: float, d: float) -> float:
     """Linear interpolation of a wall table at d (m), d clamped to [0, h]: never extrapolates."""
@@ -406,8 +436,11 @@ def make_kernels(module: str, Fx, hooks: dict):
                 x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                 rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
                 wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int),
-                pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4)):
+                pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
+                neighbours: wp.array2d(dtype=int), neighbour_count: wp.array(dtype=int)):
         """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0.
+        Lists the neighbours j != i within h in hash-grid order, (n, NEIGHBOUR_SLOTS), and their
+        number (which may exceed the slots: ``forces`` then walks the grid itself).
         Neighbour positions come from pos4 = (x, .) (`pack_positions`); packs what `forces` reads
         of each neighbour into two 16-byte loads: pos4 = (x, p / rho^2), vel4 = (v, rho).  (A
         neighbour may read pos4[i] while it is rewritten: its x part does not change.)  Launch
@@ -423,11 +456,17 @@ def make_kernels(module: str, Fx, hooks: dict):
         xi = x[i]
         h = fluid.h
         r_sum = float(0.0)
+        listed = int(0)
         for j in wp.hash_grid_query(grid, xi, h):
             pj = pos4[j]
             r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
             if r2 < h * h:
                 r_sum += poly6(r2, h, fluid.poly6_coef)
+                if j != i:
+                    if listed < NEIGHBOUR_SLOTS:
+                        neighbours[i, listed] = j
+                    listed += 1
+        neighbour_count[i] = listed
         value = fluid.mass * r_sum
         ws = sample_wall(field, xi)
         d = ws[0]
@@ -453,8 +492,10 @@ def make_kernels(module: str, Fx, hooks: dict):
                x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
                cell: wp.array(dtype=int), stats: wp.array(dtype=float),
                penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
-               falling: wp.array(dtype=int), fx: Fx):
-        """Pressure, viscosity, wall and effect forces; symplectic Euler; speed cap; projection
+               falling: wp.array(dtype=int), neighbours: wp.array2d(dtype=int),
+               neighbour_count: wp.array(dtype=int), fx: Fx):
+        """Pressure, viscosity, wall and effect forces over the neighbours ``density`` listed
+        (the hash grid again for a particle with more than the list holds); symplectic Euler; speed cap; projection
         out of the wall; the contact cell (-1 when d >= r_c) at the new position, and the
         effects' contact hooks there.  The new state goes to x_out, v_out (live particles only;
         `finish` copies it back); the largest speed and acceleration to stats (read by the next
@@ -482,26 +523,25 @@ def make_kernels(module: str, Fx, hooks: dict):
         f_v = wp.vec3(0.0, 0.0, 0.0)
         f_av = wp.vec3(0.0, 0.0, 0.0)
         h2 = h * h
-        neighbours = int(0)
-        for j in wp.hash_grid_query(grid, xi, h):
-            if j != i:
-                pj = pos4[j]                     # (x_j, p_j / rho_j^2): one 16-byte load
-                r_vec = xi - wp.vec3(pj[0], pj[1], pj[2])
-                r2 = wp.length_sq(r_vec)
-                if r2 < h2:
-                    neighbours += 1
-                    r = wp.sqrt(r2)
-                    vj = vel4[j]                 # (v_j, rho_j)
-                    rj = vj[3]
-                    grad = spiky_grad(r_vec, r, h, fluid.spiky_coef)
-                    v_ij = vi - wp.vec3(vj[0], vj[1], vj[2])
-                    f_p -= (pi_over_rho2 + pj[3]) * grad
-                    f_v -= visc_lap(r, h, fluid.spiky_coef) / rj * v_ij
-                    approach = wp.dot(v_ij, r_vec)
-                    if approach < 0.0:
-                        # Monaghan: Pi_ij = -alpha c h (v_ij . r_ij) / ((r^2 + 0.01 h^2) rho_ij);
-                        # f_av -= Pi_ij grad (m and rho_i applied below)
-                        f_av += (fluid.alpha_c_h * approach / ((r2 + 0.01 * h2) * 0.5 * (rho_i + rj))) * grad
+        found = int(0)
+        listed = neighbour_count[i]
+        if listed <= NEIGHBOUR_SLOTS:
+            for k in range(listed):
+                j = neighbours[i, k]
+                # pos4[j] = (x_j, p_j / rho_j^2), vel4[j] = (v_j, rho_j): two 16-byte loads
+                dp, dv, dav, near = pair_forces(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j])
+                f_p += dp
+                f_v += dv
+                f_av += dav
+                found += near
+        else:
+            for j in wp.hash_grid_query(grid, xi, h):
+                if j != i:
+                    dp, dv, dav, near = pair_forces(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j])
+                    f_p += dp
+                    f_v += dv
+                    f_av += dav
+                    found += near
         # force densities: f_p = -rho_i sum_j m (p_i/rho_i^2 + p_j/rho_j^2) grad W (standard
         # symmetric WCSPH form; Muller's (p_i + p_j)/(2 rho_j) gives half the gradient)
         f_p = (rho_i * fluid.mass) * f_p
@@ -518,7 +558,7 @@ def make_kernels(module: str, Fx, hooks: dict):
             f_v -= fluid.mu * table_lookup(tables.viscosity, tables.inv_step, d) * vi
             for k in range(wp.static(len(WALL_ACCEL))):
                 a += wp.static(WALL_ACCEL[k])(tables, surf, xi, d, n, fx)
-        if falling[i] == 1 and (neighbours > 0 or (has_wall and d < h)):
+        if falling[i] == 1 and (found > 0 or (has_wall and d < h)):
             falling[i] = 0
         if falling[i] == 0:
             a += (f_p + f_v) / rho_i + fluid.gravity

@@ -18,7 +18,8 @@ class Particles:
     x, v (m, m/s) and their next values; alive (0 free, 1 live, 2 non-finite); age (s); water
     (kg, float64); emission (the particle's id); falling (1: a raindrop still at its
     terminal velocity, see sph.forces); rho, pressure, wall samples (d, n), packed
-    neighbour state pos4 = (x, p/rho^2), vel4 = (v, rho), contact cell; the free-slot stack;
+    neighbour state pos4 = (x, p/rho^2), vel4 = (v, rho), the neighbour lists (n, 48) and
+    counts density writes for forces, contact cell; the free-slot stack;
     the water ledger ``book`` (sph.BOOK_*), counters and per-step stats.
     """
 
@@ -39,6 +40,8 @@ class Particles:
         self.wall_sample = zeros("wall_sample", n, wp.vec4)
         self.pos4 = zeros("pos4", n, wp.vec4)        # (x, p / rho^2) for neighbour loops
         self.vel4 = zeros("vel4", n, wp.vec4)        # (v, rho)
+        self.neighbours = sim.zeros("neighbour_list", (n, sph.NEIGHBOUR_SLOTS), int)   # density -> forces
+        self.neighbour_count = zeros("neighbour_count", n, int)
         self.cell = zeros("cell", n, int)
         self.last_cell = zeros("last_cell", n, int)   # contact cell last substep, -(k+2) airborne since k, -1 never
         self.falling = zeros("falling", n, int)       # 1: a raindrop still at its terminal velocity

@@ -270,7 +270,7 @@ class Solver:
                                           m.surf, self.clock, p.x, p.v, p.alive, p.rho, p.pressure,
                                           p.wall_sample, p.pos4, p.vel4, p.x_next, p.v_next, p.cell,
                                           p.step_stats, p.penetration, p.counters, p.falling,
-                                          self.fx])
+                                          p.neighbours, p.neighbour_count, self.fx])
         if k["exchange"] is not None:
             self.launch(k["exchange"], self.n, [m.surf, self.clock, p.alive, p.cell, self.fx])
         self.launch(k["finish"], self.n, [m.fluid, m.surf, self.clock, p.x_next, p.v_next, p.x,
@@ -278,14 +278,16 @@ class Solver:
                                           p.free_stack, p.free_top, p.last_cell, self.fx])
 
     def compute_density(self) -> None:
-        """Hash grid over the current positions, then density, pressure and wall samples."""
+        """Hash grid over the current positions, then density, pressure, wall samples and each
+        particle's neighbour list (for ``forces``)."""
         p, m = self.particles, self.model
         p.grid.build(p.x, self.grid_cell)
         self.launches["hash_grid_build"] += 1
         self.launch(sph.pack_positions, self.n, [p.x, p.pos4])
         self.launch_split(self.kernels["density"], [p.grid.id, self.grid_order, m.fluid, m.tables,
                                                       m.field, p.x, p.v, p.alive, p.rho, p.pressure,
-                                                      p.wall_sample, p.counters, p.pos4, p.vel4])
+                                                      p.wall_sample, p.counters, p.pos4, p.vel4,
+                                                      p.neighbours, p.neighbour_count])
 
     def _read_clock(self) -> None:
         self.time = float(self.clock.time.numpy()[0])
