@@ -25,8 +25,9 @@ class Part:
     re-unwrap ``uv`` is the bake layout and ``base_uv`` keeps the file's UVs), else None;
     colors: (N, 4) float32 per-vertex RGBA in [0, 1] as stored in the file, or None (surface
     inputs such as a k_w map can read them).
-    roughness_factor, metallic_factor: the file's PBR factors (glTF), or None when the file has
-    no roughness (OBJ, PLY, STL: the look's roughness_clean applies);
+    roughness_factor, metallic_factor: the file's PBR factors (glTF; an OBJ's MTL ``Pr``, ``Pm``),
+    or None when the file has none (PLY, STL, an OBJ without them: the look's roughness_clean
+    applies);
     roughness_texture: PIL image (glTF metallicRoughness layout: G roughness, B metallic) or None.
     maps: {"normal" | "emissive": PIL image} other maps an OBJ's material names (on the file's
     UVs, ``base_uv`` when set, else ``uv``), and {"base.<tile>": PIL image} per UDIM tile when

@@ -708,3 +708,46 @@ def test_a_gltf_base_colour_on_a_second_uv_set_is_looked_up_through_it(tmp_path,
     model = load_model(tmp_path / "box2.glb")
     assert model.parts[0].base_uv is None
     assert any("TEXCOORD_2" in w and "missing" in w for w in model.warnings), model.warnings
+
+
+def _metallic_roughness_at(model, sets, device):
+    """The baked metallic-roughness map's roughness (G) and metallic (B) on the card's covered
+    texels, in [0, 1]."""
+    from stainbake.asset.materials import _sample
+
+    image = sets[0].images["metallic_roughness"]
+    _, covered = _sample(model, [0], image.size[0], 1, device, "base")
+    rgb = np.asarray(image.convert("RGB"))[covered] / 255.0
+    return rgb[:, 1], rgb[:, 2]
+
+
+def test_an_obj_pbr_roughness_and_metallic_come_back(tmp_path, device):
+    """An MTL's ``Pr 0.3`` and ``Pm 1`` (Blender's PBR statements) are the baked metallic-roughness
+    map's values on a clean bake (expected 0.3 and 1 to the 8-bit step); ``map_Pr`` (a left-to-right
+    ramp 0 -> 1) replaces Pr: the roughness follows the ramp.  Control: without them the roughness
+    is the look's roughness_clean and the metal 0, as before."""
+    look = LookSettings()
+    path, _ = _leaf_card(tmp_path, "Pr 0.3\nPm 1.0\n")
+    model, sets, _, data = bake(path, device, size=64, volume=clean_volume)
+    assert_valid(data)
+    rough, metal = _metallic_roughness_at(model, sets, device)
+    assert np.abs(rough - 0.3).max() <= 1 / 255 + 1e-6 and np.all(metal == 1.0)
+
+    ramp = np.tile(np.linspace(0, 255, 64).astype(np.uint8), (64, 1))
+    Image.fromarray(ramp, "L").save(tmp_path / "rough.png")
+    (tmp_path / "leaf.mtl").write_text("newmtl leaf\nKd 1 1 1\nmap_Kd leaf.png\nPr 0.3\nmap_Pr rough.png\n")
+    model, sets, _, _ = bake(path, device, size=64, volume=clean_volume)
+    from stainbake.asset.materials import _sample
+    image = sets[0].images["metallic_roughness"]
+    _, covered = _sample(model, [0], image.size[0], 1, device, "base")
+    rows, cols = np.nonzero(covered)
+    g = np.asarray(image.convert("RGB"))[..., 1][covered] / 255.0
+    expected = (cols + 0.5) / image.size[0]                       # the card's u runs over the ramp
+    assert np.abs(g - expected).max() < 0.04, np.abs(g - expected).max()
+    assert np.all(np.asarray(image.convert("RGB"))[..., 2][covered] == 0)     # no Pm: not metal
+
+    (tmp_path / "leaf.mtl").write_text("newmtl leaf\nKd 1 1 1\nmap_Kd leaf.png\n")
+    model, sets, _, _ = bake(path, device, size=64, volume=clean_volume)
+    assert model.parts[0].roughness_factor is None
+    rough, metal = _metallic_roughness_at(model, sets, device)
+    assert np.abs(rough - look.roughness_clean).max() <= 1 / 255 + 1e-6 and np.all(metal == 0.0)

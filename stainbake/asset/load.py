@@ -516,12 +516,17 @@ def _part_from_mesh(mesh, name: str, transform: np.ndarray, path: Path, notes: l
         if tiles:         # the tile set replaces the one tile trimesh read (or its folded colour)
             maps.update(tiles)
             base_color, factor = tiles[min(tiles)], (1.0, 1.0, 1.0, 1.0)
-        # a tile set takes d but not map_d (which would need a tile set of its own)
+        # a tile set takes d, Pr and Pm but not their maps (which would need tile sets of their own)
+        textured = uv is not None and not tiles
         base_color, factor, alpha_mode = _obj_alpha(mesh, path, name, base_color, factor, notes, images,
-                                                    allow_outside, textured=uv is not None and not tiles)
+                                                    allow_outside, textured=textured)
+        pbr = _obj_pbr(mesh, path, name, notes, images, allow_outside, textured=textured)
+    else:
+        pbr = (None, None, None)
     return Part(name=name, vertices=vertices, faces=faces, transform=transform, uv=uv,
                 base_color=base_color, base_color_factor=factor, material_name=material_name,
-                normals=normals, colors=colors, maps=maps, alpha_mode=alpha_mode)
+                normals=normals, colors=colors, maps=maps, alpha_mode=alpha_mode,
+                roughness_factor=pbr[0], metallic_factor=pbr[1], roughness_texture=pbr[2])
 
 
 #: A UDIM tile set's file name: ``wall.1001.png``, ``wall_1001.png`` or ``wall.<UDIM>.png``.
@@ -663,16 +668,8 @@ def _obj_alpha(mesh, path: Path, name: str, base_color, factor: tuple, notes: li
     from PIL import Image
 
     statements = _obj_statements(mesh)
-    d = 1.0
-    for key, flip in (("d", False), ("tr", True)):
-        words = statements.get(key)
-        try:
-            value = float((words if isinstance(words, (list, tuple)) else [words])[-1]) if words else None
-        except (TypeError, ValueError):
-            value = None
-        if value is not None and 0.0 <= value <= 1.0:
-            d = 1.0 - value if flip else value
-            break
+    d, tr = _mtl_number(statements, "d"), _mtl_number(statements, "tr")
+    d = d if d is not None else 1.0 - tr if tr is not None else 1.0
     words = statements.get("map_d") if textured else None
     mask = _obj_map_image(path, name, words, "alpha (map_d)", "RGBA", notes, images, allow_outside) if words else None
     if mask is None:
@@ -691,6 +688,50 @@ def _obj_alpha(mesh, path: Path, name: str, base_color, factor: tuple, notes: li
     partial = float(np.mean((alpha > 0.05 * 255) & (alpha < 0.95 * 255)))
     mode = "MASK" if d >= 1.0 and partial <= CUTOUT_PARTIAL_SHARE else "BLEND"
     return Image.fromarray(base, "RGBA"), (*factor[:3], factor[3] * d), mode
+
+
+def _mtl_number(statements: dict, key: str) -> float | None:
+    """The number an MTL statement ``key`` gives (its last word), or None when absent or not a
+    number in [0, 1]."""
+    words = statements.get(key)
+    try:
+        value = float((words if isinstance(words, (list, tuple)) else [words])[-1]) if words else None
+    except (TypeError, ValueError):
+        return None
+    return value if value is not None and 0.0 <= value <= 1.0 else None
+
+
+def _obj_pbr(mesh, path: Path, name: str, notes: list[str], images: dict, allow_outside: bool = False,
+             textured: bool = True) -> tuple:
+    """(roughness factor, metallic factor, metallic-roughness image) of an OBJ part from the MTL's
+    PBR statements (``Pr``, ``Pm``, ``map_Pr``, ``map_Pm``, as Blender writes them), in the glTF
+    layout :class:`~stainbake.mesh.Part` uses: a map's luminance goes to G (roughness) or B
+    (metallic) of one image (the other channel 255; map_Pm resized to map_Pr's size) and its
+    factor is 1 (a map replaces the number, as Blender reads it).  (None, None, None) when the
+    MTL has none of them (the look's roughness_clean applies)."""
+    from PIL import Image
+
+    statements = _obj_statements(mesh)
+    rough, metal = _mtl_number(statements, "pr"), _mtl_number(statements, "pm")
+    maps = {}
+    for key, channel in (("map_pr", 1), ("map_pm", 2)):
+        words = statements.get(key) if textured else None
+        image = _obj_map_image(path, name, words, key.replace("map_p", "map_P"), "L", notes, images,
+                               allow_outside) if words else None
+        if image is not None:
+            maps[channel] = image
+    if rough is None and metal is None and not maps:
+        return None, None, None
+    texture = None
+    if maps:
+        size = (maps.get(1) or maps[2]).size
+        rgb = np.full((size[1], size[0], 3), 255, np.uint8)
+        for channel, image in maps.items():
+            rgb[..., channel] = np.asarray(image if image.size == size else image.resize(size, Image.BILINEAR))
+        texture = Image.fromarray(rgb, "RGB")
+        rough = 1.0 if 1 in maps else rough
+        metal = 1.0 if 2 in maps else metal
+    return rough, metal, texture
 
 
 def _mean_per_target(values: np.ndarray, faces_from: np.ndarray, faces_to: np.ndarray, count: int) -> np.ndarray:

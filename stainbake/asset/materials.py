@@ -122,7 +122,8 @@ def _images(model: Model, maps: BakedMaps, ks: list[int], parts: list[int], look
         del base, up
         (albedo,) = pad_charts(covered, albedo)
         images["albedo"] = Image.fromarray(albedo, "RGBA" if alpha else "RGB")
-    if any(model.parts[i].roughness_factor is not None for i in parts):
+    if any(model.parts[i].roughness_factor is not None or model.parts[i].metallic_factor is not None
+           for i in parts):
         constant = {(model.parts[i].roughness_factor, model.parts[i].metallic_factor) for i in parts}
         if len(constant) == 1 and all(model.parts[i].roughness_texture is None for i in parts) and \
                 len(maps.coverage) > ks[0]:

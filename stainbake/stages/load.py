@@ -8,7 +8,7 @@ from stainbake.errors import InputError
 from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_model, encode_model
 
-VERSION = 5   # 5: a glTF base colour read through the UV set its texCoord names; 4: an OBJ material's transparency (d, Tr, map_d) as the base colour's alpha and its alphaMode; 3: glTF read from its own JSON (source kept for export), PBR factors, repaired normals; 2: vertex colours
+VERSION = 6   # 6: an OBJ material's Pr, Pm, map_Pr, map_Pm as the source's roughness and metal; 5: a glTF base colour read through the UV set its texCoord names; 4: an OBJ material's transparency (d, Tr, map_d) as the base colour's alpha and its alphaMode; 3: glTF read from its own JSON (source kept for export), PBR factors, repaired normals; 2: vertex colours
 
 
 def udim_digest(model: Path, allow_outside: bool) -> str:
