@@ -624,6 +624,7 @@ def test_an_obj_cut_out_comes_back_with_its_alpha(tmp_path, device):
     assert (radius < 21).sum() > 500 and (radius > 27).sum() > 500
     material = parse(data).doc["materials"][0]
     assert material["alphaMode"] == "MASK" and material["name"] == "leaf"
+    assert material["doubleSided"] is True             # the card shows from behind, as in Blender
 
     (tmp_path / "opaque").mkdir()
     control, _ = _leaf_card(tmp_path / "opaque", "")

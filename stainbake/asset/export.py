@@ -67,7 +67,7 @@ def build_glb(model: Model, sets: list, part_set: list[int],
     primitives' base colour and metallic-roughness pointing at the baked maps.  Other formats
     become one node per object (its name and transform), one primitive per part with positions,
     normals, the file's UVs as TEXCOORD_0 (the bake layout as TEXCOORD_1 where it is new) and a
-    material named as in the file.  pngs: the maps' PNG bytes from :func:`encode_pngs`.
+    double-sided material named as in the file.  pngs: the maps' PNG bytes from :func:`encode_pngs`.
     """
     from stainbake.asset.gltf import TextureSet, write_glb
 
@@ -128,7 +128,11 @@ def _synthesise(model: Model):
         if label not in materials:
             materials[label] = len(doc["materials"])
             alpha = {} if part.alpha_mode == "OPAQUE" else {"alphaMode": part.alpha_mode}
-            doc["materials"].append({"name": label, **alpha, **_obj_map_slots(doc, out, part.maps)})
+            # OBJ, PLY and STL say nothing of sides and DCC tools draw both (Blender imports them
+            # without backface culling and exports such a material doubleSided): an open sheet
+            # or a cut-out card must not vanish from behind in a glTF viewer
+            doc["materials"].append({"name": label, "doubleSided": True, **alpha,
+                                     **_obj_map_slots(doc, out, part.maps)})
         file_uv = part.base_uv if part.base_uv is not None else part.uv
         attributes = {"POSITION": out.accessor(np.asarray(part.vertices, dtype=np.float32)),
                       "NORMAL": out.accessor(_normals(part).astype(np.float32)),

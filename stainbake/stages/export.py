@@ -16,7 +16,7 @@ from stainbake.effects import REGISTRY, enabled, in_stage, look_layers
 from stainbake.params import as_dict
 from stainbake.pipeline import Stage
 
-VERSION = 4   # 4: the data maps and roughness PNGs 16-bit; 3: the source glTF rewritten in place, albedo at source density, roughness relative to the source; 2: PNGs encoded once
+VERSION = 5   # 5: OBJ, PLY and STL materials double-sided, alphaMode from the MTL; 4: the data maps and roughness PNGs 16-bit; 3: the source glTF rewritten in place, albedo at source density, roughness relative to the source; 2: PNGs encoded once
 
 #: Maps written beside the .glb (the glb embeds albedo and metallic_roughness): the core maps and
 #: every effect's own (``dirt_insoluble``, ``dirt_soluble``, ``moss``, ...) where the bake has them;
