@@ -42,10 +42,11 @@ PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32 + 49 * 4
 #: the cell's reference normal vec3 (effects add ``Effect.cell_bytes``); on the host, what lives
 #: together at the peak (the accumulate stage): its fields and blurred fields (~12 x 2 f32
 #: each), the stain channels (6 x 2 f32), the wall samples at the centres (point vec3 + vec4,
-#: reference vec3, distance f32), scipy's blur temporaries (f64 x 2) and the distance
-#: transform's indices (3 i64).  Measured: 355 bytes a cell at the peak on the CPU (3 M cells).
+#: reference vec3, distance f32), scipy's blur temporaries (f64 x 2, for each of the fields
+#: blurred at once, threads.BLUR_THREADS) and the distance transform's indices (3 i64).
+#: Measured: 355 bytes a cell at the peak on the CPU (3 M cells, one field blurred at a time).
 STAIN_DEVICE_BYTES = 2 * (6 * 4 + 12 + 4) + 12
-STAIN_HOST_BYTES = 2 * (2 * 12 * 4) + 2 * 6 * 4 + 44 + 2 * 8 * 2 + 3 * 8
+STAIN_HOST_BYTES = 2 * (2 * 12 * 4) + 2 * 6 * 4 + 44 + 2 * 8 * 2 * 2 + 3 * 8
 
 #: Per texel of one texture set: device accumulators (base vec4, stain channels 5 f32, position
 #: vec3, count i32); host: float64 composites of every map (~12 channels), the images (8-bit

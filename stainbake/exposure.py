@@ -88,18 +88,20 @@ def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cel
     unchanged.  Two-sided fields (2, nx, ny, nz) are blurred within each side: the sides never mix."""
     from scipy.ndimage import gaussian_filter
 
+    from stainbake.sim.threads import map_in_threads
+
     if sigma_cells <= 0:
         return dict(fields)
     m = mask.astype(np.float64)
     sigma_cells = (0.0,) * (m.ndim - 3) + (sigma_cells,) * 3
     weight = gaussian_filter(m, sigma_cells, mode="constant")
-    out = dict(fields)
-    for name in names:
-        if name in fields:
-            values = np.asarray(fields[name], np.float64) * m
-            out[name] = np.where(mask, gaussian_filter(values, sigma_cells, mode="constant")
-                                 / np.maximum(weight, 1e-12), 0.0)
-    return out
+
+    def blurred(name):
+        values = np.asarray(fields[name], np.float64) * m
+        return np.where(mask, gaussian_filter(values, sigma_cells, mode="constant") / np.maximum(weight, 1e-12), 0.0)
+
+    todo = [name for name in names if name in fields]
+    return {**fields, **dict(zip(todo, map_in_threads(blurred, todo)))}   # scipy frees the GIL
 
 
 def particle_film(particle_mass: float) -> float:

@@ -159,6 +159,8 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     """
     from scipy.ndimage import distance_transform_edt, gaussian_filter
 
+    from stainbake.sim.threads import map_in_threads
+
     fields = {k: as_sided(v, spec) for k, v in fields.items()}
     zeros = np.zeros(sided_shape(spec), dtype=np.float32)
     surface = zeros > 0
@@ -170,9 +172,13 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
         raise ValueError("no stain grid cell lies on the surface")
     sigma = (0.0, blur_cells, blur_cells, blur_cells)
     weight = gaussian_filter(surface.astype(np.float32), sigma, mode="constant") if blur_cells > 0 else None
-    smooth = {k: _masked_blur(np.nan_to_num(v if k.startswith("flow_") else np.maximum(v, 0.0)).astype(np.float32),
-                              surface, blur_cells, weight)
-              for k, v in fields.items()}
+
+    def blurred(item):
+        k, v = item
+        return _masked_blur(np.nan_to_num(v if k.startswith("flow_") else np.maximum(v, 0.0)).astype(np.float32),
+                            surface, blur_cells, weight)
+
+    smooth = dict(zip(fields, map_in_threads(blurred, list(fields.items()))))   # scipy frees the GIL
     channels = water_channels(smooth, surface, spec, water)
     dirt = zeros
     for effect, params in effects:

@@ -106,3 +106,29 @@ def test_a_bad_thread_count_is_one_clear_error_before_any_output(value, tmp_path
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stderr.strip().count("\n") == 0 and THREADS_ENV in proc.stderr and "unset it" in proc.stderr
     assert not out.exists()
+
+
+def test_grid_blurs_in_threads_change_nothing(monkeypatch):
+    """The stain volume's and the exposure's field blurs run in threads (threads.map_in_threads):
+    expected the same arrays to the bit as one thread, on random two-sided fields."""
+    from stainbake.exposure import smooth_statistics
+    from stainbake.grid import GridSpec
+    from stainbake.stain import build_stain_volume
+
+    rng = np.random.default_rng(3)
+    spec = GridSpec(origin=(0.0, 0.0, 0.0), voxel_size=0.02, shape=(18, 16, 14))
+    distance = rng.uniform(-0.03, 0.03, tuple(spec.shape)).astype(np.float32)
+    fields = {name: rng.random((2,) + tuple(spec.shape)).astype(np.float32)
+              for name in ("area", "wetness", "wet_time", "flow_x", "flow_y", "flow_z", "drip")}
+    mask = rng.random((2,) + tuple(spec.shape)) > 0.7
+    results = {}
+    for threads in (1, 2):
+        monkeypatch.setenv(THREADS_ENV, str(threads))
+        volume = build_stain_volume(fields, spec, distance, 0.9)
+        smooth = smooth_statistics({k: v.astype(np.float64) for k, v in fields.items()}, mask, 0.9,
+                                   names=tuple(fields))
+        results[threads] = (volume.channels, smooth)
+    for name, values in results[1][0].items():
+        assert np.array_equal(values, results[2][0][name]), name
+    for name, values in results[1][1].items():
+        assert np.array_equal(values, results[2][1][name]), name

@@ -26,6 +26,9 @@ from stainbake.kernels.sph import SPLIT_BLOCK as BLOCK
 THREADS_ENV = "STAINBAKE_CPU_THREADS"
 #: Fewer slots than this per part are not worth a thread.
 MIN_SLOTS_PER_THREAD = 4096
+#: Grid fields blurred at once (:func:`map_in_threads`): each holds a few field-sized
+#: temporaries, so more would cost memory for little (budget.STAIN_HOST_BYTES counts them).
+BLUR_THREADS = 2
 
 
 def cpu_threads() -> int:
@@ -99,3 +102,14 @@ class SplitLauncher:
                 out = shared.numpy()                     # CPU arrays: views, no copy
                 combine(out, mine.numpy(), out=out)
                 mine.zero_()
+
+
+def map_in_threads(fn, items: list, most: int = BLUR_THREADS) -> list:
+    """[fn(item) for item in items], run in up to ``most`` threads (and no more than
+    :func:`cpu_threads`): for numpy and scipy.ndimage work, which releases the GIL.  Same
+    results as the loop: each item is computed alone."""
+    threads = max(1, min(most, cpu_threads(), len(items)))
+    if threads == 1:
+        return [fn(item) for item in items]
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(fn, items))
