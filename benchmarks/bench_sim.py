@@ -357,7 +357,12 @@ def run(argv=None) -> int:
                   "| device | particles | neighbours | ms / substep | ns / particle-substep | ps / neighbour visit |",
                   "|---|---|---|---|---|---|"]
         for device in devices:
-            r = warp_example_row(device)
+            try:
+                r = warp_example_row(device)
+            except ImportError as exc:                # a Warp install without its examples
+                print(f"warp example_sph {device}: skipped ({exc}); install the full warp-lang wheel", flush=True)
+                lines.append(f"| {device} | skipped: {exc} | | | | |")
+                continue
             print(f"warp example_sph {device}: {r['particles']} particles, {r['neighbours']:.1f} neighbours, "
                   f"{r['ms']:.3f} ms, {r['ns_per_particle']:.2f} ns/p, {r['ps_per_visit']:.0f} ps/visit", flush=True)
             lines.append(f"| {device} | {r['particles']} | {r['neighbours']:.1f} | {r['ms']:.3f} | "
