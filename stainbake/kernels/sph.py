@@ -170,27 +170,27 @@ NEIGHBOUR_SLOTS = wp.constant(48)
 
 
 @wp.func
-def pair_forces(fluid: Fluid, xi: wp.vec3, vi: wp.vec3, pi_over_rho2: float, rho_i: float, h2: float,
-                pj: wp.vec4, vj: wp.vec4):
-    """One neighbour's share of ``forces``' sums for particle i: (pressure, viscosity,
-    artificial viscosity) terms before the common factors, and 1 when j is within h (else the
-    terms are 0).  pj = (x_j, p_j / rho_j^2), vj = (v_j, rho_j)."""
-    zero = wp.vec3(0.0, 0.0, 0.0)
+def add_pair(fluid: Fluid, xi: wp.vec3, vi: wp.vec3, pi_over_rho2: float, rho_i: float, h2: float,
+             pj: wp.vec4, vj: wp.vec4, f_p: wp.vec3, f_v: wp.vec3, f_av: wp.vec3, found: int):
+    """``forces``' sums for particle i with neighbour j added when j is within h: (pressure,
+    viscosity, artificial viscosity) terms before the common factors, and the count of
+    neighbours found.  pj = (x_j, p_j / rho_j^2), vj = (v_j, rho_j)."""
     r_vec = xi - wp.vec3(pj[0], pj[1], pj[2])
     r2 = wp.length_sq(r_vec)
     if r2 >= h2:
-        return zero, zero, zero, 0
+        return f_p, f_v, f_av, found
     r = wp.sqrt(r2)
     rj = vj[3]
     grad = spiky_grad(r_vec, r, fluid.h, fluid.spiky_coef)
     v_ij = vi - wp.vec3(vj[0], vj[1], vj[2])
-    f_av = zero
+    av = wp.vec3(0.0, 0.0, 0.0)
     approach = wp.dot(v_ij, r_vec)
     if approach < 0.0:
         # Monaghan: Pi_ij = -alpha c h (v_ij . r_ij) / ((r^2 + 0.01 h^2) rho_ij);
         # f_av -= Pi_ij grad (m and rho_i applied by the caller)
-        f_av = (fluid.alpha_c_h * approach / ((r2 + 0.01 * h2) * 0.5 * (rho_i + rj))) * grad
-    return -(pi_over_rho2 + pj[3]) * grad, -(visc_lap(r, fluid.h, fluid.spiky_coef) / rj) * v_ij, f_av, 1
+        av = (fluid.alpha_c_h * approach / ((r2 + 0.01 * h2) * 0.5 * (rho_i + rj))) * grad
+    return (f_p + -(pi_over_rho2 + pj[3]) * grad, f_v + -(visc_lap(r, fluid.h, fluid.spiky_coef) / rj) * v_ij,
+            f_av + av, found + 1)
 
 
 @wp.func
@@ -525,23 +525,17 @@ def make_kernels(module: str, Fx, hooks: dict):
         h2 = h * h
         found = int(0)
         listed = neighbour_count[i]
+        # pos4[j] = (x_j, p_j / rho_j^2), vel4[j] = (v_j, rho_j): two 16-byte loads a neighbour
         if listed <= NEIGHBOUR_SLOTS:
             for k in range(listed):
                 j = neighbours[i, k]
-                # pos4[j] = (x_j, p_j / rho_j^2), vel4[j] = (v_j, rho_j): two 16-byte loads
-                dp, dv, dav, near = pair_forces(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j])
-                f_p += dp
-                f_v += dv
-                f_av += dav
-                found += near
+                f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j],
+                                                 f_p, f_v, f_av, found)
         else:
             for j in wp.hash_grid_query(grid, xi, h):
                 if j != i:
-                    dp, dv, dav, near = pair_forces(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j])
-                    f_p += dp
-                    f_v += dv
-                    f_av += dav
-                    found += near
+                    f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j],
+                                                     f_p, f_v, f_av, found)
         # force densities: f_p = -rho_i sum_j m (p_i/rho_i^2 + p_j/rho_j^2) grad W (standard
         # symmetric WCSPH form; Muller's (p_i + p_j)/(2 rho_j) gives half the gradient)
         f_p = (rho_i * fluid.mass) * f_p

@@ -40,7 +40,7 @@ class Particles:
         self.wall_sample = zeros("wall_sample", n, wp.vec4)
         self.pos4 = zeros("pos4", n, wp.vec4)        # (x, p / rho^2) for neighbour loops
         self.vel4 = zeros("vel4", n, wp.vec4)        # (v, rho)
-        self.neighbours = sim.zeros("neighbour_list", (n, sph.NEIGHBOUR_SLOTS), int)   # density -> forces
+        self.neighbours = zeros("neighbour_list", (n, sph.NEIGHBOUR_SLOTS), int)   # density -> forces
         self.neighbour_count = zeros("neighbour_count", n, int)
         self.cell = zeros("cell", n, int)
         self.last_cell = zeros("last_cell", n, int)   # contact cell last substep, -(k+2) airborne since k, -1 never
