@@ -43,7 +43,9 @@ PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32 + 49 * 4
 #: together at the peak (the accumulate stage): its fields and blurred fields (~12 x 2 f32
 #: each), the stain channels (6 x 2 f32), the wall samples at the centres (point vec3 + vec4,
 #: reference vec3, distance f32), scipy's blur temporaries (f64 x 2, for each of the fields
-#: blurred at once, threads.BLUR_THREADS) and the distance transform's indices (3 i64).
+#: blurred at once, threads.BLUR_THREADS; each field's blur is split into slabs in place) and
+#: 3 x 8 bytes more (the distance transforms of both sides, 2 x (3 i32 + f64), run after the
+#: blurs' temporaries are freed).
 #: Measured: 355 bytes a cell at the peak on the CPU (3 M cells, one field blurred at a time).
 STAIN_DEVICE_BYTES = 2 * (6 * 4 + 12 + 4) + 12
 STAIN_HOST_BYTES = 2 * (2 * 12 * 4) + 2 * 6 * 4 + 44 + 2 * 8 * 2 * 2 + 3 * 8

@@ -86,19 +86,16 @@ def smooth_statistics(fields: dict[str, np.ndarray], mask: np.ndarray, sigma_cel
     """``fields`` with ``names`` (default :data:`SMOOTHED`) blurred over ``mask`` (normalised
     convolution, sigma in cells; sums over the mask are kept up to the blur's edge losses); others
     unchanged.  Two-sided fields (2, nx, ny, nz) are blurred within each side: the sides never mix."""
-    from scipy.ndimage import gaussian_filter
-
-    from stainbake.sim.threads import map_in_threads
+    from stainbake.sim.threads import gaussian_blur, map_in_threads
 
     if sigma_cells <= 0:
         return dict(fields)
     m = mask.astype(np.float64)
-    sigma_cells = (0.0,) * (m.ndim - 3) + (sigma_cells,) * 3
-    weight = gaussian_filter(m, sigma_cells, mode="constant")
+    weight = gaussian_blur(m, sigma_cells)
 
     def blurred(name):
         values = np.asarray(fields[name], np.float64) * m
-        return np.where(mask, gaussian_filter(values, sigma_cells, mode="constant") / np.maximum(weight, 1e-12), 0.0)
+        return np.where(mask, gaussian_blur(values, sigma_cells) / np.maximum(weight, 1e-12), 0.0)
 
     todo = [name for name in names if name in fields]
     return {**fields, **dict(zip(todo, map_in_threads(blurred, todo)))}   # scipy frees the GIL

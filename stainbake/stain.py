@@ -82,15 +82,15 @@ def surface_distance(wall, spec: GridSpec, device: str) -> np.ndarray:
 def _masked_blur(values: np.ndarray, mask: np.ndarray, sigma: float,
                  weight: np.ndarray | None = None) -> np.ndarray:
     """Gaussian blur (sigma in cells) of ``values`` over ``mask`` only (normalised convolution);
-    ``weight``: the blurred mask, if already computed (it is the same for every field)."""
-    from scipy.ndimage import gaussian_filter
+    ``weight``: the blurred mask, if already computed (it is the same for every field).
+    Two-sided fields (2, nx, ny, nz) are blurred within each side."""
+    from stainbake.sim.threads import gaussian_blur
 
     if sigma <= 0:
         return values
     m = mask.astype(np.float32)
-    sigma = (0.0,) * (m.ndim - 3) + (sigma,) * 3          # two-sided: each side on its own
-    num = gaussian_filter(values * m, sigma, mode="constant")
-    den = gaussian_filter(m, sigma, mode="constant") if weight is None else weight
+    num = gaussian_blur(values * m, sigma)
+    den = gaussian_blur(m, sigma) if weight is None else weight
     return np.where(mask, num / np.maximum(den, 1e-12), 0.0).astype(np.float32)
 
 
@@ -157,9 +157,9 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     channel is copied to cells up to ``extend_cells`` away by nearest surface slot of its side.
     Invariant: every channel is finite and within [0, 1].
     """
-    from scipy.ndimage import distance_transform_edt, gaussian_filter
+    from scipy.ndimage import distance_transform_edt
 
-    from stainbake.sim.threads import map_in_threads
+    from stainbake.sim.threads import gaussian_blur, map_in_threads
 
     fields = {k: as_sided(v, spec) for k, v in fields.items()}
     zeros = np.zeros(sided_shape(spec), dtype=np.float32)
@@ -170,8 +170,7 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
             surface |= np.asarray(fields[name]) > 0
     if not surface.any():
         raise ValueError("no stain grid cell lies on the surface")
-    sigma = (0.0, blur_cells, blur_cells, blur_cells)
-    weight = gaussian_filter(surface.astype(np.float32), sigma, mode="constant") if blur_cells > 0 else None
+    weight = gaussian_blur(surface.astype(np.float32), blur_cells) if blur_cells > 0 else None
 
     def blurred(item):
         k, v = item
@@ -190,13 +189,17 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
                     dirt = dirt + added[name]
     channels["dirt"] = np.clip(dirt, 0, 1)
     # Extend surface values outward (within each side) so reads near the surface see surface values.
-    for side in range(SIDES):
+    def nearest_surface(side):
         if not surface[side].any():
-            continue
+            return None
         gap, nearest = distance_transform_edt(~surface[side], return_indices=True)
-        near = gap <= extend_cells
-        for name, values in channels.items():
-            values[side] = np.where(near, values[side][tuple(nearest)], 0.0)
+        return gap <= extend_cells, tuple(nearest)
+
+    for side, found in enumerate(map_in_threads(nearest_surface, list(range(SIDES)))):   # frees the GIL too
+        if found is not None:
+            near, nearest = found
+            for name, values in channels.items():
+                values[side] = np.where(near, values[side][nearest], 0.0)
     channels = {name: values.astype(np.float32) for name, values in channels.items()}
     area = smooth.get("area")
     return StainVolume(spec=spec, channels=channels,

@@ -132,3 +132,24 @@ def test_grid_blurs_in_threads_change_nothing(monkeypatch):
         assert np.array_equal(values, results[2][0][name]), name
     for name, values in results[1][1].items():
         assert np.array_equal(values, results[2][1][name]), name
+
+
+@pytest.mark.parametrize("shape, dtype", [((2, 23, 17, 11), np.float32), ((19, 7, 13), np.float64),
+                                          ((2, 3, 40, 2), np.float32)])
+def test_gaussian_blur_in_slabs_is_scipys_to_the_bit(shape, dtype):
+    """threads.gaussian_blur splits each 1D pass of the Gaussian into slabs run in threads:
+    expected identical arrays to scipy.ndimage.gaussian_filter over the last three axes (zero
+    outside; a two-sided field's sides not mixed), whatever the thread count, including more
+    threads than a slab axis has cells."""
+    from scipy.ndimage import gaussian_filter
+
+    from stainbake.sim.threads import gaussian_blur
+
+    rng = np.random.default_rng(5)
+    values = (rng.random(shape) * (rng.random(shape) < 0.3)).astype(dtype)
+    for sigma in (0.0, 0.6, 1.7, 4.0):
+        expected = gaussian_filter(values, (0.0,) * (len(shape) - 3) + (sigma,) * 3, mode="constant")
+        for threads in (1, 2, 3, 5):
+            got = gaussian_blur(values, sigma, threads=threads)
+            assert got.dtype == values.dtype and np.array_equal(got, expected), (sigma, threads)
+    assert gaussian_blur(values, 1.0) is not values

@@ -113,3 +113,29 @@ def map_in_threads(fn, items: list, most: int = BLUR_THREADS) -> list:
         return [fn(item) for item in items]
     with ThreadPoolExecutor(threads) as pool:
         return list(pool.map(fn, items))
+
+
+def gaussian_blur(values: np.ndarray, sigma_cells: float, threads: int | None = None) -> np.ndarray:
+    """``scipy.ndimage.gaussian_filter`` of ``values`` over its last three axes (sigma in cells,
+    zero outside the grid; leading axes, e.g. a field's two sides, are not blurred), to the bit,
+    in up to ``threads`` threads (default :func:`cpu_threads`): each 1D pass is split into slabs
+    across another axis, so its lines are filtered at once with no copies (scipy.ndimage
+    releases the GIL).  Returns a new array of ``values``' dtype."""
+    from scipy.ndimage import gaussian_filter1d
+
+    out = np.array(values, copy=True)
+    if sigma_cells <= 1e-15:
+        return out
+    threads = max(1, cpu_threads() if threads is None else int(threads))
+    spatial = list(range(out.ndim - 3, out.ndim))
+
+    def filter_slab(view, axis):
+        gaussian_filter1d(view, sigma_cells, axis=axis, output=view, mode="constant")
+
+    with ThreadPoolExecutor(threads) as pool:
+        for axis in spatial:
+            across = max((a for a in range(out.ndim) if a != axis), key=lambda a: out.shape[a])
+            bounds = np.linspace(0, out.shape[across], min(threads, out.shape[across]) + 1).astype(int)
+            slabs = [out[(slice(None),) * across + (slice(a, b),)] for a, b in zip(bounds[:-1], bounds[1:])]
+            list(pool.map(filter_slab, slabs, [axis] * len(slabs)))
+    return out
