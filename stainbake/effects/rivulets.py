@@ -28,6 +28,7 @@ Acts in the expose stage (after the rain; its parameters never rerun the SPH); t
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -225,8 +226,18 @@ class Rivulets(Effect):
     def expose(self, p: Params, context) -> dict:
         from stainbake.drops import DropMesh, DropParams, DropSim
 
+        clock = time.perf_counter()
+        phases = {}                                     # s: where the effect's time goes
+
+        def lap(name):
+            nonlocal clock
+            now = time.perf_counter()
+            phases[name] = round(now - clock, 3)
+            clock = now
+
         vertices, faces = context.mesh
         store = context.fine_store()
+        lap("fine_store")
         water = context.water
         arrival = water.arrival                        # kg/s per slot
         ncell = int(np.prod(water.spec.shape))
@@ -280,6 +291,7 @@ class Rivulets(Effect):
             initial = pre_deposit(store, dirt_params.initial_density + landed, dirt_params.upward_gain)
             dirt = make_dirt(store, initial, dirt_params.pickup_rate * represents, device)
         sim = DropSim(mesh, params, device=device, sink=streak_sink, sink_state=sink, dirt=dirt)
+        lap("setup")
         # each seeded drop stands for the rain on its share of the wetted surface: until paths
         # meet (merge, corner) its water runs spread over that share's width, not in one trail
         # (the trails of independent drops are a sampling of the rain, not streaks)
@@ -299,6 +311,7 @@ class Rivulets(Effect):
             sim.run(SETTLE_CHUNK)
             settle += SETTLE_CHUNK
         seconds = (steps * p.waves + settle) * params.dt
+        lap("drops")
         # the drops stand for the rain's arrival: scale their water to it, per second of drop time
         scale = total_arrival / max(len(points) * mass / seconds, 1e-30) / seconds
         flow = sink.flow.numpy().astype(np.float64) * scale
@@ -313,6 +326,7 @@ class Rivulets(Effect):
             store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)
             report["dirt_kg"] = dirt_ledger
             report["dirt_ledger_relative_error"] = dirt_ledger["relative"]
+        lap("concentration")
         ledger = sim.ledger()
         report["drop_faces"] = int(len(mesh.faces))
         report["drop_spread_m"] = spread
@@ -320,7 +334,8 @@ class Rivulets(Effect):
                        "still_moving": moving(sim), "drop_mass_kg": mass,
                        "scale": scale, "counters": sim.counters(),
                        "water_ledger_relative_error": ledger["relative"], "water_kg": {
-                           k: ledger[k] for k in ("seeded", "attached", "airborne", "film", "lost")}})
+                           k: ledger[k] for k in ("seeded", "attached", "airborne", "film", "lost")},
+                       "phase_seconds": phases})
         return {"report": report}
 
     def map_names(self):
