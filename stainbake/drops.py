@@ -579,11 +579,14 @@ class DropSim:
     struct ``sink_state``; by default :func:`~stainbake.kernels.drops.face_water_sink` with a
     :class:`~stainbake.kernels.drops.FaceWater` of its own.  Seed with :meth:`seed` (any time),
     step with :meth:`run`; the film (the wetted-path memory) and the statistics persist across
-    runs.  The step loop launches kernels only (no host reads)."""
+    runs.  The step loop launches kernels only (no host reads).  ``lanes``: threads each drop's
+    footprint work (dirt exchange, sink) is shared among, by default GPU_LANES on a GPU, 1 on the
+    CPU; the results do not depend on it beyond float summation order."""
 
     def __init__(self, mesh: DropMesh, params: DropParams | None = None, device="cpu", sink=None,
-                 sink_state=None, dirt=None):
+                 sink_state=None, dirt=None, lanes: int | None = None):
         self.mesh = mesh
+        self.lanes = int(lanes) if lanes else (K.GPU_LANES if wp.get_device(device).is_cuda else 1)
         self.params = params or DropParams()
         self.device = wp.get_device(device)
         self.kernels = K.make_drop_kernels(sink)
@@ -653,6 +656,13 @@ class DropSim:
         d.drain = wp.zeros(n, dtype=wp.vec3, device=dev)
         d.spread = wp.zeros(n, dtype=float, device=dev)
         self.drops = d
+        f = K.Footprint()
+        f.lanes = self.lanes
+        for name, dtype in [("on", int), ("x", wp.vec3), ("n", wp.vec3), ("v", wp.vec3), ("face", int),
+                            ("mass", float), ("speed", float), ("width", float), ("lay", float), ("pick", float),
+                            ("covered", float), ("laid", wp.float64), ("picked", wp.float64)]:
+            setattr(f, name, wp.zeros(n, dtype=dtype, device=dev))
+        self.footprint = f
         self.gain_l = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_m = wp.zeros(n, dtype=wp.float64, device=dev)
         self.gain_p = wp.zeros(n, dtype=wp.vec3, device=dev)
@@ -727,9 +737,16 @@ class DropSim:
     def _record_launches(self, dt: float) -> list:
         """The kernels of one step, recorded once (replayed without re-packing arguments)."""
         dev, n, d, led = self.device, self.n, self.drops, self.ledger_arrays
+        foot = self.footprint
         launches = [wp.launch(self.kernels["step"], dim=n,
-                              inputs=[self.surface, self.phys, d, led, float(dt), self.sink_state, self.dirt],
+                              inputs=[self.surface, self.phys, d, led, float(dt), self.dirt, foot],
                               device=dev, record_cmd=True)]
+        lanes = (n, foot.lanes)
+        if self.dirt.on:                     # each drop's footprint shared among foot.lanes threads
+            launches += [wp.launch(kernel, dim=dims, inputs=[self.dirt, d, foot], device=dev, record_cmd=True)
+                         for kernel, dims in ((K.dirt_cover, lanes), (K.dirt_exchange, lanes), (K.dirt_settle, n))]
+        launches.append(wp.launch(self.kernels["footprint"], dim=lanes,
+                                  inputs=[foot, float(dt), self.sink_state], device=dev, record_cmd=True))
         if self.params.merge:
             launches += [
                 wp.launch(K.claim_faces, dim=n, inputs=[d, self.resident], device=dev, record_cmd=True),

@@ -374,14 +374,15 @@ class CountSink:
 
 @wp.func
 def count_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
-               state: CountSink):
-    wp.atomic_add(state.calls, face, 1)
-    wp.atomic_add(state.distance, 0, speed * dt)
+               state: CountSink, lane: int, lanes: int):
+    wp.atomic_add(state.calls, face, 1)              # on every lane: lanes calls a drop-step
+    if lane == 0:
+        wp.atomic_add(state.distance, 0, speed * dt)
 
 
 def test_a_custom_sink_sees_every_attached_drop_every_step(incline45, device):
-    """One running drop, 800 steps: the sink is called 800 times and the distance it sums is the
-    distance the drop ran (within 1 %)."""
+    """One running drop, 800 steps: the sink is called 800 times on each of its lanes and
+    the distance it sums (on lane 0) is the distance the drop ran (within 1 %)."""
     state = CountSink()
     state.calls = wp.zeros(len(incline45.faces), dtype=int, device=device)
     state.distance = wp.zeros(1, dtype=float, device=device)
@@ -389,7 +390,7 @@ def test_a_custom_sink_sees_every_attached_drop_every_step(incline45, device):
     start = on_incline(45.0, 0.05, 0.003)
     sim.seed([start], 5.0e-5)
     sim.run(800)
-    assert state.calls.numpy().sum() == 800
+    assert state.calls.numpy().sum() == 800 * sim.footprint.lanes
     ran = np.linalg.norm(sim.state().position[0] - start)
     assert float(state.distance.numpy()[0]) == pytest.approx(ran, rel=0.01)
     assert "wet_time" not in sim.face_stats()
@@ -492,6 +493,31 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
     # was laid (a drop's whole load in its last footprint would be ~10 %)
     assert added.max() < 0.02 * led["laid"], (added.max(), led["laid"])
     assert np.array_equal(results[0][0], initial)                # no drops: nothing moves
+
+
+def test_sharing_a_drops_footprint_among_lanes_changes_nothing_but_summation_order(device):
+    """The dirt test's plane and drops run with one thread per drop and with K.GPU_LANES threads
+    sharing each drop's footprint (the GPU default): the ground's dirt and the ledger agree to
+    float summation order (1e-5 of the largest entry), and the paths to the bit up to that."""
+    from stainbake.drops import make_dirt
+    from stainbake.fine import FineStore
+
+    v, f = incline(45.0, 0.2, 0.06, 0.002)
+    mesh = DropMesh(v, f)
+    store = FineStore.from_mesh(v, f, cell=0.002)
+    initial = 1e-3 * store.area.astype(np.float64)
+    runs = {}
+    for lanes in (1, K.GPU_LANES):
+        dirt = make_dirt(store, initial, pickup=50.0, device=device)
+        sim = DropSim(mesh, DropParams(), device, dirt=dirt, lanes=lanes)
+        sim.seed([on_incline(45.0, 0.02, y) for y in np.linspace(-0.02, 0.02, 4)], 5.0e-5)
+        sim.run(1500)
+        runs[lanes] = dirt.ground.numpy(), sim.dirt_ledger(), sim.state().position
+    (g1, l1, x1), (gn, ln, xn) = runs[1], runs[K.GPU_LANES]
+    assert l1["picked"] > 0.01 * l1["initial"]                   # the drops did wash the plane
+    assert np.abs(gn - g1).max() < 1e-5 * initial.max(), np.abs(gn - g1).max()
+    assert ln["picked"] == pytest.approx(l1["picked"], rel=1e-5)
+    assert np.abs(xn - x1).max() < 1e-4
 
 
 def test_drops_on_a_curved_wall_wash_every_cell_under_their_footprint(device):

@@ -80,7 +80,7 @@ ALONG = wp.constant(4)
 
 @wp.func
 def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
-                state: StreakSink):
+                state: StreakSink, lane: int, lanes: int):
     """What a moving attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
     spread over FOOTPRINT or more points (at most a cell apart) across the width w its water runs over
     (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
@@ -88,7 +88,8 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
     perpendicular to the downhill direction in the face's plane, and, where the step is longer
     than half a cell, over up to ALONG points back along it (the downhill way it came); each
     point goes to its column's entries (:func:`stainbake.kernels.fine.splat_column`: it lies in
-    the face's plane, off a curved surface)."""
+    the face's plane, off a curved surface).  Lane ``lane`` of ``lanes`` splats the points
+    across lane, lane + lanes, ..."""
     if speed <= 0.0:
         return                                          # at rest: no runoff (and no dot of wet time)
     w = wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0), state.max_width)
@@ -114,7 +115,7 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
         total += wp.exp(-GAUSS * t * t)
     for j in range(along):
         pj = x + ((float(j) + 0.5) / float(along) - 0.5) * step * back
-        for k in range(points):
+        for k in range(lane, points, lanes):
             t = 2.0 * (float(k) + 0.5) / float(points) - 1.0       # -1 .. 1 across
             share = wp.exp(-GAUSS * t * t) / (total * float(along))
             p = pj + (t * w) * across

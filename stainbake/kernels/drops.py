@@ -147,6 +147,38 @@ class Drops:
                                          # (its sampling share; 0 once it merged or a corner took it)
 
 
+#: Threads a drop's footprint work is shared among each step on a GPU (its dirt exchange and
+#: its sink run across up to 8 x DIRT_POINTS points: one thread a drop walking them all leaves
+#: the card idle behind the slowest drop).  On the CPU, which runs threads one after another,
+#: one lane (more would only repeat each drop's set-up).
+GPU_LANES = 16
+
+#: Footprint.on bits: what the footprint kernels do for a drop this step.
+FOOT_DIRT = wp.constant(1)
+FOOT_SINK = wp.constant(2)
+
+
+@wp.struct
+class Footprint:
+    """What a drop's step leaves for the footprint kernels (N drops): where and how it touches
+    the ground this step, and the sums its ``lanes`` threads gather."""
+
+    lanes: int                           # threads per drop (the footprint kernels' 2nd dim)
+    on: wp.array(dtype=int)              # FOOT_DIRT | FOOT_SINK bits (0: nothing this step)
+    x: wp.array(dtype=wp.vec3)           # m: its centre after the step
+    n: wp.array(dtype=wp.vec3)           # its face's normal
+    v: wp.array(dtype=wp.vec3)           # m/s: its velocity (the footprint lies across it)
+    face: wp.array(dtype=int)
+    mass: wp.array(dtype=float)          # kg after the step
+    speed: wp.array(dtype=float)         # m/s
+    width: wp.array(dtype=float)         # m: the width its water runs over
+    lay: wp.array(dtype=float)           # share of its load it lays down (0..1)
+    pick: wp.array(dtype=float)          # m^2 s: contact area x dt it picks up over (0: none)
+    covered: wp.array(dtype=float)       # m^2: its footprint's weighted ground area (gathered)
+    laid: wp.array(dtype=wp.float64)     # kg laid this step (gathered)
+    picked: wp.array(dtype=wp.float64)   # kg picked up this step (gathered)
+
+
 @wp.struct
 class Ledger:
     """Books and counters of a run."""
@@ -187,10 +219,12 @@ class FaceWater:
 
 @wp.func
 def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float,
-                    dt: float, state: FaceWater):
+                    dt: float, state: FaceWater, lane: int, lanes: int):
     """Default sink: per face, drop residence time (s; equals the wet time while the face holds at
     most one drop) and water passed, sum of m |v| dt / mean chord (kg: a drop crossing the face
-    adds about its mass)."""
+    adds about its mass).  On lane 0 only."""
+    if lane != 0:
+        return
     wp.atomic_add(state.wet_time, face, dt)
     wp.atomic_add(state.water, face, wp.float64(mass * speed * dt * state.inv_chord[face]))
 
@@ -533,39 +567,61 @@ def exchange_entry(dirt: Dirt, e: int, put_per_area: wp.float64, frac: wp.float6
 
 
 @wp.func
-def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load: wp.float64,
-                  lay: float, pick_area_time: float) -> wp.float64:
-    """One step's dirt exchange of a drop (centre x, normal n, velocity v, carrying ``load`` kg,
-    its water running over width w): it lays down the share ``lay`` (0..1) of its load and picks
-    up pickup x (ground's dirt / ground's area) x pick_area_time (m^2 s, its contact area x dt x
-    the water it stands for), both spread over DIRT_POINTS or more points (at most a cell apart) across
-    +-w with Gaussian weights exp(-2 (offset / w)^2) (as the streak footprint), at their layers
-    (:mod:`stainbake.kernels.fine`).  The ground under a point is its column's entries (the
-    cells the surface is split between along its normal, :func:`stainbake.kernels.fine.column_or_near`): each is
-    picked at the same fraction and laid on in proportion to its area, so how the surface cuts
-    the lattice leaves no unwashed sliver beside a washed cell.  Returns the new load."""
-    across = across_of(n, v)
-    points = wp.clamp(int(wp.ceil(2.0 * w * dirt.grid.inv_cell)), DIRT_POINTS, 8 * DIRT_POINTS)
+def footprint_norm(points: int) -> float:
+    """The sum of a footprint's Gaussian weights exp(-2 t^2) over its ``points``."""
     norm = float(0.0)
     for k in range(points):
         t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
         norm += wp.exp(-2.0 * t * t)
+    return norm
+
+
+@wp.func
+def dirt_points(dirt: Dirt, w: float) -> int:
+    """Points across +-w a drop exchanges dirt at: DIRT_POINTS or more, at most a cell apart."""
+    return wp.clamp(int(wp.ceil(2.0 * w * dirt.grid.inv_cell)), DIRT_POINTS, 8 * DIRT_POINTS)
+
+
+@wp.func
+def cover_lane(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, lane: int, lanes: int) -> float:
+    """Lane ``lane``'s share (points lane, lane + lanes, ...) of a drop's covered ground: sum of
+    Gaussian share x layer weight x column area over its footprint points (m^2), what the load
+    it lays is spread in proportion to (the same amount per area all across the footprint's
+    Gaussian: a sliver of an entry gets a sliver, not a dot)."""
+    across = across_of(n, v)
+    points = dirt_points(dirt, w)
+    norm = footprint_norm(points)
     total_w = layer_total(n)
-    laid_total = wp.float64(lay) * load
-    # what is laid goes to the ground in proportion to share x its area (the same amount per
-    # area all across the footprint's Gaussian: a sliver of an entry gets a sliver, not a dot)
     covered = float(0.0)
-    if laid_total > wp.float64(0.0):
-        for k in range(points):
-            p, gauss = footprint_point(x, across, w, k, points, norm)
-            for layer in range(6):
-                wl = layer_weight(n, layer)
-                if wl > 0.0:
-                    entries, a = column_or_near(dirt.grid, p, n, layer)
-                    covered += gauss * wl / total_w * a
+    for k in range(lane, points, lanes):
+        p, gauss = footprint_point(x, across, w, k, points, norm)
+        for layer in range(6):
+            wl = layer_weight(n, layer)
+            if wl > 0.0:
+                entries, a = column_or_near(dirt.grid, p, n, layer)
+                covered += gauss * wl / total_w * a
+    return covered
+
+
+@wp.func
+def exchange_lane(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, laid_total: wp.float64,
+                  covered: float, pick_area_time: float, lane: int, lanes: int):
+    """Lane ``lane``'s share of a drop's dirt exchange this step (centre x, normal n, velocity v,
+    its water running over width w): at each of its footprint points it lays laid_total kg x
+    the point's share of ``covered`` and picks up pickup x (ground's dirt / ground's area) x
+    pick_area_time (m^2 s, its contact area x dt x the water it stands for) x the point's
+    Gaussian share, at the point's layers (:mod:`stainbake.kernels.fine`).  The ground under a
+    point is its column's entries (the cells the surface is split between along its normal,
+    :func:`stainbake.kernels.fine.column_or_near`): each is picked at the same fraction and laid
+    on in proportion to its area, so how the surface cuts the lattice leaves no unwashed sliver
+    beside a washed cell.  Returns (laid, picked) kg."""
+    across = across_of(n, v)
+    points = dirt_points(dirt, w)
+    norm = footprint_norm(points)
+    total_w = layer_total(n)
     picked = wp.float64(0.0)
     laid = wp.float64(0.0)
-    for k in range(points):
+    for k in range(lane, points, lanes):
         p, gauss = footprint_point(x, across, w, k, points, norm)
         for layer in range(6):
             wl = layer_weight(n, layer)
@@ -585,12 +641,51 @@ def exchange_dirt(dirt: Dirt, x: wp.vec3, n: wp.vec3, v: wp.vec3, w: float, load
                             put, taken = exchange_entry(dirt, e, put_per_area, frac)
                             laid += put
                             picked += taken
-    wp.atomic_add(dirt.book, DIRT_PICKED, picked)
-    wp.atomic_add(dirt.book, DIRT_LAID, laid)
-    return load - laid + picked
+    return laid, picked
 
 
 # --- kernels that do not depend on the sink ---------------------------------------------------
+
+@wp.kernel(enable_backward=False)
+def dirt_cover(dirt: Dirt, drops: Drops, foot: Footprint):
+    """(N, lanes): each drop's covered ground, gathered from its lanes (before its exchange)."""
+    i, lane = wp.tid()
+    if (foot.on[i] & FOOT_DIRT) == 0 or foot.lay[i] <= 0.0 or drops.load[i] <= wp.float64(0.0):
+        return
+    c = cover_lane(dirt, foot.x[i], foot.n[i], foot.v[i], foot.width[i], lane, foot.lanes)
+    if c > 0.0:
+        wp.atomic_add(foot.covered, i, c)
+
+
+@wp.kernel(enable_backward=False)
+def dirt_exchange(dirt: Dirt, drops: Drops, foot: Footprint):
+    """(N, lanes): each drop lays down and picks up dirt along its footprint, lanes sharing the points."""
+    i, lane = wp.tid()
+    if (foot.on[i] & FOOT_DIRT) == 0:
+        return
+    laid, picked = exchange_lane(dirt, foot.x[i], foot.n[i], foot.v[i], foot.width[i],
+                                 wp.float64(foot.lay[i]) * drops.load[i], foot.covered[i], foot.pick[i], lane,
+                                 foot.lanes)
+    if laid > wp.float64(0.0):
+        wp.atomic_add(foot.laid, i, laid)
+    if picked > wp.float64(0.0):
+        wp.atomic_add(foot.picked, i, picked)
+
+
+@wp.kernel(enable_backward=False)
+def dirt_settle(dirt: Dirt, drops: Drops, foot: Footprint):
+    """(N,): each drop's load after its exchange (load - laid + picked), booked; sums cleared."""
+    i = wp.tid()
+    if (foot.on[i] & FOOT_DIRT) != 0:
+        laid = foot.laid[i]
+        picked = foot.picked[i]
+        drops.load[i] = drops.load[i] - laid + picked
+        wp.atomic_add(dirt.book, DIRT_PICKED, picked)
+        wp.atomic_add(dirt.book, DIRT_LAID, laid)
+    foot.covered[i] = 0.0
+    foot.laid[i] = wp.float64(0.0)
+    foot.picked[i] = wp.float64(0.0)
+
 
 @wp.kernel(enable_backward=False)
 def init_rng(rng: wp.array(dtype=wp.uint32), seed: int, first: int):
@@ -704,20 +799,22 @@ def make_drop_kernels(sink=None) -> dict:
     its own.
 
     ``sink`` is a ``wp.func`` with the signature ``(x: vec3, n: vec3, face: int, mass: float,
-    speed: float, width: float, dt: float, state: S)``, called once per step for every drop
-    attached at the end of the step (position m, face normal, face, mass kg, speed m/s, the width
-    its water runs over m (its contact width, or its ``spread`` where wider), dt s), where S is a
-    ``wp.struct`` of the caller's (read from the annotation of the sink's last parameter) that
-    carries the arrays it accumulates into.  Returns {"step": kernel, "State": S}.  The step
-    kernel takes (surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, state: S).
+    speed: float, width: float, dt: float, state: S, lane: int, lanes: int)``, called each step
+    by ``lanes`` threads (lane 0..lanes-1) for every drop attached at the end of the step
+    (position m, face normal, face, mass kg, speed m/s, the width its water runs over m (its
+    contact width, or its ``spread`` where wider), dt s): each lane does its share of the work
+    (a sink of one atomic add does it on lane 0), where S is a ``wp.struct`` of the caller's
+    (read from the annotation of the sink's ``state`` parameter) that carries the arrays it
+    accumulates into.  Returns {"step": kernel, "footprint": kernel, "State": S}: the step
+    kernel takes (surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, dirt:
+    Dirt, foot: Footprint), the footprint kernel (dim (N, lanes)) (foot, dt, state: S).
     """
     sink = face_water_sink if sink is None else sink
-    State = list(sink.input_types.values())[-1]
+    State = list(sink.input_types.values())[-3]
     module = f"stainbake_drops_{sink.key}_{next(_modules)}"
 
     @wp.kernel(enable_backward=False, module=module)
-    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, sink_state: State,
-             dirt: Dirt):
+    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, dirt: Dirt, foot: Footprint):
         """One step of drop i (dt s).
 
         Attached: gravity along the face, retention F_r = c_r gamma w (lowered on wetted faces),
@@ -727,13 +824,17 @@ def make_drop_kernels(sink=None) -> dict:
         the surface) where adhesion F_a = c_a gamma w cannot hold it: the pull off the face, m max(0, g . n), or at
         a convex edge sharper than edge_angle the centripetal need m |v|^2 bend / w plus the pull
         off the next face; always at an open boundary.  Then it exchanges water with the film,
-        evaporates, dries out below min_mass, and the sink sees it.
+        evaporates, dries out below min_mass; what it lays down and picks up along its footprint,
+        and what the sink sees, are left in ``foot`` for the footprint kernels (:func:`dirt_cover`,
+        :func:`dirt_exchange`, :func:`dirt_settle`, and the sink's ``footprint``), which share each
+        drop's points among ``foot.lanes`` threads.
 
         Airborne: ballistic step (gravity, linear air drag); it lands where the step's segment
         meets the mesh (wp.mesh_query_ray), attached there with its tangential velocity, or is
         lost outside the bounding box.
         """
         i = wp.tid()
+        foot.on[i] = 0
         status = drops.status[i]
         if status == AIRBORNE:
             x = drops.x[i]
@@ -1006,8 +1107,14 @@ def make_drop_kernels(sink=None) -> dict:
             lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
             r2 = 0.5 * w
             pick = wp.where(m_new < phys.min_mass or speed <= 0.0, 0.0, wp.pi * r2 * r2 * dt)
-            if lay > 0.0 or pick > 0.0:
-                drops.load[i] = exchange_dirt(dirt, x, n, v, wp.max(w, drops.spread[i]), drops.load[i], lay, pick)
+            if lay > 0.0 or pick > 0.0:                  # done by the footprint kernels after the step
+                foot.on[i] = FOOT_DIRT
+                foot.x[i] = x
+                foot.n[i] = n
+                foot.v[i] = v
+                foot.width[i] = wp.max(w, drops.spread[i])
+                foot.lay[i] = lay
+                foot.pick[i] = pick
         if m_new < phys.min_mass:                            # dried: the rest stays on the face
             wp.atomic_add(surf.film, f, wp.float64(m_new))
             drops.mass[i] = 0.0
@@ -1037,6 +1144,21 @@ def make_drop_kernels(sink=None) -> dict:
                 drops.slot[i] = surf.corner_slot[cn[0]][cn[1]] + wp.max(int(wp.floor(sj / cell)), 0)
             elif span > 0.0:
                 drops.slot[i] = surf.faces.shape[0] + surf.corner_chain[cn[0]][cn[1]]
-        wp.static(sink)(x, n, f, m_new, speed, wp.max(w, drops.spread[i]), dt, sink_state)
+        foot.on[i] = foot.on[i] | FOOT_SINK                  # the sink sees it (footprint kernel)
+        foot.x[i] = x
+        foot.n[i] = n
+        foot.v[i] = v
+        foot.face[i] = f
+        foot.mass[i] = m_new
+        foot.speed[i] = speed
+        foot.width[i] = wp.max(w, drops.spread[i])
 
-    return {"step": step, "State": State, "module": module}
+    @wp.kernel(enable_backward=False, module=module)
+    def footprint(foot: Footprint, dt: float, sink_state: State):
+        """(N, lanes): the sink, for every drop attached at the end of its step, on each lane."""
+        i, lane = wp.tid()
+        if (foot.on[i] & FOOT_SINK) != 0:
+            wp.static(sink)(foot.x[i], foot.n[i], foot.face[i], foot.mass[i], foot.speed[i], foot.width[i], dt,
+                            sink_state, lane, foot.lanes)
+
+    return {"step": step, "footprint": footprint, "State": State, "module": module}
