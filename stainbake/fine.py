@@ -38,6 +38,14 @@ def layer_weights(normals: np.ndarray) -> np.ndarray:
     return w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
 
 
+def face_layers(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The layers a unit normal (F, 3) can weigh on, one per axis (+a or -a by the sign of
+    n_a): layers (F, 3) int64 and their :func:`layer_weights` (F, 3) (0 where dropped)."""
+    n = np.asarray(normals, np.float64)
+    layers = 2 * np.arange(3)[None, :] + (n < 0)
+    return layers, np.take_along_axis(layer_weights(n), layers, axis=1)
+
+
 #: Mesh samples generated at once while the entries are made (bounds the build's memory).
 CHUNK = 2_000_000
 
@@ -111,6 +119,7 @@ class FineStore:
                           local=np.zeros(0, np.int32), area=np.zeros(0, np.float32))
         # in chunks of ~CHUNK samples, each reduced to its entries: memory follows the entries
         parts = []
+        layers, weights = face_layers(normals)
         shift = rng.random((len(area), 2))              # each face's own offset of the sequence
         ends = np.searchsorted(np.cumsum(per_face), np.arange(CHUNK, per_face.sum() + CHUNK, CHUNK)) + 1
         for lo, hi in zip(np.r_[0, ends[:-1]], ends):
@@ -118,7 +127,7 @@ class FineStore:
             if len(face) == 0:
                 continue
             points = points_on_faces(tri, face, *_stratified(face, per_face, shift))
-            parts.append(_reduce(*store._keys(points, normals[face], area[face] / np.maximum(per_face[face], 1))))
+            parts.append(_reduce(*store._keys(points, face, layers, weights, area / np.maximum(per_face, 1))))
         unique, amounts = _reduce(np.concatenate([k for k, _ in parts] or [np.zeros(0, np.int64)]),
                                   np.concatenate([a for _, a in parts] or [np.zeros(0)]))
         store.area = amounts.astype(np.float32)
@@ -130,19 +139,24 @@ class FineStore:
         store.block_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         return store
 
-    def _keys(self, points: np.ndarray, normals: np.ndarray, amounts: np.ndarray):
-        """(keys (M,) int64, amounts (M,)) of points' nearest cells and layers, amounts split by
-        the layer weights (:func:`layer_weights`); points outside are dropped."""
+    def _keys(self, points: np.ndarray, face: np.ndarray, layers: np.ndarray, weights: np.ndarray,
+              amounts: np.ndarray):
+        """(keys (M,) int64, amounts (M,)) of points (P, 3) on faces ``face`` (P,): their nearest
+        cells at the layers of their face (layers, weights (F, 3): :func:`face_layers`), the
+        face's amount per point (``amounts`` (F,)) split by the layer weights; points outside
+        are dropped."""
         ijk = np.floor((np.asarray(points, np.float64) - self.origin) / self.cell + 0.5).astype(np.int64)
         inside = np.all((ijk >= 0) & (ijk < np.asarray(self.shape)), axis=1)
-        ijk, amounts = ijk[inside], np.asarray(amounts, np.float64)[inside]
-        w = layer_weights(np.asarray(normals)[inside])
-        bx, by, bz = self.blocks
-        b = ((ijk[:, 0] // BLOCK) * by + ijk[:, 1] // BLOCK) * bz + ijk[:, 2] // BLOCK
-        c = ((ijk[:, 0] % BLOCK) * BLOCK + ijk[:, 1] % BLOCK) * BLOCK + ijk[:, 2] % BLOCK
-        row, layer = np.nonzero(w > 0)
-        keys = b[row] * (BLOCK ** 3 * LAYERS) + c[row] * LAYERS + layer
-        return keys, amounts[row] * w[row, layer]
+        ijk, face = ijk[inside], face[inside]
+        _, by, bz = self.blocks
+        shift = BLOCK.bit_length() - 1                          # BLOCK is a power of two
+        b = ((ijk[:, 0] >> shift) * by + (ijk[:, 1] >> shift)) * bz + (ijk[:, 2] >> shift)
+        low = ijk & (BLOCK - 1)
+        c = (low[:, 0] * BLOCK + low[:, 1]) * BLOCK + low[:, 2]
+        row, slot = np.nonzero(weights[face] > 0)
+        f = face[row]
+        keys = b[row] * (BLOCK ** 3 * LAYERS) + c[row] * LAYERS + layers[f, slot]
+        return keys, amounts[f] * weights[f, slot]
 
     def entry_geometry(self) -> tuple[np.ndarray, np.ndarray]:
         """Each entry's cell centre (K, 3) m and its layer's axis direction (K, 3) (unit)."""
