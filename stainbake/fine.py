@@ -25,6 +25,8 @@ import numpy as np
 #: Fine cells per block edge and normal layers (see :mod:`stainbake.kernels.fine`).
 BLOCK = 8
 LAYERS = 6
+#: The +z layer (layers +x, -x, +y, -y, +z, -z).
+UP_LAYER = 4
 #: Layer weights below this are not given an entry (they carry < 1 % of a sample's area).
 MIN_WEIGHT = 0.01
 
@@ -158,14 +160,19 @@ class FineStore:
         keys = b[row] * (BLOCK ** 3 * LAYERS) + c[row] * LAYERS + layers[f, slot]
         return keys, amounts[f] * weights[f, slot]
 
+    def entry_cells(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each entry's cell centre (K, 3) m and its layer (K,) int (0..5: +x, -x, +y, -y, +z, -z)."""
+        block = np.repeat(np.arange(len(self.block_start) - 1), np.diff(self.block_start))
+        _, by, bz = self.blocks
+        b = np.stack([block // (by * bz), (block // bz) % by, block % bz], axis=1)
+        cell, layer = np.divmod(self.local.astype(np.int64), LAYERS)
+        shift = BLOCK.bit_length() - 1
+        c = np.stack([cell >> (2 * shift), (cell >> shift) & (BLOCK - 1), cell & (BLOCK - 1)], axis=1)
+        return self.origin + self.cell * (b * BLOCK + c), layer
+
     def entry_geometry(self) -> tuple[np.ndarray, np.ndarray]:
         """Each entry's cell centre (K, 3) m and its layer's axis direction (K, 3) (unit)."""
-        block = np.repeat(np.arange(len(self.block_start) - 1), np.diff(self.block_start))
-        bx, by, bz = self.blocks
-        b = np.stack([block // (by * bz), (block // bz) % by, block % bz], axis=1)
-        cell, layer = self.local // LAYERS, self.local % LAYERS
-        c = np.stack([cell // (BLOCK * BLOCK), (cell // BLOCK) % BLOCK, cell % BLOCK], axis=1)
-        centres = self.origin + self.cell * (b * BLOCK + c)
+        centres, layer = self.entry_cells()
         axes = np.zeros((len(layer), 3))
         axes[np.arange(len(layer)), layer // 2] = np.where(layer % 2 == 0, 1.0, -1.0)
         return centres, axes

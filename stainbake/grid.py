@@ -98,6 +98,10 @@ def trilinear(values: np.ndarray, spec: GridSpec, points: np.ndarray, outside: f
     i0 = np.floor(idx).astype(np.int64)
     i0 = np.minimum(i0, shape - 2)
     f = idx - i0
+    # gathers from the flattened field at one base index plus each corner's offset
+    flat = values.reshape(int(np.prod(shape)), -1) if values.ndim == 4 else values.reshape(-1)
+    stride = np.array([shape[1] * shape[2], shape[2], 1], np.int64)
+    base = i0 @ stride
     out = 0.0
     for dx in (0, 1):
         wx = f[:, 0] if dx else 1 - f[:, 0]
@@ -106,11 +110,8 @@ def trilinear(values: np.ndarray, spec: GridSpec, points: np.ndarray, outside: f
             for dz in (0, 1):
                 wz = f[:, 2] if dz else 1 - f[:, 2]
                 w = wx * wy * wz
-                v = values[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
+                v = flat[base + (dx * stride[0] + dy * stride[1] + dz)]
                 out = out + (w[:, None] * v if v.ndim == 2 else w * v)
     out = np.asarray(out)
-    if out.ndim == 2:
-        out[~inside] = outside
-    else:
-        out[~inside] = outside
+    out[~inside] = outside
     return out

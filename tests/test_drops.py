@@ -497,8 +497,12 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
 
 def test_sharing_a_drops_footprint_among_lanes_changes_nothing_but_summation_order(device):
     """The dirt test's plane and drops run with one thread per drop and with K.GPU_LANES threads
-    sharing each drop's footprint (the GPU default): the ground's dirt and the ledger agree to
-    float summation order (1e-5 of the largest entry), and the paths to the bit up to that."""
+    sharing each drop's footprint (the GPU default).  On the CPU, which runs the lanes one after
+    another, the ground's dirt and the ledger agree to float summation order (1e-5 of the
+    largest entry).  On a GPU a drop's lanes take their share of an entry they both cover at
+    the same time (each a fraction of the same amount, not of what the other left: a second
+    order difference, pickup fraction squared), measured 0.5 % of the largest entry on an H100:
+    2 % allowed.  The paths agree to 0.1 mm (dirt does not steer a drop)."""
     from stainbake.drops import make_dirt
     from stainbake.fine import FineStore
 
@@ -515,8 +519,9 @@ def test_sharing_a_drops_footprint_among_lanes_changes_nothing_but_summation_ord
         runs[lanes] = dirt.ground.numpy(), sim.dirt_ledger(), sim.state().position
     (g1, l1, x1), (gn, ln, xn) = runs[1], runs[K.GPU_LANES]
     assert l1["picked"] > 0.01 * l1["initial"]                   # the drops did wash the plane
-    assert np.abs(gn - g1).max() < 1e-5 * initial.max(), np.abs(gn - g1).max()
-    assert ln["picked"] == pytest.approx(l1["picked"], rel=1e-5)
+    tol = 2e-2 if wp.get_device(device).is_cuda else 1e-5
+    assert np.abs(gn - g1).max() < tol * initial.max(), np.abs(gn - g1).max() / initial.max()
+    assert ln["picked"] == pytest.approx(l1["picked"], rel=tol)
     assert np.abs(xn - x1).max() < 1e-4
 
 

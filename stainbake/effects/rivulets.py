@@ -144,13 +144,16 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     from stainbake.grid import SIDES, sided_shape, trilinear
     from stainbake.stain import _masked_blur
 
-    centres, axes = store.entry_geometry()
+    centres, layer = store.entry_cells()
     shape = tuple(spec.shape)
     ncell = int(np.prod(shape))
     ijk = np.clip(np.rint((centres - spec.lower) / spec.voxel_size).astype(np.int64), 0, np.asarray(shape) - 1)
     cell = np.ravel_multi_index(ijk.T, shape)
-    side = (np.zeros(len(cell), np.int64) if reference is None else
-            (np.einsum("ij,ij->i", axes, np.asarray(reference).reshape(-1, 3)[cell]) < 0).astype(np.int64))
+    if reference is None:
+        side = np.zeros(len(cell), np.int64)
+    else:                            # the layer's axis (+-1 along layer // 2) . the cell's reference
+        along = np.asarray(reference).reshape(-1, 3)[cell, layer // 2]
+        side = (np.where(layer % 2 == 0, along, -along) < 0).astype(np.int64)
     slot = cell + side * ncell
     area = store.area.astype(np.float64) if base is None else np.asarray(base, np.float64)
     slot_flow = np.bincount(slot, weights=flow, minlength=SIDES * ncell).reshape(sided_shape(spec))
@@ -182,9 +185,11 @@ def concentration(store, flow: np.ndarray, spec, reference: np.ndarray | None, s
 def pre_deposit(store, density: float, upward_gain: float) -> np.ndarray:
     """The insoluble pre-deposit per fine entry (K,) kg, as the exposure's per stain cell:
     density x area x (1 + upward_gain max(n_z, 0)), n_z of the entry's layer axis (the +z
-    layer holds the up-facing share of the surface's area)."""
-    _, axes = store.entry_geometry()
-    return density * store.area.astype(np.float64) * (1.0 + upward_gain * np.maximum(axes[:, 2], 0.0))
+    layer holds the up-facing share of the surface's area: n_z is 1 there, <= 0 elsewhere)."""
+    from stainbake.fine import LAYERS, UP_LAYER
+
+    up = (store.local % LAYERS == UP_LAYER).astype(np.float64)
+    return density * store.area.astype(np.float64) * (1.0 + upward_gain * up)
 
 
 def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
