@@ -283,3 +283,39 @@ def test_streaks_form_below_the_mirror_and_not_elsewhere(car_bakes):
     _, off = door_streak_columns(car_bakes[0.0])
     assert not off.any()
     assert on[inner].any() and on[below].mean() > 3.0 * on[beside].mean(), (on[below].mean(), on[beside].mean())
+
+
+def test_the_streak_sink_shared_among_lanes_splats_the_same_trails(device):
+    """Six 30 uL drops run down a vertical wall (a 10 x 1 x 20 cm box's +y face, 5 mm faces)
+    splatting into a 1 mm fine store with the streak sink, once with one thread per drop and
+    once with K.GPU_LANES threads sharing each drop's points (the GPU default): the trails are
+    drawn (flow on > 100 entries) and the two runs' flow and wet channels agree to float
+    summation order (1e-5 of their largest entry; on a GPU, concurrent atomic adds)."""
+    import trimesh
+    import warp as wp
+
+    from stainbake.drops import DropMesh, DropParams, DropSim
+    from stainbake.effects.rivulets import StreakSink, streak_sink
+    from stainbake.fine import FineStore
+    from stainbake.kernels import drops as K
+
+    box = trimesh.creation.box(extents=(0.1, 0.01, 0.2))
+    store = FineStore.from_mesh(box.vertices, box.faces, cell=0.001)
+    params = DropParams()
+    mesh = DropMesh(np.asarray(box.vertices), np.asarray(box.faces), max_edge=0.005)
+    runs = {}
+    for lanes in (1, K.GPU_LANES):
+        sink = StreakSink()
+        sink.grid = store.to_warp(device)
+        sink.wet = wp.zeros(store.entries, dtype=float, device=device)
+        sink.flow = wp.zeros(store.entries, dtype=float, device=device)
+        sink.rho, sink.max_width = params.rho, params.max_width
+        sim = DropSim(mesh, params, device, sink=streak_sink, sink_state=sink, lanes=lanes)
+        starts = [(x, 0.005, 0.08) for x in np.linspace(-0.04, 0.04, 6)]
+        sim.seed(starts, np.full(6, 3.0e-5), spread=0.004)
+        sim.run(400)
+        runs[lanes] = sink.flow.numpy(), sink.wet.numpy()
+    (f1, w1), (fn, wn) = runs[1], runs[K.GPU_LANES]
+    assert (f1 > 0).sum() > 100, (f1 > 0).sum()
+    assert np.abs(fn - f1).max() <= 1e-5 * f1.max()
+    assert np.abs(wn - w1).max() <= 1e-5 * w1.max()

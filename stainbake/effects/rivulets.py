@@ -88,8 +88,8 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
     perpendicular to the downhill direction in the face's plane, and, where the step is longer
     than half a cell, over up to ALONG points back along it (the downhill way it came); each
     point goes to its column's entries (:func:`stainbake.kernels.fine.splat_column`: it lies in
-    the face's plane, off a curved surface).  Lane ``lane`` of ``lanes`` splats the points
-    across lane, lane + lanes, ..."""
+    the face's plane, off a curved surface).  Lane ``lane`` of ``lanes`` splats points lane,
+    lane + lanes, ... of the along x across points."""
     if speed <= 0.0:
         return                                          # at rest: no runoff (and no dot of wet time)
     w = wp.min(2.0 * wp.pow(3.0 * mass / (2.0 * wp.pi * state.rho), 1.0 / 3.0), state.max_width)
@@ -113,14 +113,15 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
     for k in range(points):
         t = 2.0 * (float(k) + 0.5) / float(points) - 1.0
         total += wp.exp(-GAUSS * t * t)
-    for j in range(along):
+    for q in range(lane, along * points, lanes):           # point k across at point j along
+        j = q // points
+        k = q - j * points
         pj = x + ((float(j) + 0.5) / float(along) - 0.5) * step * back
-        for k in range(lane, points, lanes):
-            t = 2.0 * (float(k) + 0.5) / float(points) - 1.0       # -1 .. 1 across
-            share = wp.exp(-GAUSS * t * t) / (total * float(along))
-            p = pj + (t * w) * across
-            splat_column(state.grid, state.wet, p, n, share * contact * dt)
-            splat_column(state.grid, state.flow, p, n, share * mass * speed * dt)
+        t = 2.0 * (float(k) + 0.5) / float(points) - 1.0           # -1 .. 1 across
+        share = wp.exp(-GAUSS * t * t) / (total * float(along))
+        p = pj + (t * w) * across
+        splat_column(state.grid, state.wet, p, n, share * contact * dt)
+        splat_column(state.grid, state.flow, p, n, share * mass * speed * dt)
 
 
 #: The prior of :func:`concentration`, as a share of the drops' mean runoff per area.

@@ -148,10 +148,12 @@ class Drops:
 
 
 #: Threads a drop's footprint work is shared among each step on a GPU (its dirt exchange and
-#: its sink run across up to 8 x DIRT_POINTS points: one thread a drop walking them all leaves
-#: the card idle behind the slowest drop).  On the CPU, which runs threads one after another,
-#: one lane (more would only repeat each drop's set-up).
-GPU_LANES = 16
+#: its sink run across up to 8 x DIRT_POINTS points, the sink's up to ALONG times that, each
+#: point a chain of dependent lookups in the fine store: one thread a drop walking them all
+#: leaves the card waiting on memory behind the slowest drop; on an H100, 16 lanes still left
+#: the bunny's drop-step at ~1.6 ms, all of it in these kernels).  On the CPU, which runs
+#: threads one after another, one lane (more would only repeat each drop's set-up).
+GPU_LANES = 64
 
 #: Footprint.on bits: what the footprint kernels do for a drop this step.
 FOOT_DIRT = wp.constant(1)
