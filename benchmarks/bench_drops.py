@@ -2,7 +2,15 @@
 
     python benchmarks/bench_drops.py [--sizes 10000 100000 1000000] [--devices cpu cuda:0]
         [--steps 100] [--cpu-max 100000] [--mesh PATH] [--out benchmarks/results/drops.md]
+        [--footprint [--fine-cell 0.001] [--kernel-steps 20]]
     stainbake bench drops ...
+
+With --footprint the drops do what they do in a bake with effect ``rivulets``: they carry
+dirt (1 g/m^2 on a fine store of --fine-cell m cells) and draw with the streak sink, each drop
+standing for the rain on its share of the surface (its footprint as wide as that share, as in
+the bake); the step is then mostly the footprint kernels.  After the timed steps,
+--kernel-steps more are run with a wp.synchronize after each launch, for each kernel's share
+of a step (a second table).
 
 The Stanford bunny (z up, 1 m; an icosphere of 1 m diameter when the asset is absent) gets N
 drops of 10..80 uL on its upward-facing faces (area-weighted, random points), the default model
@@ -59,15 +67,48 @@ def seed_points(mesh, n: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return faces, points, masses
 
 
-def measure(mesh, device: str, n: int, steps: int, warmup: int, merge: bool) -> dict:
+def footprint_sim(mesh, store, device: str, merge: bool):
+    """A DropSim that carries dirt over ``store`` (1 g/m^2) and draws with the streak sink."""
+    from stainbake.drops import DropParams, DropSim, make_dirt
+    from stainbake.effects.rivulets import make_streak_sink, streak_sink
+
+    params = DropParams(merge=merge)
+    dirt = make_dirt(store, 1e-3 * store.area.astype(np.float64), pickup=50.0, device=device)
+    sink = make_streak_sink(store, params, device)
+    return DropSim(mesh, params, device, sink=streak_sink, sink_state=sink, dirt=dirt)
+
+
+def kernel_shares(sim, steps: int) -> dict[str, float]:
+    """Seconds a step of each kernel of the step (name -> s), a wp.synchronize after each launch."""
+    import warp as wp
+
+    if steps <= 0:
+        return {}
+    sim.run(1)                                       # records the step's launches
+    per: dict[str, float] = {}
+    for _ in range(steps):
+        for launch in sim._launches[1]:
+            t0 = time.perf_counter()
+            launch.launch()
+            wp.synchronize()
+            per[launch.kernel.key] = per.get(launch.kernel.key, 0.0) + time.perf_counter() - t0
+    return {k: v / steps for k, v in per.items()}
+
+
+def measure(mesh, device: str, n: int, steps: int, warmup: int, merge: bool, store=None,
+            kernel_steps: int = 0) -> dict:
     import warp as wp
 
     from stainbake.drops import DropParams, DropSim
 
     rng = np.random.default_rng(0)
     faces, points, masses = seed_points(mesh, n, rng)
-    sim = DropSim(mesh, DropParams(merge=merge), device)
-    sim.seed(points, masses, faces)
+    if store is None:
+        sim = DropSim(mesh, DropParams(merge=merge), device)
+        sim.seed(points, masses, faces)
+    else:                   # each drop stands for its share of the surface, as in the bake
+        sim = footprint_sim(mesh, store, device, merge)
+        sim.seed(points, masses, faces, spread=float(np.sqrt(mesh.areas.sum() / n)))
     sim.run(warmup)
     wp.synchronize()
     before = sim.counters()
@@ -77,10 +118,14 @@ def measure(mesh, device: str, n: int, steps: int, warmup: int, merge: bool) -> 
     seconds = time.perf_counter() - t0
     after = sim.counters()
     st = sim.state()
-    return {"device": device, "drops": n, "steps": steps, "seconds": seconds,
-            "rate": n * steps / seconds, "attached": float((st.status == 0).mean()),
-            "crossings": (after["crossings"] - before["crossings"]) / (n * steps),
-            "ledger": sim.ledger()["relative"]}
+    row = {"device": device, "drops": n, "steps": steps, "seconds": seconds,
+           "rate": n * steps / seconds, "attached": float((st.status == 0).mean()),
+           "crossings": (after["crossings"] - before["crossings"]) / (n * steps),
+           "ledger": sim.ledger()["relative"]}
+    if store is not None:
+        row["dirt_ledger"] = sim.dirt_ledger()["relative"]
+        row["kernels"] = kernel_shares(sim, kernel_steps)
+    return row
 
 
 def run(argv: list[str] | None = None) -> int:
@@ -94,6 +139,11 @@ def run(argv: list[str] | None = None) -> int:
     p.add_argument("--merge", action="store_true",
                    help="merge touching drops (at 1e5+ drops on the bunny most merge within steps, so the "
                         "rate then counts spent slots; off by default: every drop stays live)")
+    p.add_argument("--footprint", action="store_true",
+                   help="drops carry dirt on a fine store and draw with the streak sink, as in a bake with rivulets")
+    p.add_argument("--fine-cell", type=float, default=0.001, help="the fine store's cell with --footprint, m")
+    p.add_argument("--kernel-steps", type=int, default=20,
+                   help="steps timed kernel by kernel with --footprint (a sync after each launch)")
     p.add_argument("--mesh", default=str(BUNNY), help="mesh file (default: the Stanford bunny)")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "drops.md"), help="markdown output ('' for none)")
     args = p.parse_args(argv)
@@ -107,14 +157,20 @@ def run(argv: list[str] | None = None) -> int:
     devices = args.devices or (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
     v, f, name = load_mesh(Path(args.mesh))
     mesh = DropMesh(v, f)
+    store = None
+    if args.footprint:
+        from stainbake.fine import FineStore
+
+        print(f"fine store at {args.fine_cell} m", file=sys.stderr)
+        store = FineStore.from_mesh(v, f, cell=args.fine_cell)
     rows = []
     for device in devices:
         for n in args.sizes:
             if device == "cpu" and n > args.cpu_max:
                 continue
             print(f"{device}: {n} drops", file=sys.stderr)
-            rows.append(measure(mesh, device, n, args.steps, args.warmup, args.merge))
-    table = markdown(rows, mesh, name, args)
+            rows.append(measure(mesh, device, n, args.steps, args.warmup, args.merge, store, args.kernel_steps))
+    table = markdown(rows, mesh, name, args, store)
     print(table)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -122,17 +178,19 @@ def run(argv: list[str] | None = None) -> int:
     return 0
 
 
-def markdown(rows: list[dict], mesh, name: str, args) -> str:
+def markdown(rows: list[dict], mesh, name: str, args, store=None) -> str:
     import warp as wp
 
     cpu = {r["drops"]: r["rate"] for r in rows if r["device"] == "cpu"}
-    merging = "on (4 launches a step)" if args.merge else "off (1 launch a step)"
+    merging = "on" if args.merge else "off"
+    footprint = (f"; with dirt and the streak sink on a fine store of {store.entries:,} entries at "
+                 f"{args.fine_cell * 1000:g} mm (--footprint)" if store is not None else "; no sink, no dirt")
     lines = [
         "# Surface-drop step benchmark",
         "",
         f"Mesh {name}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces ({mesh.boundary_edges} boundary "
         f"half-edges), 1 m, z up.  Drops of 10..80 uL seeded on the upward faces; default DropParams (film, "
-        f"detachment), merging {merging}; {args.warmup} warm-up steps, then {args.steps} timed steps of 1 ms between "
+        f"detachment), merging {merging}{footprint}; {args.warmup} warm-up steps, then {args.steps} timed steps of 1 ms between "
         f"two wp.synchronize.  warp {wp.__version__}, {platform.machine()}, {os.cpu_count()} CPU cores (Warp CPU "
         f"kernels run on one), load average {os.getloadavg()[0]:.1f} at the end.",
         "",
@@ -144,6 +202,17 @@ def markdown(rows: list[dict], mesh, name: str, args) -> str:
         ratio = f"{r['rate'] / cpu[r['drops']]:.0f}" if r["device"] != "cpu" and r["drops"] in cpu else "-"
         lines.append(f"| {r['device']} | {r['drops']:,} | {r['seconds']:.3f} | {r['rate']:.3g} | {1e9 / r['rate']:.0f} | "
                      f"{ratio} | {r['attached']:.0%} | {r['crossings']:.3f} | {r['ledger']:.1e} |")
+    timed = [r for r in rows if r.get("kernels")]
+    if timed:
+        names = list(dict.fromkeys(k for r in timed for k in r["kernels"]))
+        lines += ["", f"Each kernel's time a step, ms ({args.kernel_steps} steps, a wp.synchronize after each "
+                  f"launch); dirt ledger residual at the end:", "",
+                  "| device | drops | " + " | ".join(names) + " | dirt ledger |",
+                  "|---|---|" + "---|" * (len(names) + 1)]
+        for r in timed:
+            lines.append(f"| {r['device']} | {r['drops']:,} | "
+                         + " | ".join(f"{r['kernels'].get(k, 0.0) * 1e3:.3f}" for k in names)
+                         + f" | {r['dirt_ledger']:.1e} |")
     return "\n".join(lines) + "\n"
 
 

@@ -292,10 +292,9 @@ def test_the_streak_sink_shared_among_lanes_splats_the_same_trails(device):
     drawn (flow on > 100 entries) and the two runs' flow and wet channels agree to float
     summation order (1e-5 of their largest entry; on a GPU, concurrent atomic adds)."""
     import trimesh
-    import warp as wp
 
     from stainbake.drops import DropMesh, DropParams, DropSim
-    from stainbake.effects.rivulets import StreakSink, streak_sink
+    from stainbake.effects.rivulets import make_streak_sink, streak_sink
     from stainbake.fine import FineStore
     from stainbake.kernels import drops as K
 
@@ -305,11 +304,7 @@ def test_the_streak_sink_shared_among_lanes_splats_the_same_trails(device):
     mesh = DropMesh(np.asarray(box.vertices), np.asarray(box.faces), max_edge=0.005)
     runs = {}
     for lanes in (1, K.GPU_LANES):
-        sink = StreakSink()
-        sink.grid = store.to_warp(device)
-        sink.wet = wp.zeros(store.entries, dtype=float, device=device)
-        sink.flow = wp.zeros(store.entries, dtype=float, device=device)
-        sink.rho, sink.max_width = params.rho, params.max_width
+        sink = make_streak_sink(store, params, device)
         sim = DropSim(mesh, params, device, sink=streak_sink, sink_state=sink, lanes=lanes)
         starts = [(x, 0.005, 0.08) for x in np.linspace(-0.04, 0.04, 6)]
         sim.seed(starts, np.full(6, 3.0e-5), spread=0.004)

@@ -64,6 +64,18 @@ class StreakSink:
     max_width: float                     # m: the widest drop contact (DropParams.max_width)
 
 
+def make_streak_sink(store, params, device) -> StreakSink:
+    """A :class:`StreakSink` over the fine store ``store`` on ``device``, its channels at zero,
+    for drops of :class:`~stainbake.drops.DropParams` ``params``."""
+    sink = StreakSink()
+    sink.grid = store.to_warp(device)
+    sink.wet = wp.zeros(store.entries, dtype=float, device=device)
+    sink.flow = wp.zeros(store.entries, dtype=float, device=device)
+    sink.rho = params.rho
+    sink.max_width = params.max_width
+    return sink
+
+
 #: Points a drop's footprint is splatted at, across its contact width (a streak is as wide as
 #: the drops that run it, not one cell).
 FOOTPRINT = wp.constant(9)
@@ -271,12 +283,7 @@ class Rivulets(Effect):
         params = DropParams(k_w=k_w)
 
         device = context.device
-        sink = StreakSink()
-        sink.grid = store.to_warp(device)
-        sink.wet = wp.zeros(store.entries, dtype=float, device=device)
-        sink.flow = wp.zeros(store.entries, dtype=float, device=device)
-        sink.rho = params.rho
-        sink.max_width = params.max_width
+        sink = make_streak_sink(store, params, device)
         mass = p.drop_volume * 1e-9 * params.rho
         # faces of at most two contact widths: a face is the drops' memory of wetted ground and
         # the neighbourhood they merge in, so it must be about a drop's size, not the model's
