@@ -92,7 +92,7 @@ class Pipeline:
     def run(self, job, target: str) -> RunResult:
         keys = self.keys(job)
         result = RunResult(records={n: StageRecord(n, keys[n]) for n in self.order})
-        self._pending: dict[str, tuple[Future, float]] = {}
+        self._pending: dict[str, Future] = {}
         pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
                                    initializer=interrupt.ignore_in_worker)
         try:
@@ -132,21 +132,21 @@ class Pipeline:
             if stage.background:
                 inputs = {i: self._resolve(job, i, keys, result) for i in stage.inputs}
                 self.reporter.message(f"{name:<11} started in the background")
-                self._pending[name] = (pool.submit(run_stage_in_worker, stage, view(job, stage), inputs),
-                                       time.perf_counter())
+                self._pending[name] = pool.submit(run_stage_in_worker, stage, view(job, stage), inputs)
 
     def _resolve(self, job, name: str, keys: dict, result: RunResult) -> Any:
         if name in result.artifacts:
             return result.artifacts[name]
         stage, rec = self.stages[name], result.records[name]
         if name in self._pending:
-            future, t0 = self._pending.pop(name)
+            future = self._pending.pop(name)
             with self.reporter.stage(f"{name} (bg)"):
                 try:
-                    artifact = future.result()
+                    artifact, worked = future.result()
                 except BrokenProcessPool as exc:
                     raise BakeError(f"stage {name} crashed in its worker process; rerun with --debug") from exc
-            return self._publish(name, stage, rec, keys, result, artifact, t0)
+            # its seconds are the worker's run (+ the cache write), not the wait until it was needed
+            return self._publish(name, stage, rec, keys, result, artifact, time.perf_counter() - worked)
         if not self.force:
             t0 = time.perf_counter()
             lookup = self.cache.load(name, stage.version, keys[name])
@@ -203,8 +203,10 @@ def view(job, stage: Stage):
 
 def run_stage_in_worker(stage: Stage, job, inputs: dict):
     """Entry point of a background stage's worker process (``job``: the stage's view; the stage
-    travels by pickle, its functions by their module-level names)."""
-    return stage.run(job, inputs, lambda fraction, note=None: None)
+    travels by pickle, its functions by their module-level names): (artifact, seconds it ran)."""
+    t0 = time.perf_counter()
+    artifact = stage.run(job, inputs, lambda fraction, note=None: None)
+    return artifact, time.perf_counter() - t0
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
