@@ -314,3 +314,38 @@ def test_the_streak_sink_shared_among_lanes_splats_the_same_trails(device):
     assert (f1 > 0).sum() > 100, (f1 > 0).sum()
     assert np.abs(fn - f1).max() <= 1e-5 * f1.max()
     assert np.abs(wn - w1).max() <= 1e-5 * w1.max()
+
+
+def test_the_concentrations_device_read_is_the_host_trilinear_ratio(device):
+    """The kernel read_ratio against grid.trilinear (the host reference) on a two-sided field,
+    at 20,000 random points (a quarter outside the grid, where both give 0; a third of the
+    bottom field 0): the same to the bit on the CPU (the same float64 operations in the same
+    order), to 1e-12 relative on a GPU (fused multiply-adds)."""
+    import warp as wp
+
+    from stainbake.effects.rivulets import read_ratio
+    from stainbake.grid import GridSpec, trilinear
+
+    rng = np.random.default_rng(1)
+    spec = GridSpec((-0.1, -0.2, 0.0), 0.01, (20, 31, 17))
+    top = rng.random((2, 20, 31, 17)).astype(np.float32)
+    bottom = rng.random((2, 20, 31, 17)).astype(np.float32)
+    bottom[bottom < 0.3] = 0.0
+    points = spec.lower + rng.random((20000, 3)) * (np.array(spec.shape) * 0.0105) - 0.002
+    side = rng.integers(0, 2, len(points))
+    expected = np.zeros(len(points))
+    for s in range(2):
+        on = side == s
+        den = trilinear(bottom[s], spec, points[on])
+        expected[on] = np.where(den > 0, trilinear(top[s], spec, points[on]) / np.maximum(den, 1e-30), 0.0)
+    out = wp.zeros(len(points), dtype=wp.float64, device=device)
+    wp.launch(read_ratio, dim=len(points), device=device, inputs=[
+        wp.array(top, dtype=float, device=device), wp.array(bottom, dtype=float, device=device),
+        wp.vec3d(*[float(v) for v in spec.lower]), float(spec.voxel_size),
+        wp.array(points, dtype=wp.vec3d, device=device), wp.array(side.astype(np.int32), dtype=int, device=device), out])
+    got = out.numpy()
+    assert 0.15 < (expected == 0).mean() < 0.6
+    if wp.get_device(device).is_cuda:
+        assert np.allclose(got, expected, rtol=1e-12, atol=0.0)
+    else:
+        assert np.array_equal(got, expected)

@@ -136,12 +136,50 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
         splat_column(state.grid, state.flow, p, n, share * mass * speed * dt)
 
 
+@wp.kernel(enable_backward=False)
+def read_ratio(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lower: wp.vec3d,
+               voxel: wp.float64, points: wp.array(dtype=wp.vec3d), side: wp.array(dtype=int),
+               out: wp.array(dtype=wp.float64)):
+    """(P,): the trilinear read of ``top`` over that of ``bottom`` (two-sided fields (SIDES, nx,
+    ny, nz), cell centres at lower + voxel (i, j, k)) at points (P, 3) m on their ``side``; 0
+    where ``bottom`` reads 0 or the point lies outside the grid (as :func:`stainbake.grid.trilinear`
+    with outside 0, in the same float64 arithmetic)."""
+    i = wp.tid()
+    s = side[i]
+    shape = wp.vec3i(top.shape[1], top.shape[2], top.shape[3])
+    base = wp.vec3i()
+    frac = wp.vec3d()
+    for a in range(3):
+        idx = (points[i][a] - lower[a]) / voxel
+        last = wp.float64(shape[a] - 1)
+        if idx < wp.float64(0.0) or idx > last:
+            out[i] = wp.float64(0.0)
+            return
+        idx = wp.min(idx, last - wp.float64(1.0e-9))
+        b = wp.min(int(wp.floor(idx)), shape[a] - 2)
+        base[a] = b
+        frac[a] = idx - wp.float64(b)
+    num = wp.float64(0.0)
+    den = wp.float64(0.0)
+    for c in range(8):
+        dx = c >> 2
+        dy = (c >> 1) & 1
+        dz = c & 1
+        wx = wp.where(dx == 1, frac[0], wp.float64(1.0) - frac[0])
+        wy = wp.where(dy == 1, frac[1], wp.float64(1.0) - frac[1])
+        wz = wp.where(dz == 1, frac[2], wp.float64(1.0) - frac[2])
+        w = wx * wy * wz
+        num += w * wp.float64(top[s, base[0] + dx, base[1] + dy, base[2] + dz])
+        den += w * wp.float64(bottom[s, base[0] + dx, base[1] + dy, base[2] + dz])
+    out[i] = wp.where(den > wp.float64(0.0), num / wp.max(den, wp.float64(1.0e-30)), wp.float64(0.0))
+
+
 #: The prior of :func:`concentration`, as a share of the drops' mean runoff per area.
 PRIOR_SHARE = 0.05
 
 
 def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | None,
-                        sigma: float, base: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                        sigma: float, base: np.ndarray | None = None, device="cpu") -> tuple[np.ndarray, np.ndarray]:
     """The amounts per entry (K,) whose per-area reads give r's numerator and denominator, so a
     texel reads r as the ratio of two reads with the same weights (the entries' sampled areas
     cancel): (flow + prior area, (mean + prior) area).
@@ -154,7 +192,7 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     r = (q + prior) / (mean + prior), the prior PRIOR_SHARE of the drops' mean runoff (r = 1 where
     no drop ran near).  The area-weighted mean of r over a stain cell is about 1: the drops say
     where the cell's runoff goes, not how much there is."""
-    from stainbake.grid import SIDES, sided_shape, trilinear
+    from stainbake.grid import SIDES, sided_shape
     from stainbake.stain import _masked_blur
 
     centres, layer = store.entry_cells()
@@ -175,11 +213,14 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     cells = sigma / spec.voxel_size
     blurred_flow = _masked_blur(slot_flow.astype(np.float32), mask, cells)
     blurred_area = _masked_blur(slot_area.astype(np.float32), mask, cells)
-    q_mean = np.zeros(len(cell))
-    for s_ in range(SIDES):          # read as a ratio of two reads: cells off the surface count in neither
-        on = side == s_
-        den = trilinear(blurred_area[s_], spec, centres[on])
-        q_mean[on] = np.where(den > 0, trilinear(blurred_flow[s_], spec, centres[on]) / np.maximum(den, 1e-30), 0.0)
+    # read as a ratio of two reads (cells off the surface count in neither), on ``device``
+    q_mean = wp.zeros(len(cell), dtype=wp.float64, device=device)
+    wp.launch(read_ratio, dim=len(cell), device=device, inputs=[
+        wp.array(blurred_flow, dtype=float, device=device), wp.array(blurred_area, dtype=float, device=device),
+        wp.vec3d(*[float(v) for v in spec.lower]), float(spec.voxel_size),
+        wp.array(np.ascontiguousarray(centres), dtype=wp.vec3d, device=device),
+        wp.array(side.astype(np.int32), dtype=int, device=device), q_mean])
+    q_mean = q_mean.numpy()
     # where few drops ran the sample says little: shrink r toward 1 with a prior of PRIOR_SHARE of
     # the drops' mean runoff (r -> 1 smoothly where the local mean falls below it, no edge where
     # the blur's reach ends)
@@ -189,9 +230,9 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
 
 
 def concentration(store, flow: np.ndarray, spec, reference: np.ndarray | None, sigma: float,
-                  base: np.ndarray | None = None) -> np.ndarray:
+                  base: np.ndarray | None = None, device="cpu") -> np.ndarray:
     """r per fine entry (K,) (see :func:`concentration_terms`): numerator over denominator."""
-    num, den = concentration_terms(store, flow, spec, reference, sigma, base)
+    num, den = concentration_terms(store, flow, spec, reference, sigma, base, device)
     return num / np.maximum(den, 1e-30)
 
 
@@ -336,7 +377,8 @@ class Rivulets(Effect):
             final = dirt.ground.numpy()
             store.channels["streak_dirt"] = final.astype(np.float32)
             store.channels["streak_dirt_initial"] = initial.astype(np.float32)
-            num, den = concentration_terms(store, final, spec, context.reference, context.sigma, base=initial)
+            num, den = concentration_terms(store, final, spec, context.reference, context.sigma, base=initial,
+                                           device=device)
             store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)
             report["dirt_kg"] = dirt_ledger
             report["dirt_ledger_relative_error"] = dirt_ledger["relative"]
