@@ -82,6 +82,8 @@ class DropParams:
     max_crossings: int = 8               # edges a drop may cross in one step
     eps: float = 1.0e-5                  # stand-off of a detaching drop from the surface, m
     min_mass: float = 1.0e-9             # lighter drops dry into the film, kg (1 uL = 1e-6 kg)
+    footprint_distance: float = 0.0      # m: a drop's footprint (dirt, sink) is done once it has
+                                         # run this far, standing for the steps since (0: each step)
     box_pad: float = 0.1                 # airborne drops are lost this far outside the mesh's box, m
     dt: float = 1.0e-3                   # step, s
     seed: int = 0                        # random streams (wander)
@@ -137,6 +139,7 @@ class DropParams:
         p.wander = self.wander
         p.max_crossings = int(self.max_crossings)
         p.eps, p.min_mass = self.eps, self.min_mass
+        p.footprint_distance = self.footprint_distance
         return p
 
 
@@ -572,6 +575,10 @@ class DropResult:
     params: dict = field(default_factory=dict)
 
 
+#: The drops' arrays of footprint work not done yet (DropParams.footprint_distance).
+PENDING = ("pending_dt", "pending_dist", "pending_lay", "pending_pick")
+
+
 class DropSim:
     """Drops on a :class:`DropMesh` on one Warp device.
 
@@ -655,11 +662,13 @@ class DropSim:
         d.slot = wp.zeros(n, dtype=int, device=dev)
         d.drain = wp.zeros(n, dtype=wp.vec3, device=dev)
         d.spread = wp.zeros(n, dtype=float, device=dev)
+        for name in PENDING:
+            setattr(d, name, wp.zeros(n, dtype=float, device=dev))
         self.drops = d
         f = K.Footprint()
         f.lanes = self.lanes
         for name, dtype in [("on", int), ("x", wp.vec3), ("n", wp.vec3), ("v", wp.vec3), ("face", int),
-                            ("mass", float), ("speed", float), ("width", float), ("lay", float), ("pick", float),
+                            ("mass", float), ("dt", float), ("speed", float), ("width", float), ("lay", float), ("pick", float),
                             ("covered", float), ("laid", wp.float64), ("picked", wp.float64)]:
             setattr(f, name, wp.zeros(n, dtype=dtype, device=dev))
         self.footprint = f
@@ -707,6 +716,7 @@ class DropSim:
         old_load = self.drops.load.numpy() if self.n else None
         old_slot = self.drops.slot.numpy() if self.n else None
         old_spread = self.drops.spread.numpy() if self.n else None
+        old_pending = {name: getattr(self.drops, name).numpy() for name in PENDING} if self.n else {}
         first = self.n
         self._allocate(first + count)
         d = self.drops
@@ -727,6 +737,8 @@ class DropSim:
         put(d.load, np.zeros(count), None if old_load is None else old_load, wp.float64)
         put(d.spread, np.broadcast_to(np.asarray(spread, np.float32), (count,)).copy(),
             None if old_spread is None else old_spread, float)
+        for name in PENDING:
+            put(getattr(d, name), np.zeros(count, np.float32), old_pending.get(name), float)
         if old is not None:
             d.rng.assign(wp.array(np.concatenate([old_rng, np.zeros(count, np.uint32)]),
                                   dtype=wp.uint32, device=self.device))

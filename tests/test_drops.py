@@ -495,6 +495,26 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
     assert np.array_equal(results[0][0], initial)                # no drops: nothing moves
 
 
+def test_a_footprint_distance_lets_the_sink_see_the_whole_run_in_fewer_calls(incline45, device):
+    """One running drop, 800 steps, its footprint done each 0.5 mm it runs (footprint_distance):
+    the distance the sink sums (speed x dt of each call) is the distance the drop ran, less at
+    most the last 0.5 mm not yet done (1 % slack), in no more calls than that distance / 0.5 mm
+    + 1, fewer than the steps (control: with 0, one call a step, as above)."""
+    d = 5.0e-4
+    state = CountSink()
+    state.calls = wp.zeros(len(incline45.faces), dtype=int, device=device)
+    state.distance = wp.zeros(1, dtype=float, device=device)
+    sim = DropSim(incline45, DropParams(footprint_distance=d, **NO_FILM), device, sink=count_sink, sink_state=state)
+    start = on_incline(45.0, 0.05, 0.003)
+    sim.seed([start], 5.0e-5)
+    sim.run(800)
+    ran = float(np.linalg.norm(sim.state().position[0] - start))
+    summed = float(state.distance.numpy()[0])
+    calls = state.calls.numpy().sum() // sim.footprint.lanes
+    assert ran - d - 0.01 * ran <= summed <= ran * 1.01, (summed, ran)
+    assert 0 < calls <= ran / d + 1 and calls < 800, (calls, ran / d)
+
+
 def test_sharing_a_drops_footprint_among_lanes_changes_nothing_but_summation_order(device):
     """The dirt test's plane and drops run with one thread per drop and with K.GPU_LANES threads
     sharing each drop's footprint (the GPU default).  On the CPU, which runs the lanes one after

@@ -316,6 +316,34 @@ def test_the_streak_sink_shared_among_lanes_splats_the_same_trails(device):
     assert np.abs(wn - w1).max() <= 1e-5 * w1.max()
 
 
+def test_a_footprint_each_half_cell_draws_the_trails_of_a_footprint_each_step(device):
+    """The lanes test's wall and drops, drawn with the streak sink each step and each half fine
+    cell run (footprint_distance 0.5 mm, as the effect does): the total flow agrees within 3 %
+    (the last half cell of each trail is not drawn), and the two maps correlate > 0.95 (the
+    same trails)."""
+    import trimesh
+
+    from stainbake.drops import DropMesh, DropParams, DropSim
+    from stainbake.effects.rivulets import make_streak_sink, streak_sink
+    from stainbake.fine import FineStore
+
+    box = trimesh.creation.box(extents=(0.1, 0.01, 0.2))
+    store = FineStore.from_mesh(box.vertices, box.faces, cell=0.001)
+    mesh = DropMesh(np.asarray(box.vertices), np.asarray(box.faces), max_edge=0.005)
+    flows = {}
+    for distance in (0.0, 0.5 * store.cell):
+        params = DropParams(footprint_distance=distance)
+        sink = make_streak_sink(store, params, device)
+        sim = DropSim(mesh, params, device, sink=streak_sink, sink_state=sink)
+        sim.seed([(x, 0.005, 0.08) for x in np.linspace(-0.04, 0.04, 6)], np.full(6, 3.0e-5), spread=0.004)
+        sim.run(400)
+        flows[distance] = sink.flow.numpy().astype(np.float64)
+    each_step, each_half_cell = flows[0.0], flows[0.5 * store.cell]
+    assert (each_step > 0).sum() > 100
+    assert each_half_cell.sum() == pytest.approx(each_step.sum(), rel=0.03)
+    assert np.corrcoef(each_step, each_half_cell)[0, 1] > 0.95
+
+
 def test_the_concentrations_device_read_is_the_host_trilinear_ratio(device):
     """The kernel read_ratio against grid.trilinear (the host reference) on a two-sided field,
     at 20,000 random points (a quarter outside the grid, where both give 0; a third of the

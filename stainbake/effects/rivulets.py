@@ -321,7 +321,10 @@ class Rivulets(Effect):
             store.channels.setdefault("streak_flow", np.zeros(store.entries, np.float32))
             return {"report": report}
         k_w = getattr(context.effects.get("adhesion"), "k_w", 2500.0)
-        params = DropParams(k_w=k_w)
+        # a drop's footprint is done each half fine cell it runs, not each step (drops move
+        # ~0.06-0.1 mm a 1 ms step, a tenth of a cell at 2048 px: the steps between splat the
+        # same cells)
+        params = DropParams(k_w=k_w, footprint_distance=0.5 * store.cell)
 
         device = context.device
         sink = make_streak_sink(store, params, device)

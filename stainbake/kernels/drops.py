@@ -126,6 +126,7 @@ class Physics:
     max_crossings: int      # edges one drop may cross in one step
     eps: float              # stand-off of a detaching drop from the surface, m
     min_mass: float         # lighter drops dry into the film, kg
+    footprint_distance: float  # m: a drop's footprint (dirt, sink) is done once it has run this far (0: each step)
 
 
 @wp.struct
@@ -145,6 +146,12 @@ class Drops:
     drain: wp.array(dtype=wp.vec3)       # the way a filament drains along its corner (0: not drawn)
     spread: wp.array(dtype=float)        # m: width over which the real water it stands for runs
                                          # (its sampling share; 0 once it merged or a corner took it)
+    # what its footprint has not done yet (Physics.footprint_distance > 0): s moving, m run,
+    # share of its load to lay, m^2 s of contact to pick up over
+    pending_dt: wp.array(dtype=float)
+    pending_dist: wp.array(dtype=float)
+    pending_lay: wp.array(dtype=float)
+    pending_pick: wp.array(dtype=float)
 
 
 #: Threads a drop's footprint work is shared among each step on a GPU (its dirt exchange and
@@ -172,6 +179,7 @@ class Footprint:
     v: wp.array(dtype=wp.vec3)           # m/s: its velocity (the footprint lies across it)
     face: wp.array(dtype=int)
     mass: wp.array(dtype=float)          # kg after the step
+    dt: wp.array(dtype=float)            # s: the time the sink's footprint stands for
     speed: wp.array(dtype=float)         # m/s
     width: wp.array(dtype=float)         # m: the width its water runs over
     lay: wp.array(dtype=float)           # share of its load it lays down (0..1)
@@ -478,6 +486,10 @@ def new_velocity(phys: Physics, v: wp.vec3, a: wp.vec3, a_r: float, inv_tau: flo
 @wp.func
 def book_detach(drops: Drops, led: Ledger, i: int, f: int, x: wp.vec3, v: wp.vec3, m: float, why: int):
     drops.status[i] = AIRBORNE
+    drops.pending_dt[i] = 0.0           # a footprint shorter than footprint_distance is not done
+    drops.pending_dist[i] = 0.0
+    drops.pending_lay[i] = 0.0
+    drops.pending_pick[i] = 0.0
     drops.face[i] = f
     drops.x[i] = x
     drops.v[i] = v
@@ -1101,22 +1113,39 @@ def make_drop_kernels(sink=None) -> dict:
         drops.x[i] = x
         drops.v[i] = v
         drops.wet[i] = s
-        if dirt.on != 0:
-            # dirt: the water it leaves behind (film, vapour) leaves its share of the load there
-            # (a trail, never a dump where it stops); it takes up the grime it runs over
-            # (a drop at rest exchanges nothing: what it stands for is rain on its way, and a
-            # pinned drop that kept washing its footprint would draw a dot)
-            lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
-            r2 = 0.5 * w
-            pick = wp.where(m_new < phys.min_mass or speed <= 0.0, 0.0, wp.pi * r2 * r2 * dt)
-            if lay > 0.0 or pick > 0.0:                  # done by the footprint kernels after the step
-                foot.on[i] = FOOT_DIRT
-                foot.x[i] = x
-                foot.n[i] = n
-                foot.v[i] = v
-                foot.width[i] = wp.max(w, drops.spread[i])
-                foot.lay[i] = lay
-                foot.pick[i] = pick
+        # dirt: the water it leaves behind (film, vapour) leaves its share of the load there
+        # (a trail, never a dump where it stops); it takes up the grime it runs over
+        # (a drop at rest exchanges nothing: what it stands for is rain on its way, and a
+        # pinned drop that kept washing its footprint would draw a dot)
+        lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
+        r2 = 0.5 * w
+        pick = wp.where(m_new < phys.min_mass or speed <= 0.0, 0.0, wp.pi * r2 * r2 * dt)
+        # with footprint_distance > 0 the footprint (dirt, sink) waits until the drop has run
+        # that far (a fraction of a fine cell: the steps between lie on the same cells), and
+        # then stands for the steps since: their time moving, distance, laid share, pick-up
+        foot_dt = dt
+        foot_speed = speed
+        flush = True
+        if phys.footprint_distance > 0.0:
+            lay = 1.0 - (1.0 - drops.pending_lay[i]) * (1.0 - lay)
+            pick = drops.pending_pick[i] + pick
+            foot_dt = drops.pending_dt[i] + wp.where(speed > 0.0, dt, 0.0)
+            foot_dist = drops.pending_dist[i] + speed * dt
+            foot_speed = wp.where(foot_dt > 0.0, foot_dist / foot_dt, 0.0)   # its mean over foot_dt
+            flush = foot_dist >= phys.footprint_distance or m_new < phys.min_mass
+            keep = wp.where(flush, 0.0, 1.0)
+            drops.pending_lay[i] = keep * lay
+            drops.pending_pick[i] = keep * pick
+            drops.pending_dt[i] = keep * foot_dt
+            drops.pending_dist[i] = keep * foot_dist
+        if dirt.on != 0 and flush and (lay > 0.0 or pick > 0.0):   # done by the footprint kernels
+            foot.on[i] = FOOT_DIRT
+            foot.x[i] = x
+            foot.n[i] = n
+            foot.v[i] = v
+            foot.width[i] = wp.max(w, drops.spread[i])
+            foot.lay[i] = lay
+            foot.pick[i] = pick
         if m_new < phys.min_mass:                            # dried: the rest stays on the face
             wp.atomic_add(surf.film, f, wp.float64(m_new))
             drops.mass[i] = 0.0
@@ -1146,13 +1175,16 @@ def make_drop_kernels(sink=None) -> dict:
                 drops.slot[i] = surf.corner_slot[cn[0]][cn[1]] + wp.max(int(wp.floor(sj / cell)), 0)
             elif span > 0.0:
                 drops.slot[i] = surf.faces.shape[0] + surf.corner_chain[cn[0]][cn[1]]
+        if not flush:
+            return
         foot.on[i] = foot.on[i] | FOOT_SINK                  # the sink sees it (footprint kernel)
         foot.x[i] = x
         foot.n[i] = n
         foot.v[i] = v
         foot.face[i] = f
         foot.mass[i] = m_new
-        foot.speed[i] = speed
+        foot.speed[i] = foot_speed
+        foot.dt[i] = foot_dt
         foot.width[i] = wp.max(w, drops.spread[i])
 
     @wp.kernel(enable_backward=False, module=module)
@@ -1160,7 +1192,7 @@ def make_drop_kernels(sink=None) -> dict:
         """(N, lanes): the sink, for every drop attached at the end of its step, on each lane."""
         i, lane = wp.tid()
         if (foot.on[i] & FOOT_SINK) != 0:
-            wp.static(sink)(foot.x[i], foot.n[i], foot.face[i], foot.mass[i], foot.speed[i], foot.width[i], dt,
-                            sink_state, lane, foot.lanes)
+            wp.static(sink)(foot.x[i], foot.n[i], foot.face[i], foot.mass[i], foot.speed[i], foot.width[i],
+                            foot.dt[i], sink_state, lane, foot.lanes)
 
     return {"step": step, "footprint": footprint, "State": State, "module": module}
