@@ -147,6 +147,10 @@ def run(argv: list[str] | None = None) -> int:
     p.add_argument("--mesh", default=str(BUNNY), help="mesh file (default: the Stanford bunny)")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "drops.md"), help="markdown output ('' for none)")
     args = p.parse_args(argv)
+    if args.fine_cell <= 0:
+        p.error(f"--fine-cell must be a positive length in metres (got {args.fine_cell})")
+    if args.kernel_steps < 0:
+        p.error(f"--kernel-steps must be 0 or more (got {args.kernel_steps})")
 
     import warp as wp
 

@@ -593,9 +593,9 @@ class DropSim:
     def __init__(self, mesh: DropMesh, params: DropParams | None = None, device="cpu", sink=None,
                  sink_state=None, dirt=None, lanes: int | None = None):
         self.mesh = mesh
-        self.lanes = int(lanes) if lanes else (K.GPU_LANES if wp.get_device(device).is_cuda else 1)
         self.params = params or DropParams()
         self.device = wp.get_device(device)
+        self.lanes = int(lanes) if lanes else (K.GPU_LANES if self.device.is_cuda else 1)
         self.kernels = K.make_drop_kernels(sink)
         if sink is not None and sink_state is None:
             raise ValueError("a custom sink needs its sink_state")
@@ -758,7 +758,7 @@ class DropSim:
             launches += [wp.launch(kernel, dim=dims, inputs=[self.dirt, d, foot], device=dev, record_cmd=True)
                          for kernel, dims in ((K.dirt_cover, lanes), (K.dirt_exchange, lanes), (K.dirt_settle, n))]
         launches.append(wp.launch(self.kernels["footprint"], dim=lanes,
-                                  inputs=[foot, float(dt), self.sink_state], device=dev, record_cmd=True))
+                                  inputs=[foot, self.sink_state], device=dev, record_cmd=True))
         if self.params.merge:
             launches += [
                 wp.launch(K.claim_faces, dim=n, inputs=[d, self.resident], device=dev, record_cmd=True),

@@ -24,6 +24,7 @@ import numpy as np
 
 #: Fine cells per block edge and normal layers (see :mod:`stainbake.kernels.fine`).
 BLOCK = 8
+BLOCK_BITS = 3                 # BLOCK = 2 ** BLOCK_BITS: block and cell indices by shifts
 LAYERS = 6
 #: The +z layer (layers +x, -x, +y, -y, +z, -z).
 UP_LAYER = 4
@@ -151,8 +152,8 @@ class FineStore:
         inside = np.all((ijk >= 0) & (ijk < np.asarray(self.shape)), axis=1)
         ijk, face = ijk[inside], face[inside]
         _, by, bz = self.blocks
-        shift = BLOCK.bit_length() - 1                          # BLOCK is a power of two
-        b = ((ijk[:, 0] >> shift) * by + (ijk[:, 1] >> shift)) * bz + (ijk[:, 2] >> shift)
+        s = BLOCK_BITS
+        b = ((ijk[:, 0] >> s) * by + (ijk[:, 1] >> s)) * bz + (ijk[:, 2] >> s)
         low = ijk & (BLOCK - 1)
         c = (low[:, 0] * BLOCK + low[:, 1]) * BLOCK + low[:, 2]
         row, slot = np.nonzero(weights[face] > 0)
@@ -166,8 +167,8 @@ class FineStore:
         _, by, bz = self.blocks
         b = np.stack([block // (by * bz), (block // bz) % by, block % bz], axis=1)
         cell, layer = np.divmod(self.local.astype(np.int64), LAYERS)
-        shift = BLOCK.bit_length() - 1
-        c = np.stack([cell >> (2 * shift), (cell >> shift) & (BLOCK - 1), cell & (BLOCK - 1)], axis=1)
+        s = BLOCK_BITS
+        c = np.stack([cell >> (2 * s), (cell >> s) & (BLOCK - 1), cell & (BLOCK - 1)], axis=1)
         return self.origin + self.cell * (b * BLOCK + c), layer
 
     def entry_geometry(self) -> tuple[np.ndarray, np.ndarray]:

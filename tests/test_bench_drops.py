@@ -18,3 +18,12 @@ def test_bench_drops_footprint_times_each_kernel_and_keeps_the_dirt_ledger(tmp_p
     assert {"dirt_cover", "dirt_exchange", "dirt_settle"} <= set(names)
     assert len(times) == len(names) and all(t > 0 for t in times)
     assert float(row.split("|")[-2]) < 1e-9                  # the dirt ledger closes
+
+
+def test_bench_drops_refuses_a_fine_cell_of_zero_in_one_line(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit) as exit_:
+        bench_drops.run(["--footprint", "--fine-cell", "0", "--out", ""])
+    assert exit_.value.code == 2
+    assert "--fine-cell must be a positive length" in capsys.readouterr().err.strip().splitlines()[-1]

@@ -93,7 +93,8 @@ ALONG = wp.constant(4)
 @wp.func
 def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
                 state: StreakSink, lane: int, lanes: int):
-    """What a moving attached drop leaves each step in the fine store: contact area x dt and m |v| dt,
+    """What a moving attached drop leaves in the fine store over dt (a step, or the steps since
+    it last did, DropParams.footprint_distance): contact area x dt and m |v| dt,
     spread over FOOTPRINT or more points (at most a cell apart) across the width w its water runs over
     (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
     Gaussian weights (sigma w / 2, cut at +-w),
@@ -322,8 +323,8 @@ class Rivulets(Effect):
             return {"report": report}
         k_w = getattr(context.effects.get("adhesion"), "k_w", 2500.0)
         # a drop's footprint is done each half fine cell it runs, not each step (drops move
-        # ~0.06-0.1 mm a 1 ms step, a tenth of a cell at 2048 px: the steps between splat the
-        # same cells)
+        # a median 0.075 mm a 1 ms step on the bunny, a sixth of a cell at 2048 px: the steps
+        # between splat the same cells)
         params = DropParams(k_w=k_w, footprint_distance=0.5 * store.cell)
 
         device = context.device

@@ -814,14 +814,16 @@ def make_drop_kernels(sink=None) -> dict:
 
     ``sink`` is a ``wp.func`` with the signature ``(x: vec3, n: vec3, face: int, mass: float,
     speed: float, width: float, dt: float, state: S, lane: int, lanes: int)``, called each step
-    by ``lanes`` threads (lane 0..lanes-1) for every drop attached at the end of the step
-    (position m, face normal, face, mass kg, speed m/s, the width its water runs over m (its
-    contact width, or its ``spread`` where wider), dt s): each lane does its share of the work
+    (each ``Physics.footprint_distance`` run, where that is > 0) by ``lanes`` threads (lane
+    0..lanes-1) for every drop attached at the end of the step (position m, face normal, face,
+    mass kg, speed m/s (its mean over dt), the width its water runs over m (its contact width,
+    or its ``spread`` where wider), dt s: the step, or the time moving since the last call):
+    each lane does its share of the work
     (a sink of one atomic add does it on lane 0), where S is a ``wp.struct`` of the caller's
     (read from the annotation of the sink's ``state`` parameter) that carries the arrays it
     accumulates into.  Returns {"step": kernel, "footprint": kernel, "State": S}: the step
     kernel takes (surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, dirt:
-    Dirt, foot: Footprint), the footprint kernel (dim (N, lanes)) (foot, dt, state: S).
+    Dirt, foot: Footprint), the footprint kernel (dim (N, lanes)) (foot, state: S).
     """
     sink = face_water_sink if sink is None else sink
     State = list(sink.input_types.values())[-3]
@@ -1138,12 +1140,13 @@ def make_drop_kernels(sink=None) -> dict:
             drops.pending_pick[i] = keep * pick
             drops.pending_dt[i] = keep * foot_dt
             drops.pending_dist[i] = keep * foot_dist
-        if dirt.on != 0 and flush and (lay > 0.0 or pick > 0.0):   # done by the footprint kernels
-            foot.on[i] = FOOT_DIRT
+        if flush:                                    # where the footprint kernels work
             foot.x[i] = x
             foot.n[i] = n
             foot.v[i] = v
             foot.width[i] = wp.max(w, drops.spread[i])
+        if dirt.on != 0 and flush and (lay > 0.0 or pick > 0.0):   # done by the footprint kernels
+            foot.on[i] = FOOT_DIRT
             foot.lay[i] = lay
             foot.pick[i] = pick
         if m_new < phys.min_mass:                            # dried: the rest stays on the face
@@ -1178,17 +1181,13 @@ def make_drop_kernels(sink=None) -> dict:
         if not flush:
             return
         foot.on[i] = foot.on[i] | FOOT_SINK                  # the sink sees it (footprint kernel)
-        foot.x[i] = x
-        foot.n[i] = n
-        foot.v[i] = v
         foot.face[i] = f
         foot.mass[i] = m_new
         foot.speed[i] = foot_speed
         foot.dt[i] = foot_dt
-        foot.width[i] = wp.max(w, drops.spread[i])
 
     @wp.kernel(enable_backward=False, module=module)
-    def footprint(foot: Footprint, dt: float, sink_state: State):
+    def footprint(foot: Footprint, sink_state: State):
         """(N, lanes): the sink, for every drop attached at the end of its step, on each lane."""
         i, lane = wp.tid()
         if (foot.on[i] & FOOT_SINK) != 0:
