@@ -166,7 +166,7 @@ def run(argv: list[str] | None = None) -> int:
         from stainbake.fine import FineStore
 
         print(f"fine store at {args.fine_cell} m", file=sys.stderr)
-        store = FineStore.from_mesh(v, f, cell=args.fine_cell)
+        store = FineStore.from_mesh(v, f, cell=args.fine_cell, device=devices[-1])
     rows = []
     for device in devices:
         for n in args.sizes:

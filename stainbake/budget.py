@@ -15,6 +15,7 @@ import math
 import os
 from dataclasses import dataclass
 
+from stainbake import fine as _fine
 from stainbake.errors import ConfigError
 
 GB = 1e9
@@ -108,12 +109,14 @@ def estimate_memory(preset, effects: dict | None = None) -> list[Part]:
 
 #: Fine stain store (effect rivulets): entries per texel^2 of surface (normal layers ~1.5 a cell),
 #: bytes an entry on the host (key, area, two channels, the build's per-chunk keys and amounts
-#: f64/i64) and on the device (key, area, the sink's two channels), and the build's fixed chunk
-#: of mesh samples (stainbake.fine.CHUNK samples x ~100 bytes).
+#: f64/i64) and on the device (key, area, the sink's two channels), and the build's chunks of
+#: mesh samples (stainbake.fine.CHUNK samples of BUILD_BYTES each, one on a GPU, BUILD_THREADS
+#: at once on the CPU: counted on both).
 FINE_LAYERS_PER_CELL = 1.5
 FINE_HOST_BYTES = 4 + 4 + 2 * 4 + 16 + 8
 FINE_DEVICE_BYTES = 4 + 4 + 2 * 4
-FINE_BUILD_BYTES = 2_000_000 * 100
+FINE_BUILD_BYTES = _fine.BUILD_THREADS * _fine.CHUNK * _fine.BUILD_BYTES
+FINE_BUILD_DEVICE_BYTES = _fine.CHUNK * _fine.BUILD_BYTES
 
 
 def fine_store_part(texture_size: int) -> Part:
@@ -122,7 +125,7 @@ def fine_store_part(texture_size: int) -> Part:
     entries = SURFACE_AREA_FACTOR * 6 * texture_size ** 2 * FINE_LAYERS_PER_CELL
     directory = math.ceil(texture_size / 8) ** 3 * 4
     return Part(f"effects.rivulets at bake.texture_size={texture_size}",
-                entries * FINE_HOST_BYTES + directory + FINE_BUILD_BYTES, entries * FINE_DEVICE_BYTES + directory)
+                entries * FINE_HOST_BYTES + directory + FINE_BUILD_BYTES, entries * FINE_DEVICE_BYTES + directory + FINE_BUILD_DEVICE_BYTES)
 
 
 def available_ram() -> float:

@@ -12,7 +12,8 @@ Why this layout (issue 18): a dense 1024^3 grid is 4 GB a channel; sparse bricks
 six layers hold mostly empty voxels on a surface (a plane through a brick fills ~1/8 of it);
 a hash of (cell, layer) needs atomics to build on a GPU.  Entries sorted by block, with a dense
 directory of 8^3 blocks (2 M int32 at 1024 px, 16 M at 2048) and a binary search over a
-block's ~100 entries, are built with numpy sorts and read with no atomics; memory is 12 bytes
+block's ~100 entries, are built with a kernel and radix sorts on the bake's device (no atomics:
+the same store on every device and thread count) and read with no atomics; memory is 12 bytes
 an entry plus 4 a channel.
 """
 
@@ -49,27 +50,112 @@ def face_layers(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return layers, np.take_along_axis(layer_weights(n), layers, axis=1)
 
 
-#: Mesh samples generated at once while the entries are made (bounds the build's memory).
+#: Mesh samples generated at once while the entries are made (bounds the build's memory:
+#: BUILD_BYTES a sample's key slots, up to three a sample), and the CPU threads that make them.
 CHUNK = 2_000_000
+BUILD_THREADS = 2
+BUILD_BYTES = 3 * 48
 
 
 #: The R2 sequence's steps (Roberts 2018): a low-discrepancy sequence on the unit square.
 R2 = (0.7548776662466927, 0.5698402909980532)
 
 
-def _stratified(face: np.ndarray, per_face: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(r1, r2) in [0, 1)^2 for each sample of ``face`` (sorted, each face's samples together):
-    the R2 sequence from each face's random ``shift`` (F, 2), so a face's samples cover it evenly
-    and a cell's area is estimated to ~1/n, not 1/sqrt(n)."""
-    first = np.r_[0, np.flatnonzero(np.diff(face)) + 1]
-    k = np.arange(len(face)) - np.repeat(first, np.diff(np.r_[first, len(face)]))
-    return np.mod(shift[face, 0] + k * R2[0], 1.0), np.mod(shift[face, 1] + k * R2[1], 1.0)
+def _runs(keys: np.ndarray, amounts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted ``keys`` (M,) reduced to their unique values and the summed ``amounts`` of each."""
+    if len(keys) == 0:
+        return keys, amounts
+    heads = np.r_[0, np.flatnonzero(np.diff(keys)) + 1]
+    return keys[heads], np.add.reduceat(amounts, heads)
 
 
-def _reduce(keys: np.ndarray, amounts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted unique keys and the summed amounts of each."""
-    unique, inverse = np.unique(keys, return_inverse=True)
-    return unique, np.bincount(inverse.reshape(-1), weights=amounts, minlength=len(unique))
+def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique keys and summed amounts over chunks' (keys, amounts), each sorted unique
+    (a stable sort of the concatenated runs, then their runs reduced)."""
+    if not parts:
+        return np.zeros(0, np.int64), np.zeros(0)
+    keys = np.concatenate([k for k, _ in parts])
+    amounts = np.concatenate([a for _, a in parts])
+    order = np.argsort(keys, kind="stable")
+    return _runs(keys[order], amounts[order])
+
+
+def _sample_entries(store: "FineStore", tri: np.ndarray, per_face: np.ndarray, shift: np.ndarray,
+                    layers: np.ndarray, weights: np.ndarray, face_amount: np.ndarray,
+                    device: str) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The store's entries from each chunk of about CHUNK samples (sorted unique keys, summed
+    amounts): face f has ``per_face[f]`` samples (R2 sequence from ``shift[f]``), at its
+    layers / weights (F, 3) (:func:`face_layers`), ``face_amount[f]`` m^2 each."""
+    import warp as wp
+
+    from stainbake.kernels.fine import run_heads, run_sums, sample_keys
+
+    # each face's layers with a weight first, so a sample's keys are slots[f] consecutive slots
+    order = np.argsort(weights <= 0, axis=1, kind="stable")
+    layers = np.take_along_axis(layers, order, axis=1)
+    weights = np.take_along_axis(weights, order, axis=1)
+    slots = (weights > 0).sum(axis=1)
+    first = np.r_[0, np.cumsum(per_face)]                        # (F + 1,) first sample of each face
+    slot_first = np.r_[0, np.cumsum(per_face * slots)]          # (F + 1,) its first key slot
+    total = int(first[-1])
+    if total == 0:
+        return []
+    _, by, bz = store.blocks
+    key_bits = int(np.prod(store.blocks) * BLOCK ** 3 * LAYERS).bit_length()
+    sentinel = (1 << key_bits) - 1                              # above every key: sorts last
+    args = [wp.array(tri, dtype=wp.vec3d, device=device), wp.array(first, dtype=wp.int64, device=device),
+            wp.array(slot_first, dtype=wp.int64, device=device),
+            wp.array(slots.astype(np.int32), dtype=int, device=device),
+            wp.array(shift, dtype=wp.vec2d, device=device),
+            wp.array(layers.astype(np.int32), dtype=int, device=device),
+            wp.array(weights, dtype=wp.float64, device=device),
+            wp.array(np.asarray(face_amount, np.float64), dtype=wp.float64, device=device),
+            wp.vec3d(*[float(v) for v in store.origin]), float(store.cell), wp.vec3i(*store.shape), by, bz]
+
+    def slot_of(sample: int) -> int:                            # the first key slot of a sample
+        f = int(np.searchsorted(first, sample, side="right")) - 1
+        return int(slot_first[f] + (sample - first[f]) * slots[f]) if f < len(per_face) else int(slot_first[-1])
+
+    def entries_of(lo: int, hi: int, buffers: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The sorted unique keys and summed amounts of samples lo..hi (buffers: reused arrays)."""
+        s0, s1 = slot_of(lo), slot_of(hi)
+        count = s1 - s0
+        if count == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        if buffers.get("size", 0) < count:                      # the sort needs twice the pairs
+            buffers.update(size=count, keys=wp.empty(2 * count, dtype=wp.int64, device=device),
+                           amounts=wp.empty(2 * count, dtype=wp.float64, device=device),
+                           heads=wp.empty(count, dtype=int, device=device),
+                           index=wp.empty(count, dtype=int, device=device),
+                           out_keys=wp.empty(count, dtype=wp.int64, device=device),
+                           out_amounts=wp.empty(count, dtype=wp.float64, device=device))
+        keys, amounts, heads, index = (buffers[n] for n in ("keys", "amounts", "heads", "index"))
+        wp.launch(sample_keys, dim=hi - lo, device=device, inputs=[*args, lo, s0, sentinel, keys, amounts])
+        wp.utils.radix_sort_pairs(keys, amounts, count, end_bit=key_bits)
+        wp.launch(run_heads, dim=count, device=device, inputs=[keys, sentinel, heads])
+        wp.utils.array_scan(heads[:count], index[:count], inclusive=False)
+        wp.launch(run_sums, dim=count, device=device,
+                  inputs=[keys, amounts, heads, index, count, buffers["out_keys"], buffers["out_amounts"]])
+        unique = int(index[count - 1:count].numpy()[0] + heads[count - 1:count].numpy()[0])
+        return buffers["out_keys"].numpy()[:unique].copy(), buffers["out_amounts"].numpy()[:unique].copy()
+
+    chunks = [(lo, min(lo + CHUNK, total)) for lo in range(0, total, CHUNK)]
+    if not wp.get_device(device).is_cpu:
+        buffers = {}
+        return [entries_of(lo, hi, buffers) for lo, hi in chunks]
+    # Warp runs a CPU launch on one core and frees the GIL: chunks go to BUILD_THREADS threads
+    import threading
+
+    from stainbake.sim.threads import map_in_threads
+
+    local = threading.local()
+
+    def task(chunk):
+        if not hasattr(local, "buffers"):
+            local.buffers = {}
+        return entries_of(*chunk, local.buffers)
+
+    return map_in_threads(task, chunks, most=BUILD_THREADS)
 
 
 @dataclass
@@ -103,12 +189,14 @@ class FineStore:
 
     @staticmethod
     def from_mesh(vertices: np.ndarray, faces: np.ndarray, cell: float, samples_per_cell: float = 6.0,
-                  seed: int = 0) -> "FineStore":
+                  seed: int = 0, device: str = "cpu") -> "FineStore":
         """The entries of a mesh (vertices (V, 3) m, faces (F, 3), outward by winding) at cells
         of edge ``cell`` m: stratified area-weighted samples (about ``samples_per_cell`` per
         cell of surface, at least one a face), each to its nearest cell and the layers of its
-        face's normal, with the sample's area split by the layer weights."""
-        from stainbake.mesh import face_geometry, points_on_faces
+        face's normal, with the sample's area split by the layer weights.  The samples' keys are
+        made and sorted on ``device`` (:func:`stainbake.kernels.fine.sample_keys`), CHUNK samples
+        at a time, each chunk reduced to its entries on the host, then the chunks merged."""
+        from stainbake.mesh import face_geometry
 
         vertices = np.asarray(vertices, np.float64)
         tri, area, normals = face_geometry(vertices, faces)
@@ -120,19 +208,10 @@ class FineStore:
                               (area > 0).astype(np.int64))
         store = FineStore(origin=origin, cell=float(cell), shape=shape, block_start=np.zeros(1, np.int32),
                           local=np.zeros(0, np.int32), area=np.zeros(0, np.float32))
-        # in chunks of ~CHUNK samples, each reduced to its entries: memory follows the entries
-        parts = []
-        layers, weights = face_layers(normals)
         shift = rng.random((len(area), 2))              # each face's own offset of the sequence
-        ends = np.searchsorted(np.cumsum(per_face), np.arange(CHUNK, per_face.sum() + CHUNK, CHUNK)) + 1
-        for lo, hi in zip(np.r_[0, ends[:-1]], ends):
-            face = np.repeat(np.arange(lo, min(hi, len(area))), per_face[lo:hi])
-            if len(face) == 0:
-                continue
-            points = points_on_faces(tri, face, *_stratified(face, per_face, shift))
-            parts.append(_reduce(*store._keys(points, face, layers, weights, area / np.maximum(per_face, 1))))
-        unique, amounts = _reduce(np.concatenate([k for k, _ in parts] or [np.zeros(0, np.int64)]),
-                                  np.concatenate([a for _, a in parts] or [np.zeros(0)]))
+        parts = _sample_entries(store, tri, per_face, shift, *face_layers(normals),
+                                area / np.maximum(per_face, 1), device)
+        unique, amounts = _merge(parts)
         store.area = amounts.astype(np.float32)
         per_block = BLOCK ** 3 * LAYERS
         block = unique // per_block
@@ -141,25 +220,6 @@ class FineStore:
         counts = np.bincount(block, minlength=nblocks)
         store.block_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         return store
-
-    def _keys(self, points: np.ndarray, face: np.ndarray, layers: np.ndarray, weights: np.ndarray,
-              amounts: np.ndarray):
-        """(keys (M,) int64, amounts (M,)) of points (P, 3) on faces ``face`` (P,): their nearest
-        cells at the layers of their face (layers, weights (F, 3): :func:`face_layers`), the
-        face's amount per point (``amounts`` (F,)) split by the layer weights; points outside
-        are dropped."""
-        ijk = np.floor((np.asarray(points, np.float64) - self.origin) / self.cell + 0.5).astype(np.int64)
-        inside = np.all((ijk >= 0) & (ijk < np.asarray(self.shape)), axis=1)
-        ijk, face = ijk[inside], face[inside]
-        _, by, bz = self.blocks
-        s = BLOCK_BITS
-        b = ((ijk[:, 0] >> s) * by + (ijk[:, 1] >> s)) * bz + (ijk[:, 2] >> s)
-        low = ijk & (BLOCK - 1)
-        c = (low[:, 0] * BLOCK + low[:, 1]) * BLOCK + low[:, 2]
-        row, slot = np.nonzero(weights[face] > 0)
-        f = face[row]
-        keys = b[row] * (BLOCK ** 3 * LAYERS) + c[row] * LAYERS + layers[f, slot]
-        return keys, amounts[f] * weights[f, slot]
 
     def entry_cells(self) -> tuple[np.ndarray, np.ndarray]:
         """Each entry's cell centre (K, 3) m and its layer (K,) int (0..5: +x, -x, +y, -y, +z, -z)."""

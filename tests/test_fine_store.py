@@ -81,3 +81,56 @@ def test_memory_of_a_texel_fine_store_on_the_bunny_fits_the_budget():
     assert store.nbytes() < fine_store_part(1024).host_bytes < 20 * store.nbytes()   # the budget bounds it
     round_trip = FineStore.from_arrays(store.to_arrays())
     assert round_trip.entries == store.entries and np.array_equal(round_trip.local, store.local)
+
+
+def _reference_entries(vertices, faces, cell, samples_per_cell=6.0, seed=0):
+    """The store's entries by the plain host method: every sample at once in numpy, its keys
+    from its nearest cell and its face's layers, summed per key (np.unique): (keys, areas)."""
+    from stainbake.fine import BLOCK, LAYERS, R2, face_layers
+    from stainbake.mesh import face_geometry, points_on_faces
+
+    tri, area, normals = face_geometry(np.asarray(vertices, np.float64), faces)
+    origin = np.asarray(vertices).min(axis=0) - cell
+    shape = np.ceil((np.asarray(vertices).max(axis=0) + cell - origin) / cell).astype(int) + 1
+    rng = np.random.default_rng(seed)
+    share = area / cell ** 2 * samples_per_cell
+    per_face = np.maximum(np.floor(share).astype(np.int64) + (rng.random(len(area)) < share % 1.0), area > 0)
+    shift = rng.random((len(area), 2))
+    face = np.repeat(np.arange(len(area)), per_face)
+    k = np.arange(len(face)) - np.repeat(np.r_[0, np.cumsum(per_face)[:-1]], per_face)
+    r1, r2 = np.mod(shift[face, 0] + k * R2[0], 1.0), np.mod(shift[face, 1] + k * R2[1], 1.0)
+    ijk = np.floor((points_on_faces(tri, face, r1, r2) - origin) / cell + 0.5).astype(np.int64)
+    blocks = -(-shape // BLOCK)
+    b = (ijk[:, 0] // BLOCK * blocks[1] + ijk[:, 1] // BLOCK) * blocks[2] + ijk[:, 2] // BLOCK
+    low = ijk % BLOCK
+    c = (low[:, 0] * BLOCK + low[:, 1]) * BLOCK + low[:, 2]
+    layers, weights = face_layers(normals)
+    row, slot = np.nonzero(weights[face] > 0)
+    keys = b[row] * (BLOCK ** 3 * LAYERS) + c[row] * LAYERS + layers[face[row], slot]
+    amounts = (area / np.maximum(per_face, 1))[face[row]] * weights[face[row], slot]
+    unique, inverse = np.unique(keys, return_inverse=True)
+    return unique, np.bincount(inverse, weights=amounts)
+
+
+@pytest.mark.parametrize("chunk", [2_000_000, 997])
+def test_the_entries_built_on_the_device_are_the_plain_host_methods(monkeypatch, chunk):
+    """The kernel-built store (chunks of samples, sorted and reduced on the device, merged) has
+    the plain method's keys exactly and its areas to float32 round-off, also when chunks split a
+    face's samples (chunk 997: a box's big faces span many chunks) and in one thread or two."""
+    from stainbake import fine
+    from stainbake.fine import BLOCK, LAYERS
+
+    monkeypatch.setattr(fine, "CHUNK", chunk)
+    box = trimesh.creation.box(extents=(0.05, 0.03, 0.02))
+    box.apply_transform(trimesh.transformations.rotation_matrix(0.4, (1.0, 0.3, 0.2)))
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.02)
+    for mesh in (box, sphere):
+        keys, areas = _reference_entries(mesh.vertices, mesh.faces, 0.001)
+        for threads in (1, 2):
+            monkeypatch.setattr(fine, "BUILD_THREADS", threads)
+            store = FineStore.from_mesh(mesh.vertices, mesh.faces, cell=0.001)
+            block = np.repeat(np.arange(len(store.block_start) - 1), np.diff(store.block_start))
+            built = block.astype(np.int64) * (BLOCK ** 3 * LAYERS) + store.local
+            assert np.array_equal(built, keys)
+            assert np.allclose(store.area, areas, rtol=1e-6, atol=0.0)
+            assert store.area.sum() == pytest.approx(mesh.area, rel=1e-6)

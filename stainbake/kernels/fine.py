@@ -252,3 +252,103 @@ def read_points(g: FineGrid, values: wp.array(dtype=float), points: wp.array(dty
                 normals: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
     i = wp.tid()
     out[i] = read(g, values, points[i], normals[i])
+
+
+# --- building the store's entries (stainbake.fine.FineStore.from_mesh) --------------------------
+
+#: The R2 sequence's steps (Roberts 2018), as stainbake.fine.R2.
+R2_1 = wp.constant(wp.float64(0.7548776662466927))
+R2_2 = wp.constant(wp.float64(0.5698402909980532))
+
+
+@wp.func
+def face_of_sample(first: wp.array(dtype=wp.int64), faces: int, s: wp.int64) -> int:
+    """The face whose samples hold sample s: the last f with first[f] <= s (faces with no
+    samples share their successor's first and are passed over)."""
+    lo = int(0)
+    hi = faces
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if first[mid] <= s:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@wp.kernel(enable_backward=False)
+def sample_keys(tri: wp.array2d(dtype=wp.vec3d), first: wp.array(dtype=wp.int64),
+                slot_first: wp.array(dtype=wp.int64), slots: wp.array(dtype=int),
+                shift: wp.array(dtype=wp.vec2d), layers: wp.array2d(dtype=int),
+                weights: wp.array2d(dtype=wp.float64), face_amount: wp.array(dtype=wp.float64),
+                origin: wp.vec3d, cell: wp.float64, shape: wp.vec3i, by: int, bz: int,
+                sample0: wp.int64, slot0: wp.int64, sentinel: wp.int64,
+                keys: wp.array(dtype=wp.int64), amounts: wp.array(dtype=wp.float64)):
+    """(chunk samples,): sample ``sample0 + tid`` of the mesh's stratified samples (face f's
+    k-th: the R2 sequence from the face's ``shift``, uniform by area on triangle ``tri[f]``
+    (F, 3) m) to the keys (block * BLOCK^3 * LAYERS + cell in block * LAYERS + layer) of its
+    nearest cell at its face's ``slots[f]`` layers (``layers``, ``weights`` (F, 3), those with
+    weight > 0 first), with amounts face_amount[f] (m^2 a sample) x weight; written at
+    ``slot_first[f] + k slots[f] - slot0``; a sample outside the lattice writes ``sentinel``
+    keys and 0.  The same arithmetic as stainbake.fine's host reference (float64)."""
+    i = wp.tid()
+    s = sample0 + wp.int64(i)
+    f = face_of_sample(first, first.shape[0] - 1, s)
+    k = s - first[f]
+    kf = wp.float64(k)
+    a = shift[f][0] + kf * R2_1
+    b = shift[f][1] + kf * R2_2
+    r1 = a - wp.floor(a)
+    r2 = b - wp.floor(b)
+    root = wp.sqrt(r1)
+    w0 = wp.float64(1.0) - root
+    w1 = root * (wp.float64(1.0) - r2)
+    w2 = root * r2
+    p = w0 * tri[f, 0] + w1 * tri[f, 1] + w2 * tri[f, 2]
+    ijk = wp.vec3i()
+    inside = True
+    for axis in range(3):
+        c = int(wp.floor((p[axis] - origin[axis]) / cell + wp.float64(0.5)))
+        ijk[axis] = c
+        if c < 0 or c >= shape[axis]:
+            inside = False
+    out = slot_first[f] + k * wp.int64(slots[f]) - slot0
+    block = wp.int64(((ijk[0] // BLOCK) * by + (ijk[1] // BLOCK)) * bz + (ijk[2] // BLOCK))
+    local = (((ijk[0] % BLOCK) * BLOCK + (ijk[1] % BLOCK)) * BLOCK + (ijk[2] % BLOCK)) * LAYERS
+    for slot in range(slots[f]):
+        j = out + wp.int64(slot)
+        if inside:
+            keys[j] = block * wp.int64(BLOCK * BLOCK * BLOCK * LAYERS) + wp.int64(local + layers[f, slot])
+            amounts[j] = face_amount[f] * weights[f, slot]
+        else:
+            keys[j] = sentinel
+            amounts[j] = wp.float64(0.0)
+
+
+@wp.kernel(enable_backward=False)
+def run_heads(keys: wp.array(dtype=wp.int64), sentinel: wp.int64, heads: wp.array(dtype=int)):
+    """(count,): 1 where a run of equal sorted keys starts (the sentinel's run excluded), else 0."""
+    i = wp.tid()
+    k = keys[i]
+    heads[i] = wp.where(k != sentinel and (i == 0 or keys[i - 1] != k), 1, 0)
+
+
+@wp.kernel(enable_backward=False)
+def run_sums(keys: wp.array(dtype=wp.int64), amounts: wp.array(dtype=wp.float64), heads: wp.array(dtype=int),
+             index: wp.array(dtype=int), count: int, out_keys: wp.array(dtype=wp.int64),
+             out_amounts: wp.array(dtype=wp.float64)):
+    """(count,): each run of equal sorted keys (``heads``, its place ``index`` = the exclusive
+    scan of heads) to one key and the sum of its amounts, added in order (as numpy's reduceat)."""
+    i = wp.tid()
+    if heads[i] == 0:
+        return
+    k = keys[i]
+    total = amounts[i]
+    j = i + 1
+    while j < count:
+        if keys[j] != k:
+            break
+        total += amounts[j]
+        j += 1
+    out_keys[index[i]] = k
+    out_amounts[index[i]] = total

@@ -62,7 +62,7 @@ class Context:
             from stainbake.fine import FineStore
 
             vertices, faces = self.mesh
-            self.fine = FineStore.from_mesh(vertices, faces, self.fine_cell, seed=self.seed)
+            self.fine = FineStore.from_mesh(vertices, faces, self.fine_cell, seed=self.seed, device=self.device)
         return self.fine
 
     def surface_input(self, name: str, default: float) -> np.ndarray:
