@@ -377,3 +377,51 @@ def test_the_concentrations_device_read_is_the_host_trilinear_ratio(device):
         assert np.allclose(got, expected, rtol=1e-12, atol=0.0)
     else:
         assert np.array_equal(got, expected)
+
+
+def test_the_concentration_on_the_device_is_the_host_reference(device):
+    """concentration_terms (the entries' slots and mean reads in kernels over the store's blocks)
+    against the plain host method (entry centres, their slots by np.rint and the reference's
+    side, bincounts, the same blurs, grid.trilinear's ratio, the prior) on a sphere's store with
+    random reference normals: the same to the bit on the CPU, to 1e-12 relative on a GPU."""
+    import trimesh
+    import warp as wp
+
+    from stainbake.effects.rivulets import PRIOR_SHARE, concentration_terms
+    from stainbake.fine import FineStore
+    from stainbake.grid import SIDES, GridSpec, sided_shape, trilinear
+    from stainbake.stain import _masked_blur
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    store = FineStore.from_mesh(sphere.vertices, sphere.faces, cell=0.002)
+    spec = GridSpec.around(np.full(3, -0.06), np.full(3, 0.06), 13, 0.0)
+    rng = np.random.default_rng(4)
+    reference = rng.normal(size=tuple(spec.shape) + (3,))
+    base = store.area.astype(np.float64) * rng.uniform(0.5, 1.5, store.entries)
+    flow = base * rng.random(store.entries) ** 3
+    num, den = concentration_terms(store, flow, spec, reference, 0.015, base=base, device=device)
+
+    centres, layer = store.entry_cells()
+    ijk = np.clip(np.rint((centres - spec.lower) / spec.voxel_size).astype(np.int64), 0, np.asarray(spec.shape) - 1)
+    cell = np.ravel_multi_index(ijk.T, spec.shape)
+    along = reference.reshape(-1, 3)[cell, layer // 2]
+    side = (np.where(layer % 2 == 0, along, -along) < 0).astype(np.int64)
+    slot = cell + side * int(np.prod(spec.shape))
+    sums = [np.bincount(slot, weights=w, minlength=SIDES * int(np.prod(spec.shape))).reshape(sided_shape(spec))
+            for w in (flow, base)]
+    mask = sums[1] > 0
+    blurred = [_masked_blur(s.astype(np.float32), mask, 0.015 / spec.voxel_size) for s in sums]
+    mean = np.zeros(store.entries)
+    for s in range(SIDES):
+        on = side == s
+        bottom = trilinear(blurred[1][s], spec, centres[on])
+        mean[on] = np.where(bottom > 0, trilinear(blurred[0][s], spec, centres[on]) / np.maximum(bottom, 1e-30), 0.0)
+    wetted = mean > 0
+    prior = PRIOR_SHARE * np.average(mean[wetted], weights=base[wetted])
+    expected_num, expected_den = flow + prior * base, (mean + prior) * base
+    assert 0.05 < side.mean() < 0.95 and wetted.mean() > 0.9
+    if wp.get_device(device).is_cuda:
+        assert np.allclose(num, expected_num, rtol=1e-12, atol=0.0)
+        assert np.allclose(den, expected_den, rtol=1e-12, atol=0.0)
+    else:
+        assert np.array_equal(num, expected_num) and np.array_equal(den, expected_den)

@@ -36,7 +36,7 @@ import warp as wp
 
 from stainbake.effects import dust
 from stainbake.effects.base import Effect
-from stainbake.kernels.fine import FineGrid, splat_column
+from stainbake.kernels.fine import FineGrid, entry_centre, splat_column
 from stainbake.params import param
 
 
@@ -137,25 +137,21 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
         splat_column(state.grid, state.flow, p, n, share * mass * speed * dt)
 
 
-@wp.kernel(enable_backward=False)
-def read_ratio(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lower: wp.vec3d,
-               voxel: wp.float64, points: wp.array(dtype=wp.vec3d), side: wp.array(dtype=int),
-               out: wp.array(dtype=wp.float64)):
-    """(P,): the trilinear read of ``top`` over that of ``bottom`` (two-sided fields (SIDES, nx,
-    ny, nz), cell centres at lower + voxel (i, j, k)) at points (P, 3) m on their ``side``; 0
-    where ``bottom`` reads 0 or the point lies outside the grid (as :func:`stainbake.grid.trilinear`
-    with outside 0, in the same float64 arithmetic)."""
-    i = wp.tid()
-    s = side[i]
+@wp.func
+def ratio_at(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lower: wp.vec3d,
+             voxel: wp.float64, p: wp.vec3d, s: int) -> wp.float64:
+    """The trilinear read of ``top`` over that of ``bottom`` (two-sided fields (SIDES, nx, ny,
+    nz), cell centres at lower + voxel (i, j, k)) at p (m) on side s; 0 where ``bottom`` reads 0
+    or p lies outside the grid (as :func:`stainbake.grid.trilinear` with outside 0, in the same
+    float64 arithmetic)."""
     shape = wp.vec3i(top.shape[1], top.shape[2], top.shape[3])
     base = wp.vec3i()
     frac = wp.vec3d()
     for a in range(3):
-        idx = (points[i][a] - lower[a]) / voxel
+        idx = (p[a] - lower[a]) / voxel
         last = wp.float64(shape[a] - 1)
         if idx < wp.float64(0.0) or idx > last:
-            out[i] = wp.float64(0.0)
-            return
+            return wp.float64(0.0)
         idx = wp.min(idx, last - wp.float64(1.0e-9))
         b = wp.min(int(wp.floor(idx)), shape[a] - 2)
         base[a] = b
@@ -172,7 +168,66 @@ def read_ratio(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lo
         w = wx * wy * wz
         num += w * wp.float64(top[s, base[0] + dx, base[1] + dy, base[2] + dz])
         den += w * wp.float64(bottom[s, base[0] + dx, base[1] + dy, base[2] + dz])
-    out[i] = wp.where(den > wp.float64(0.0), num / wp.max(den, wp.float64(1.0e-30)), wp.float64(0.0))
+    return wp.where(den > wp.float64(0.0), num / wp.max(den, wp.float64(1.0e-30)), wp.float64(0.0))
+
+
+@wp.kernel(enable_backward=False)
+def read_ratio(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lower: wp.vec3d,
+               voxel: wp.float64, points: wp.array(dtype=wp.vec3d), side: wp.array(dtype=int),
+               out: wp.array(dtype=wp.float64)):
+    """(P,): :func:`ratio_at` at points (P, 3) m on their ``side``."""
+    i = wp.tid()
+    out[i] = ratio_at(top, bottom, lower, voxel, points[i], side[i])
+
+
+@wp.struct
+class EntryLattice:
+    """The fine store's entries (block directory, keys, origin and cell in float64) and the
+    stain grid they are read on (lower, voxel, shape); see :func:`entry_slots`."""
+
+    block_start: wp.array(dtype=int)
+    local: wp.array(dtype=int)
+    by: int
+    bz: int
+    origin: wp.vec3d
+    cell: wp.float64
+    lower: wp.vec3d
+    voxel: wp.float64
+    shape: wp.vec3i
+
+
+@wp.kernel(enable_backward=False)
+def entry_slots(g: EntryLattice, reference: wp.array(dtype=wp.vec3d), sided: int, slot: wp.array(dtype=int)):
+    """(blocks,): each entry's two-sided slot of the stain grid: the cell nearest its cell's
+    centre (clipped to the grid) + ncell x its side (1 where its layer's axis points against the
+    cell's ``reference`` normal (ncell,), when ``sided``)."""
+    b = wp.tid()
+    ncell = g.shape[0] * g.shape[1] * g.shape[2]
+    for e in range(g.block_start[b], g.block_start[b + 1]):
+        p = entry_centre(g.origin, g.cell, g.by, g.bz, b, g.local[e])
+        ijk = wp.vec3i()
+        for a in range(3):
+            ijk[a] = wp.clamp(int(wp.rint((p[a] - g.lower[a]) / g.voxel)), 0, g.shape[a] - 1)
+        c = (ijk[0] * g.shape[1] + ijk[1]) * g.shape[2] + ijk[2]
+        side = int(0)
+        if sided != 0:
+            layer = g.local[e] % 6
+            along = reference[c][layer // 2]
+            if layer % 2 == 1:
+                along = -along
+            side = wp.where(along < wp.float64(0.0), 1, 0)
+        slot[e] = c + side * ncell
+
+
+@wp.kernel(enable_backward=False)
+def entry_ratio(g: EntryLattice, top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float),
+                slot: wp.array(dtype=int), out: wp.array(dtype=wp.float64)):
+    """(blocks,): :func:`ratio_at` at each entry's cell centre on its slot's side."""
+    b = wp.tid()
+    ncell = g.shape[0] * g.shape[1] * g.shape[2]
+    for e in range(g.block_start[b], g.block_start[b + 1]):
+        p = entry_centre(g.origin, g.cell, g.by, g.bz, b, g.local[e])
+        out[e] = ratio_at(top, bottom, g.lower, g.voxel, p, slot[e] // ncell)
 
 
 #: The prior of :func:`concentration`, as a share of the drops' mean runoff per area.
@@ -196,17 +251,23 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     from stainbake.grid import SIDES, sided_shape
     from stainbake.stain import _masked_blur
 
-    centres, layer = store.entry_cells()
     shape = tuple(spec.shape)
     ncell = int(np.prod(shape))
-    ijk = np.clip(np.rint((centres - spec.lower) / spec.voxel_size).astype(np.int64), 0, np.asarray(shape) - 1)
-    cell = np.ravel_multi_index(ijk.T, shape)
-    if reference is None:
-        side = np.zeros(len(cell), np.int64)
-    else:                            # the layer's axis (+-1 along layer // 2) . the cell's reference
-        along = np.asarray(reference).reshape(-1, 3)[cell, layer // 2]
-        side = (np.where(layer % 2 == 0, along, -along) < 0).astype(np.int64)
-    slot = cell + side * ncell
+    lattice = EntryLattice()
+    lattice.block_start = wp.array(store.block_start.astype(np.int32), dtype=int, device=device)
+    lattice.local = wp.array(store.local.astype(np.int32), dtype=int, device=device)
+    _, lattice.by, lattice.bz = store.blocks
+    lattice.origin = wp.vec3d(*[float(v) for v in store.origin])
+    lattice.cell = float(store.cell)
+    lattice.lower = wp.vec3d(*[float(v) for v in spec.lower])
+    lattice.voxel = float(spec.voxel_size)
+    lattice.shape = wp.vec3i(*shape)
+    blocks = len(store.block_start) - 1
+    normals = np.zeros((1, 3)) if reference is None else np.asarray(reference, np.float64).reshape(-1, 3)
+    slot_wp = wp.empty(store.entries, dtype=int, device=device)
+    wp.launch(entry_slots, dim=blocks, device=device, inputs=[
+        lattice, wp.array(normals, dtype=wp.vec3d, device=device), int(reference is not None), slot_wp])
+    slot = slot_wp.numpy()
     area = store.area.astype(np.float64) if base is None else np.asarray(base, np.float64)
     slot_flow = np.bincount(slot, weights=flow, minlength=SIDES * ncell).reshape(sided_shape(spec))
     slot_area = np.bincount(slot, weights=area, minlength=SIDES * ncell).reshape(sided_shape(spec))
@@ -215,12 +276,10 @@ def concentration_terms(store, flow: np.ndarray, spec, reference: np.ndarray | N
     blurred_flow = _masked_blur(slot_flow.astype(np.float32), mask, cells)
     blurred_area = _masked_blur(slot_area.astype(np.float32), mask, cells)
     # read as a ratio of two reads (cells off the surface count in neither), on ``device``
-    q_mean = wp.zeros(len(cell), dtype=wp.float64, device=device)
-    wp.launch(read_ratio, dim=len(cell), device=device, inputs=[
-        wp.array(blurred_flow, dtype=float, device=device), wp.array(blurred_area, dtype=float, device=device),
-        wp.vec3d(*[float(v) for v in spec.lower]), float(spec.voxel_size),
-        wp.array(np.ascontiguousarray(centres), dtype=wp.vec3d, device=device),
-        wp.array(side.astype(np.int32), dtype=int, device=device), q_mean])
+    q_mean = wp.zeros(store.entries, dtype=wp.float64, device=device)
+    wp.launch(entry_ratio, dim=blocks, device=device, inputs=[
+        lattice, wp.array(blurred_flow, dtype=float, device=device), wp.array(blurred_area, dtype=float, device=device),
+        slot_wp, q_mean])
     q_mean = q_mean.numpy()
     # where few drops ran the sample says little: shrink r toward 1 with a prior of PRIOR_SHARE of
     # the drops' mean runoff (r -> 1 smoothly where the local mean falls below it, no edge where

@@ -352,3 +352,15 @@ def run_sums(keys: wp.array(dtype=wp.int64), amounts: wp.array(dtype=wp.float64)
         j += 1
     out_keys[index[i]] = k
     out_amounts[index[i]] = total
+
+
+@wp.func
+def entry_centre(origin: wp.vec3d, cell: wp.float64, by: int, bz: int, block: int, local: int) -> wp.vec3d:
+    """The centre (m, float64) of the cell of an entry of block ``block`` with key ``local``
+    (as stainbake.fine.FineStore.entry_cells: origin + cell (block corner + cell in block))."""
+    c = local // LAYERS
+    i = (block // (by * bz)) * BLOCK + c // (BLOCK * BLOCK)
+    j = ((block // bz) % by) * BLOCK + (c // BLOCK) % BLOCK
+    k = (block % bz) * BLOCK + c % BLOCK
+    return wp.vec3d(origin[0] + cell * wp.float64(i), origin[1] + cell * wp.float64(j),
+                    origin[2] + cell * wp.float64(k))
