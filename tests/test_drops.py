@@ -704,3 +704,26 @@ def test_water_in_a_corner_under_an_overhang_drips_at_the_rayleigh_taylor_spacin
     on, control = results[True], results[False]
     assert on[0] >= 10 and on[1] >= 0.85 and on[2] >= 10, results
     assert control[0] < 0.25 * on[0], results
+
+
+@wp.kernel(enable_backward=False)
+def _take_dirt(dirt: K.Dirt, e: int, want: wp.float64, taken: wp.array(dtype=wp.float64)):
+    taken[0] = K.take_dirt(dirt, e, want)
+
+
+def test_a_take_never_returns_a_negative_amount_nor_adds_dirt(device):
+    """take_dirt on an entry holding 2 kg: a want of 0.5 takes 0.5; a want of 5 takes the 2 there;
+    a negative want (what a drop reads off an entry another lane holds below 0 for a moment)
+    takes nothing and leaves the entry as it was (it used to add the amount: dirt the drop's
+    pick-up, summed only when positive, never booked: the ledger's 2e-7 on a GPU)."""
+    from stainbake.drops import make_dirt
+    from stainbake.fine import FineStore
+
+    plate = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0]]), np.array([[0, 1, 2]])
+    store = FineStore.from_mesh(*plate, cell=0.002)
+    taken = wp.zeros(1, dtype=wp.float64, device=device)
+    for want, expected_take, expected_left in ((0.5, 0.5, 1.5), (5.0, 2.0, 0.0), (-0.25, 0.0, 2.0)):
+        dirt = make_dirt(store, np.full(store.entries, 2.0), pickup=1.0, device=device)
+        wp.launch(_take_dirt, dim=1, device=device, inputs=[dirt, 0, want, taken])
+        assert taken.numpy()[0] == expected_take
+        assert dirt.ground.numpy()[0] == expected_left

@@ -552,7 +552,11 @@ DIRT_POINTS = wp.constant(9)
 
 @wp.func
 def take_dirt(dirt: Dirt, e: int, want: wp.float64) -> wp.float64:
-    """Take up to ``want`` kg from entry e (never below 0, safe under concurrent takers)."""
+    """Take up to ``want`` kg from entry e (never below 0, safe under concurrent takers); nothing
+    for want <= 0 (a want read off an entry another taker holds below 0 for a moment: taking a
+    negative amount would add dirt the drop's pick-up never books)."""
+    if want <= wp.float64(0.0):
+        return wp.float64(0.0)
     old = wp.atomic_add(dirt.ground, e, -want)
     taken = wp.min(want, wp.max(old, wp.float64(0.0)))
     if taken < want:
@@ -576,7 +580,7 @@ def exchange_entry(dirt: Dirt, e: int, put_per_area: wp.float64, frac: wp.float6
         wp.atomic_add(dirt.ground, e, put)
     taken = wp.float64(0.0)
     if frac > wp.float64(0.0):
-        taken = take_dirt(dirt, e, frac * dirt.ground[e])
+        taken = take_dirt(dirt, e, frac * wp.max(dirt.ground[e], wp.float64(0.0)))
     return put, taken
 
 
