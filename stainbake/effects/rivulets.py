@@ -133,8 +133,7 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
         t = 2.0 * (float(k) + 0.5) / float(points) - 1.0           # -1 .. 1 across
         share = wp.exp(-GAUSS * t * t) / (total * float(along))
         p = pj + (t * w) * across
-        splat_column(state.grid, state.wet, p, n, share * contact * dt)
-        splat_column(state.grid, state.flow, p, n, share * mass * speed * dt)
+        splat_column(state.grid, state.wet, state.flow, p, n, share * contact * dt, share * mass * speed * dt)
 
 
 @wp.func

@@ -180,10 +180,12 @@ def column_or_near(g: FineGrid, x: wp.vec3, n: wp.vec3, layer: int):
 
 
 @wp.func
-def splat_column(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.vec3, amount: float) -> int:
-    """:func:`splat` for a point up to half a cell off the surface: each layer's share goes to the
-    entries of :func:`column_or_near` in proportion to their areas (the same amount per area in
-    the cells the surface is split between); returns how many layers found no entry."""
+def splat_column(g: FineGrid, first: wp.array(dtype=float), second: wp.array(dtype=float), x: wp.vec3,
+                 n: wp.vec3, amount_first: float, amount_second: float) -> int:
+    """:func:`splat` of two amounts into two channels for a point up to half a cell off the
+    surface (one column lookup for both): each layer's share goes to the entries of
+    :func:`column_or_near` in proportion to their areas (the same amount per area in the cells
+    the surface is split between); returns how many layers found no entry."""
     total = layer_total(n)
     missed = int(0)
     for layer in range(6):
@@ -194,7 +196,8 @@ def splat_column(g: FineGrid, values: wp.array(dtype=float), x: wp.vec3, n: wp.v
                 for k in range(COLUMN):
                     e = entries[k]
                     if e >= 0:
-                        wp.atomic_add(values, e, amount * wl / total * g.area[e] / a)
+                        wp.atomic_add(first, e, amount_first * wl / total * g.area[e] / a)
+                        wp.atomic_add(second, e, amount_second * wl / total * g.area[e] / a)
             else:
                 missed += 1
     return missed
