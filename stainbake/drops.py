@@ -83,7 +83,8 @@ class DropParams:
     eps: float = 1.0e-5                  # stand-off of a detaching drop from the surface, m
     min_mass: float = 1.0e-9             # lighter drops dry into the film, kg (1 uL = 1e-6 kg)
     footprint_distance: float = 0.0      # m: a drop's footprint (dirt, sink) is done once it has
-                                         # run this far, standing for the steps since (0: each step)
+                                         # advanced this far (net: jitter in place does not count),
+                                         # standing for the steps since (0: each step)
     box_pad: float = 0.1                 # airborne drops are lost this far outside the mesh's box, m
     dt: float = 1.0e-3                   # step, s
     seed: int = 0                        # random streams (wander)
@@ -576,7 +577,7 @@ class DropResult:
 
 
 #: The drops' arrays of footprint work not done yet (DropParams.footprint_distance).
-PENDING = ("pending_dt", "pending_dist", "pending_lay", "pending_pick")
+PENDING = {"pending_dt": float, "pending_move": wp.vec3, "pending_lay": float, "pending_pick": float}
 
 
 class DropSim:
@@ -662,8 +663,8 @@ class DropSim:
         d.slot = wp.zeros(n, dtype=int, device=dev)
         d.drain = wp.zeros(n, dtype=wp.vec3, device=dev)
         d.spread = wp.zeros(n, dtype=float, device=dev)
-        for name in PENDING:
-            setattr(d, name, wp.zeros(n, dtype=float, device=dev))
+        for name, dtype in PENDING.items():
+            setattr(d, name, wp.zeros(n, dtype=dtype, device=dev))
         self.drops = d
         f = K.Footprint()
         f.lanes = self.lanes
@@ -737,8 +738,9 @@ class DropSim:
         put(d.load, np.zeros(count), None if old_load is None else old_load, wp.float64)
         put(d.spread, np.broadcast_to(np.asarray(spread, np.float32), (count,)).copy(),
             None if old_spread is None else old_spread, float)
-        for name in PENDING:
-            put(getattr(d, name), np.zeros(count, np.float32), old_pending.get(name), float)
+        for name, dtype in PENDING.items():
+            zeros = np.zeros((count, 3) if dtype is wp.vec3 else count, np.float32)
+            put(getattr(d, name), zeros, old_pending.get(name), dtype)
         if old is not None:
             d.rng.assign(wp.array(np.concatenate([old_rng, np.zeros(count, np.uint32)]),
                                   dtype=wp.uint32, device=self.device))

@@ -49,7 +49,7 @@ class Params:
     waves: int = param(10, lo=1, hi=1000, unit="", doc="seeding waves: later drops follow earlier drops' film")
     duration: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="drop time over which the waves are seeded")
     lifetime: float = param(30.0, lo=0.0, hi=600.0, unit="s",
-                            doc="after the last wave the drops run on until none moves, at most this long")
+                            doc="after the last wave the drops run on until none moves (advances half a fine cell in 0.25 s), at most this long")
     drop_volume: float = param(30.0, lo=1.0, hi=1000.0, unit="uL",
                                doc="volume of a seeded drop (14 uL just runs on a vertical wall at k_w 2500)")
     seed: int = param(0, lo=0, hi=2**31 - 1, unit="", doc="drop seeding stream")
@@ -328,12 +328,17 @@ def seed_points(vertices: np.ndarray, faces: np.ndarray, weight_at, count: int,
 SETTLE_CHUNK = 250
 
 
-def moving(sim) -> int:
-    """Drops still on their way: airborne, or attached with a non-zero speed (a pinned drop's
-    speed is exactly 0, :func:`stainbake.kernels.drops.new_velocity`)."""
+def moving(sim, since: np.ndarray | None = None, rest: float = 0.0) -> int:
+    """Drops still on their way: airborne, or attached and advanced more than ``rest`` m since
+    positions ``since`` (N, 3) (a drop jittering in a corner advances nothing); without
+    ``since``, attached with a non-zero speed (a pinned drop's speed is exactly 0,
+    :func:`stainbake.kernels.drops.new_velocity`)."""
     st = sim.state()
-    speed = np.linalg.norm(st.velocity, axis=1)
-    return int(((st.status == 1) | ((st.status == 0) & (speed > 0))).sum())
+    if since is None:
+        on_way = np.linalg.norm(st.velocity, axis=1) > 0
+    else:
+        on_way = np.linalg.norm(st.position - since, axis=1) > rest
+    return int(((st.status == 1) | ((st.status == 0) & on_way)).sum())
 
 
 class Rivulets(Effect):
@@ -422,9 +427,13 @@ class Rivulets(Effect):
             if len(wave):
                 sim.seed(points[wave], np.full(len(wave), mass), spread=spread)
             sim.run(steps)
-        # a trail ends where its drop stops (pinned, dried, fallen off), not where the clock does
+        # a trail ends where its drop stops (pinned, dried, fallen off), not where the clock does;
+        # a drop that advanced less than its footprint distance in a chunk is at rest (drops caught
+        # in a corner jitter there with a speed but no way: they drew a third of the bunny's settle)
         settle = 0
-        while settle * params.dt < p.lifetime and moving(sim) > 0:
+        before = None
+        while settle * params.dt < p.lifetime and moving(sim, before, params.footprint_distance) > 0:
+            before = sim.state().position
             sim.run(SETTLE_CHUNK)
             settle += SETTLE_CHUNK
         seconds = (steps * p.waves + settle) * params.dt
@@ -449,7 +458,7 @@ class Rivulets(Effect):
         report["drop_faces"] = int(len(mesh.faces))
         report["drop_spread_m"] = spread
         report.update({"steps": int(steps * p.waves + settle), "seconds": seconds,
-                       "still_moving": moving(sim), "drop_mass_kg": mass,
+                       "still_moving": moving(sim, before, params.footprint_distance), "drop_mass_kg": mass,
                        "scale": scale, "counters": sim.counters(),
                        "water_ledger_relative_error": ledger["relative"], "water_kg": {
                            k: ledger[k] for k in ("seeded", "attached", "airborne", "film", "lost")},

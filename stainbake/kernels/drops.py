@@ -146,10 +146,11 @@ class Drops:
     drain: wp.array(dtype=wp.vec3)       # the way a filament drains along its corner (0: not drawn)
     spread: wp.array(dtype=float)        # m: width over which the real water it stands for runs
                                          # (its sampling share; 0 once it merged or a corner took it)
-    # what its footprint has not done yet (Physics.footprint_distance > 0): s moving, m run,
-    # share of its load to lay, m^2 s of contact to pick up over
+    # what its footprint has not done yet (Physics.footprint_distance > 0): s moving, m advanced
+    # (the sum of its steps' displacements: a drop jittering in place advances nothing), share of
+    # its load to lay, m^2 s of contact to pick up over
     pending_dt: wp.array(dtype=float)
-    pending_dist: wp.array(dtype=float)
+    pending_move: wp.array(dtype=wp.vec3)
     pending_lay: wp.array(dtype=float)
     pending_pick: wp.array(dtype=float)
 
@@ -487,7 +488,7 @@ def new_velocity(phys: Physics, v: wp.vec3, a: wp.vec3, a_r: float, inv_tau: flo
 def book_detach(drops: Drops, led: Ledger, i: int, f: int, x: wp.vec3, v: wp.vec3, m: float, why: int):
     drops.status[i] = AIRBORNE
     drops.pending_dt[i] = 0.0           # a footprint shorter than footprint_distance is not done
-    drops.pending_dist[i] = 0.0
+    drops.pending_move[i] = wp.vec3(0.0, 0.0, 0.0)
     drops.pending_lay[i] = 0.0
     drops.pending_pick[i] = 0.0
     drops.face[i] = f
@@ -899,6 +900,7 @@ def make_drop_kernels(sink=None) -> dict:
 
         f = drops.face[i]
         x = drops.x[i]
+        start = x
         v = drops.v[i]
         m = drops.mass[i]
         n = surf.normal[f]
@@ -1136,14 +1138,15 @@ def make_drop_kernels(sink=None) -> dict:
             lay = 1.0 - (1.0 - drops.pending_lay[i]) * (1.0 - lay)
             pick = drops.pending_pick[i] + pick
             foot_dt = drops.pending_dt[i] + wp.where(speed > 0.0, dt, 0.0)
-            foot_dist = drops.pending_dist[i] + speed * dt
+            move = drops.pending_move[i] + (x - start)
+            foot_dist = wp.length(move)
             foot_speed = wp.where(foot_dt > 0.0, foot_dist / foot_dt, 0.0)   # its mean over foot_dt
             flush = foot_dist >= phys.footprint_distance or m_new < phys.min_mass
             keep = wp.where(flush, 0.0, 1.0)
             drops.pending_lay[i] = keep * lay
             drops.pending_pick[i] = keep * pick
             drops.pending_dt[i] = keep * foot_dt
-            drops.pending_dist[i] = keep * foot_dist
+            drops.pending_move[i] = keep * move
         if flush:                                    # where the footprint kernels work
             foot.x[i] = x
             foot.n[i] = n
