@@ -425,3 +425,21 @@ def test_the_concentration_on_the_device_is_the_host_reference(device):
         assert np.allclose(den, expected_den, rtol=1e-12, atol=0.0)
     else:
         assert np.array_equal(num, expected_num) and np.array_equal(den, expected_den)
+
+
+def test_a_drop_that_jitters_in_place_is_at_rest():
+    """rivulets.moving: with positions from the last check, an attached drop is on its way only
+    if it advanced more than ``rest`` since (a drop jittering in a corner has a speed but no
+    way); airborne drops always are; without positions, any attached drop with a speed is."""
+    from types import SimpleNamespace
+
+    from stainbake.effects.rivulets import moving
+
+    before = np.zeros((4, 3))
+    state = SimpleNamespace(position=np.array([[0.0, 0.0, 1e-5], [0.0, 0.003, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+                            velocity=np.array([[0.0, 0.0, 1.5], [0.0, 0.01, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+                            status=np.array([0, 0, 0, 1]))
+    sim = SimpleNamespace(state=lambda: state)
+    assert moving(sim) == 3                                   # by speed: the jitterer counts
+    assert moving(sim, before, rest=0.00025) == 2             # by way: the runner and the airborne
+    assert moving(sim, before, rest=0.005) == 1               # none attached advanced 5 mm
