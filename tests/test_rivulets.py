@@ -20,7 +20,7 @@ from stainbake import patterns as pt
 SCENE = ROOT / "pipelines" / "scenes" / "streaks.toml"
 
 
-def _bake(tmp_path, name, rate, model="plate.obj"):
+def _bake(tmp_path, name, rate, model="plate.obj", *extra):
     scene = tmp_path / f"{name}.toml"
     text = SCENE.read_text().replace("rate = 30.0", f"rate = {rate}")
     text = re.sub(r"direction = \[[^]]*\]", "direction = [0.0, 0.0, -1.0]", text)
@@ -30,7 +30,7 @@ def _bake(tmp_path, name, rate, model="plate.obj"):
     out = tmp_path / name
     proc = subprocess.run([sys.executable, "-m", "stainbake.cli", str(SAMPLES / model), "--scene", str(scene),
                            "--preset", "draft", "--set", "effects.rivulets.drops=4000", "-o", str(out),
-                           "--cache-dir", str(tmp_path / "cache"), "--quiet"],
+                           "--cache-dir", str(tmp_path / "cache"), "--quiet", *extra],
                           cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     return out
@@ -443,3 +443,17 @@ def test_a_drop_that_jitters_in_place_is_at_rest():
     assert moving(sim) == 3                                   # by speed: the jitterer counts
     assert moving(sim, before, rest=0.00025) == 2             # by way: the runner and the airborne
     assert moving(sim, before, rest=0.005) == 1               # none attached advanced 5 mm
+
+
+def test_a_look_change_rereads_the_fine_store_from_the_cached_exposure(bakes):
+    """The rain-on bake again with only the look changed (same cache): simulate, expose and
+    accumulate are hits, resample reruns and reads the drops' fine store from the expose
+    artifact (accumulate does not copy it): the streak map is the first bake's to the bit
+    (and not empty)."""
+    first = bakes[30.0]
+    before = pt.read_map(first / "plate_streak.png")
+    again = _bake(first.parent, "rate30", 30.0, "plate.obj", "--set", "look.strength=0.5")
+    report = json.loads((again / "bake.json").read_text())
+    status = {s["name"]: s["hit"] for s in report["stages"]}
+    assert status["expose"] and status["accumulate"] and not status["resample"], status
+    assert before.max() > 0.2 and np.array_equal(pt.read_map(again / "plate_streak.png"), before)

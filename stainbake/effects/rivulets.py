@@ -14,8 +14,8 @@ coarse flow channel's q).
 
 The drops carry the insoluble dirt: the fine store's entries start with its pre-deposit, each
 drop picks up the grime under it (at the pick-up rate times the water it stands for over the
-exposure) and lays its load down with the water it leaves behind (``streak_dirt``; a closed
-dirt ledger in the report).  The look's ratio r (``streak_num`` / ``streak_den``) is the dirt the
+exposure) and lays its load down with the water it leaves behind (a closed dirt ledger in the
+report).  The look's ratio r (``streak_num`` / ``streak_den``) is the dirt the
 drops left at a texel over its mean at the water's resolution (:func:`concentration_terms`): the
 texel's insoluble deposit is its cell's times r.  The ``streak`` channel, 1 - exp(-q_f / (rain
 rate x 0.1 m)) (the flow channel's curve), is the ``_streak.png`` map and raises the flow channel
@@ -445,9 +445,7 @@ class Rivulets(Effect):
         store.channels["streak_wet"] = (sink.wet.numpy() * scale).astype(np.float32)
         dirt_ledger = sim.dirt_ledger()
         if dirt is not None:
-            final = dirt.ground.numpy()
-            store.channels["streak_dirt"] = final.astype(np.float32)
-            store.channels["streak_dirt_initial"] = initial.astype(np.float32)
+            final = dirt.ground.numpy()                  # the ground after the drops, kg per entry
             num, den = concentration_terms(store, final, spec, context.reference, context.sigma, base=initial,
                                            device=device)
             store.channels["streak_num"], store.channels["streak_den"] = num.astype(np.float32), den.astype(np.float32)

@@ -13,7 +13,7 @@ from stainbake.pipeline import Stage
 from stainbake.stages.codec import decode_channels, encode_volume
 from stainbake.stain import RUNOFF_LENGTH, StainVolume, WaterScale, build_stain_volume, surface_geometry
 
-VERSION = 11  # 11: the texel pre-deposit includes the dust landed over the exposure; 10: no insoluble_kept (the drops carry the dirt); 9: wetness as coverage per area; 8: the insoluble pre-deposit evaluated at the texel (survived / settled channels); 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
+VERSION = 12  # 12: the fine store stays in the expose artifact (resample reads it there: not written twice); 11: the texel pre-deposit includes the dust landed over the exposure; 10: no insoluble_kept (the drops carry the dirt); 9: wetness as coverage per area; 8: the insoluble pre-deposit evaluated at the texel (survived / settled channels); 7: insoluble_kept for the streaks; 6: the fine stain store of the rivulets; 5: two-sided slots, area-true read (area and reference normals kept); 4: absolute channels (wet fraction, runoff flux, kg/m^2 through the area); 3: surface cells = cells the surface passes through
 
 
 def _params(job) -> dict:
@@ -36,8 +36,7 @@ def _run(job, inputs, progress):
                                 reference=reference)
     volume.texel_deposits = [d for d in (effect.texel_deposit(p, job.scene) for effect, p in enabled(job.scene.effects))
                              if d is not None]
-    if exposure.fine is not None and "rivulets" in job.scene.effects:
-        volume.fine = exposure.fine
+    if exposure.fine is not None and "rivulets" in job.scene.effects:   # the store stays the expose's
         volume.fine_look = {"reference": job.scene.effects["rain"].rate * RUNOFF_LENGTH}
     return volume
 
@@ -47,19 +46,16 @@ def _encode(volume: StainVolume):
     for name in ("area", "reference"):
         if getattr(volume, name) is not None:
             arrays[name] = getattr(volume, name)
-    if volume.fine is not None:
-        arrays.update(volume.fine.to_arrays())
+    if volume.fine_look:
         info["fine_look"] = volume.fine_look
     info["texel_deposits"] = [asdict(d) for d in volume.texel_deposits]
     return arrays, info
 
 
 def _decode(arrays, info):
-    from stainbake.fine import FineStore
-
     return StainVolume(GridSpec.from_dict(info["spec"]), decode_channels(arrays),
                        area=arrays.get("area"), reference=arrays.get("reference"),
-                       fine=FineStore.from_arrays(arrays), fine_look=info.get("fine_look", {}),
+                       fine_look=info.get("fine_look", {}),
                        texel_deposits=[TexelDeposit(**d) for d in info.get("texel_deposits", [])])
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from stainbake.bake import BakedMaps, bake_maps
@@ -12,7 +14,7 @@ from PIL import Image
 
 # 3: the data maps are 16-bit (I;16 images, uint16 arrays; an 8-bit entry would bake 8-bit PNGs);
 # 2: images cached as raw pixel arrays (no PNG encoding on the hot path)
-VERSION = 7   # 7: the drops move a cell's survivors but no texel keeps more than landed on it (s r <= 1); 6: the streaks scale the insoluble deposit by the dirt the drops left (not f^r); 5: the insoluble pre-deposit at the texel's smooth normal; 4: two-sided area-true read and the streaks of the fine store; 3: 16-bit data maps
+VERSION = 8   # 8: the fine store read from the expose artifact (accumulate no longer copies it); 7: the drops move a cell's survivors but no texel keeps more than landed on it (s r <= 1); 6: the streaks scale the insoluble deposit by the dirt the drops left (not f^r); 5: the insoluble pre-deposit at the texel's smooth normal; 4: two-sided area-true read and the streaks of the fine store; 3: 16-bit data maps
 
 
 def _params(job) -> dict:
@@ -22,8 +24,10 @@ def _params(job) -> dict:
 
 def _run(job, inputs, progress):
     layers = look_layers(enabled(job.scene.effects), job.scene.look)
-    return bake_maps(inputs["unwrap"], inputs["accumulate"], job.preset.bake, job.scene.look,
-                     job.device, progress, layers)
+    volume = inputs["accumulate"]
+    if volume.fine_look:                       # the rivulets' fine store, as the expose stage wrote it
+        volume = replace(volume, fine=inputs["expose"].fine)
+    return bake_maps(inputs["unwrap"], volume, job.preset.bake, job.scene.look, job.device, progress, layers)
 
 
 def _encode(maps: BakedMaps):
@@ -44,7 +48,7 @@ def _decode(arrays, info):
     return BakedMaps(images=images, part_image=list(info["part_image"]), coverage=coverage)
 
 
-STAGE = Stage("resample", VERSION, ("unwrap", "accumulate"), _params, _run, _encode, _decode,
+STAGE = Stage("resample", VERSION, ("unwrap", "accumulate", "expose"), _params, _run, _encode, _decode,
               reads=("preset.bake", "scene.look", "scene.effects"))
 
 
