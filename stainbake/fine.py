@@ -61,34 +61,105 @@ BUILD_BYTES = 3 * 48
 R2 = (0.7548776662466927, 0.5698402909980532)
 
 
-def _runs(keys: np.ndarray, amounts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted ``keys`` (M,) reduced to their unique values and the summed ``amounts`` of each."""
-    if len(keys) == 0:
-        return keys, amounts
-    heads = np.r_[0, np.flatnonzero(np.diff(keys)) + 1]
-    return keys[heads], np.add.reduceat(amounts, heads)
+class _Reducer:
+    """Sorts (key, amount) pairs and sums each key's run on a Warp device, in buffers reused for
+    up to ``size`` pairs (the radix sort needs twice that)."""
+
+    def __init__(self, device: str, key_bits: int, sentinel: int):
+        self.device, self.key_bits, self.sentinel, self.size = device, key_bits, sentinel, 0
+
+    def ensure(self, count: int):
+        """Buffers for ``count`` pairs: (keys, amounts) to fill, the first ``count`` of each."""
+        import warp as wp
+
+        if self.size < count:
+            d = self.device
+            self.size = count
+            self.keys = wp.empty(2 * count, dtype=wp.int64, device=d)
+            self.amounts = wp.empty(2 * count, dtype=wp.float64, device=d)
+            self.heads = wp.empty(count, dtype=int, device=d)
+            self.index = wp.empty(count, dtype=int, device=d)
+            self.out_keys = wp.empty(count, dtype=wp.int64, device=d)
+            self.out_amounts = wp.empty(count, dtype=wp.float64, device=d)
+        return self.keys, self.amounts
+
+    def reduce(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The first ``count`` pairs sorted (stable) and reduced: unique keys (sentinel dropped)
+        and the sum of each one's amounts in their order (host arrays)."""
+        import warp as wp
+
+        from stainbake.kernels.fine import run_heads, run_sums
+
+        if count == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        d = self.device
+        wp.utils.radix_sort_pairs(self.keys, self.amounts, count, end_bit=self.key_bits)
+        wp.launch(run_heads, dim=count, device=d, inputs=[self.keys, self.sentinel, self.heads])
+        wp.utils.array_scan(self.heads[:count], self.index[:count], inclusive=False)
+        wp.launch(run_sums, dim=count, device=d, inputs=[self.keys, self.amounts, self.heads, self.index, count,
+                                                         self.out_keys, self.out_amounts])
+        unique = int(self.index[count - 1:count].numpy()[0] + self.heads[count - 1:count].numpy()[0])
+        return self.out_keys.numpy()[:unique].copy(), self.out_amounts.numpy()[:unique].copy()
 
 
-def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted unique keys and summed amounts over chunks' (keys, amounts), each sorted unique
-    (a stable sort of the concatenated runs, then their runs reduced)."""
+def _in_threads(device: str, work: list, task, reducer_args: tuple) -> list:
+    """[task(item, reducer) for item in work], a :class:`_Reducer` each thread: on the CPU in
+    BUILD_THREADS threads (Warp runs a CPU launch on one core and frees the GIL), else in order."""
+    import threading
+
+    import warp as wp
+
+    from stainbake.sim.threads import map_in_threads
+
+    if not wp.get_device(device).is_cpu:
+        reducer = _Reducer(device, *reducer_args)
+        return [task(item, reducer) for item in work]
+    local = threading.local()
+
+    def run(item):
+        if not hasattr(local, "reducer"):
+            local.reducer = _Reducer(device, *reducer_args)
+        return task(item, local.reducer)
+
+    return map_in_threads(run, work, most=BUILD_THREADS)
+
+
+def _merge(parts: list[tuple[np.ndarray, np.ndarray]], device: str, key_bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique keys and summed amounts over chunks' (keys, amounts), each sorted unique: in
+    slabs of key range of about CHUNK pairs, each slab's slices of every chunk (in chunk order)
+    sorted stably and reduced on ``device``; the slabs are disjoint and in order."""
+    import warp as wp
+
     if not parts:
         return np.zeros(0, np.int64), np.zeros(0)
-    keys = np.concatenate([k for k, _ in parts])
-    amounts = np.concatenate([a for _, a in parts])
-    order = np.argsort(keys, kind="stable")
-    return _runs(keys[order], amounts[order])
+    total = sum(len(k) for k, _ in parts)
+    sample = np.sort(np.concatenate([k[::97] for k, _ in parts]))
+    slabs = max(1, -(-total // CHUNK))
+    bounds = np.r_[sample[(np.arange(1, slabs) * len(sample)) // slabs], np.iinfo(np.int64).max]
+    bounds = np.unique(np.r_[np.iinfo(np.int64).min, bounds])
+
+    def slab(edges, reducer):
+        spans = [np.searchsorted(k, edges) for k, _ in parts]           # each chunk's slice of the slab
+        keys = np.concatenate([k[i:j] for (k, _), (i, j) in zip(parts, spans)])
+        amounts = np.concatenate([a[i:j] for (_, a), (i, j) in zip(parts, spans)])
+        dest_keys, dest_amounts = reducer.ensure(len(keys))
+        wp.copy(dest_keys, wp.array(keys, dtype=wp.int64, device=reducer.device), count=len(keys))
+        wp.copy(dest_amounts, wp.array(amounts, dtype=wp.float64, device=reducer.device), count=len(keys))
+        return reducer.reduce(len(keys))
+
+    done = _in_threads(device, list(zip(bounds[:-1], bounds[1:])), slab, (key_bits, (1 << key_bits) - 1))
+    return np.concatenate([k for k, _ in done]), np.concatenate([a for _, a in done])
 
 
 def _sample_entries(store: "FineStore", tri: np.ndarray, per_face: np.ndarray, shift: np.ndarray,
                     layers: np.ndarray, weights: np.ndarray, face_amount: np.ndarray,
-                    device: str) -> list[tuple[np.ndarray, np.ndarray]]:
+                    device: str) -> tuple[list[tuple[np.ndarray, np.ndarray]], int]:
     """The store's entries from each chunk of about CHUNK samples (sorted unique keys, summed
-    amounts): face f has ``per_face[f]`` samples (R2 sequence from ``shift[f]``), at its
-    layers / weights (F, 3) (:func:`face_layers`), ``face_amount[f]`` m^2 each."""
+    amounts) and the keys' bit width: face f has ``per_face[f]`` samples (R2 sequence from
+    ``shift[f]``), at its layers / weights (F, 3) (:func:`face_layers`), ``face_amount[f]`` m^2 each."""
     import warp as wp
 
-    from stainbake.kernels.fine import run_heads, run_sums, sample_keys
+    from stainbake.kernels.fine import sample_keys
 
     # each face's layers with a weight first, so a sample's keys are slots[f] consecutive slots
     order = np.argsort(weights <= 0, axis=1, kind="stable")
@@ -98,11 +169,11 @@ def _sample_entries(store: "FineStore", tri: np.ndarray, per_face: np.ndarray, s
     first = np.r_[0, np.cumsum(per_face)]                        # (F + 1,) first sample of each face
     slot_first = np.r_[0, np.cumsum(per_face * slots)]          # (F + 1,) its first key slot
     total = int(first[-1])
-    if total == 0:
-        return []
-    _, by, bz = store.blocks
     key_bits = int(np.prod(store.blocks) * BLOCK ** 3 * LAYERS).bit_length()
     sentinel = (1 << key_bits) - 1                              # above every key: sorts last
+    if total == 0:
+        return [], key_bits
+    _, by, bz = store.blocks
     args = [wp.array(tri, dtype=wp.vec3d, device=device), wp.array(first, dtype=wp.int64, device=device),
             wp.array(slot_first, dtype=wp.int64, device=device),
             wp.array(slots.astype(np.int32), dtype=int, device=device),
@@ -116,46 +187,17 @@ def _sample_entries(store: "FineStore", tri: np.ndarray, per_face: np.ndarray, s
         f = int(np.searchsorted(first, sample, side="right")) - 1
         return int(slot_first[f] + (sample - first[f]) * slots[f]) if f < len(per_face) else int(slot_first[-1])
 
-    def entries_of(lo: int, hi: int, buffers: dict) -> tuple[np.ndarray, np.ndarray]:
-        """The sorted unique keys and summed amounts of samples lo..hi (buffers: reused arrays)."""
-        s0, s1 = slot_of(lo), slot_of(hi)
-        count = s1 - s0
-        if count == 0:
-            return np.zeros(0, np.int64), np.zeros(0)
-        if buffers.get("size", 0) < count:                      # the sort needs twice the pairs
-            buffers.update(size=count, keys=wp.empty(2 * count, dtype=wp.int64, device=device),
-                           amounts=wp.empty(2 * count, dtype=wp.float64, device=device),
-                           heads=wp.empty(count, dtype=int, device=device),
-                           index=wp.empty(count, dtype=int, device=device),
-                           out_keys=wp.empty(count, dtype=wp.int64, device=device),
-                           out_amounts=wp.empty(count, dtype=wp.float64, device=device))
-        keys, amounts, heads, index = (buffers[n] for n in ("keys", "amounts", "heads", "index"))
-        wp.launch(sample_keys, dim=hi - lo, device=device, inputs=[*args, lo, s0, sentinel, keys, amounts])
-        wp.utils.radix_sort_pairs(keys, amounts, count, end_bit=key_bits)
-        wp.launch(run_heads, dim=count, device=device, inputs=[keys, sentinel, heads])
-        wp.utils.array_scan(heads[:count], index[:count], inclusive=False)
-        wp.launch(run_sums, dim=count, device=device,
-                  inputs=[keys, amounts, heads, index, count, buffers["out_keys"], buffers["out_amounts"]])
-        unique = int(index[count - 1:count].numpy()[0] + heads[count - 1:count].numpy()[0])
-        return buffers["out_keys"].numpy()[:unique].copy(), buffers["out_amounts"].numpy()[:unique].copy()
+    def chunk(samples, reducer):
+        lo, hi = samples
+        s0 = slot_of(lo)
+        count = slot_of(hi) - s0
+        keys, amounts = reducer.ensure(count)
+        if count:
+            wp.launch(sample_keys, dim=hi - lo, device=device, inputs=[*args, lo, s0, sentinel, keys, amounts])
+        return reducer.reduce(count)
 
     chunks = [(lo, min(lo + CHUNK, total)) for lo in range(0, total, CHUNK)]
-    if not wp.get_device(device).is_cpu:
-        buffers = {}
-        return [entries_of(lo, hi, buffers) for lo, hi in chunks]
-    # Warp runs a CPU launch on one core and frees the GIL: chunks go to BUILD_THREADS threads
-    import threading
-
-    from stainbake.sim.threads import map_in_threads
-
-    local = threading.local()
-
-    def task(chunk):
-        if not hasattr(local, "buffers"):
-            local.buffers = {}
-        return entries_of(*chunk, local.buffers)
-
-    return map_in_threads(task, chunks, most=BUILD_THREADS)
+    return _in_threads(device, chunks, chunk, (key_bits, sentinel)), key_bits
 
 
 @dataclass
@@ -194,8 +236,8 @@ class FineStore:
         of edge ``cell`` m: stratified area-weighted samples (about ``samples_per_cell`` per
         cell of surface, at least one a face), each to its nearest cell and the layers of its
         face's normal, with the sample's area split by the layer weights.  The samples' keys are
-        made and sorted on ``device`` (:func:`stainbake.kernels.fine.sample_keys`), CHUNK samples
-        at a time, each chunk reduced to its entries on the host, then the chunks merged."""
+        made, sorted and reduced on ``device`` (:func:`stainbake.kernels.fine.sample_keys`), CHUNK
+        samples at a time, then the chunks merged there in slabs of key range."""
         from stainbake.mesh import face_geometry
 
         vertices = np.asarray(vertices, np.float64)
@@ -209,9 +251,9 @@ class FineStore:
         store = FineStore(origin=origin, cell=float(cell), shape=shape, block_start=np.zeros(1, np.int32),
                           local=np.zeros(0, np.int32), area=np.zeros(0, np.float32))
         shift = rng.random((len(area), 2))              # each face's own offset of the sequence
-        parts = _sample_entries(store, tri, per_face, shift, *face_layers(normals),
-                                area / np.maximum(per_face, 1), device)
-        unique, amounts = _merge(parts)
+        parts, key_bits = _sample_entries(store, tri, per_face, shift, *face_layers(normals),
+                                          area / np.maximum(per_face, 1), device)
+        unique, amounts = _merge(parts, device, key_bits)
         store.area = amounts.astype(np.float32)
         per_block = BLOCK ** 3 * LAYERS
         block = unique // per_block
