@@ -727,3 +727,31 @@ def test_a_take_never_returns_a_negative_amount_nor_adds_dirt(device):
         wp.launch(_take_dirt, dim=1, device=device, inputs=[dirt, 0, want, taken])
         assert taken.numpy()[0] == expected_take
         assert dirt.ground.numpy()[0] == expected_left
+
+
+def test_a_drop_caught_in_a_notch_rests_instead_of_running_in_place():
+    """3,000 30 uL drops on the Stanford bunny's upper faces (as in `bench drops`, the faces split
+    to two contact widths as the effect does), 4,000 steps, then 250 more: some drops use up
+    max_crossings every step, ping-ponging between the faces of a notch (a corner turn, then a
+    pin) and ending each step where they began.  Expected: every attached drop that went less than
+    0.1 mm in those 250 steps moves slower than 1 cm/s (they kept 0.13-0.18 m/s for ever, drew
+    and washed in place and held the rivulets' settle to its lifetime)."""
+    from benchmarks import bench_drops as B
+
+    if not B.BUNNY.exists():
+        pytest.skip("needs ../shared/assets (the Stanford bunny)")
+    v, f, _ = B.load_mesh(B.BUNNY)
+    params = DropParams(footprint_distance=0.001)
+    mass = 30e-9 * params.rho
+    mesh = DropMesh(v, f, max_edge=2.0 * float(contact_width(mass, params.rho)))
+    faces, points, _ = B.seed_points(mesh, 3000, np.random.default_rng(0))
+    sim = DropSim(mesh, params, "cpu")
+    sim.seed(points, np.full(len(points), mass))
+    sim.run(4000)
+    before, stuck = sim.state().position, sim.counters()["stuck"]
+    sim.run(250)
+    st = sim.state()
+    assert sim.counters()["stuck"] - stuck >= 250            # the notches are there: every step
+    going_nowhere = (st.status == 0) & (np.linalg.norm(st.position - before, axis=1) < 1e-4)
+    assert going_nowhere.sum() > 0
+    assert np.linalg.norm(st.velocity[going_nowhere], axis=1).max() < 0.01

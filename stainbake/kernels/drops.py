@@ -1096,9 +1096,14 @@ def make_drop_kernels(sink=None) -> dict:
             crossed += 1
         if crossed > 0:
             wp.atomic_add(led.counters, COUNT_CROSSINGS, crossed)
+        x = settle_on_face(surf, f, x)
         if not done:
             wp.atomic_add(led.counters, COUNT_STUCK, 1)
-        x = settle_on_face(surf, f, x)
+            # its way used up max_crossings and took it less than half as far as its speed would:
+            # it ping-pongs between the faces of a notch (a corner turn, then a pin, ...), caught
+            # there: it rests (v = 0), not run in place at its speed for ever
+            if wp.length(x - start) < 0.5 * wp.length(v) * dt:
+                v = wp.vec3(0.0, 0.0, 0.0)
         v = v - wp.dot(v, n) * n
         speed = wp.length(v)
 
