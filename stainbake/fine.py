@@ -256,8 +256,8 @@ class FineStore:
         unique, amounts = _merge(parts, device, key_bits)
         store.area = amounts.astype(np.float32)
         per_block = BLOCK ** 3 * LAYERS
-        block = unique // per_block
-        store.local = (unique % per_block).astype(np.int32)
+        block, local = np.divmod(unique, per_block)
+        store.local = local.astype(np.int32)
         nblocks = int(np.prod(store.blocks))
         counts = np.bincount(block, minlength=nblocks)
         store.block_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
