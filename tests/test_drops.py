@@ -755,3 +755,47 @@ def test_a_drop_caught_in_a_notch_rests_instead_of_running_in_place():
     going_nowhere = (st.status == 0) & (np.linalg.norm(st.position - before, axis=1) < 1e-4)
     assert going_nowhere.sum() > 0
     assert np.linalg.norm(st.velocity[going_nowhere], axis=1).max() < 0.01
+
+
+def _notched_l_prism(tilt_x: float, tilt_y: float):
+    """An L-shaped prism (floor 0.1 x 0.1 x 0.005 m with a wall 0.01 thick and 0.05 high along its
+    x = 0 side), tilted by ``tilt_x`` then ``tilt_y`` degrees: the corner between the floor's top
+    and the wall runs down to the prism's end face, where it ends at the floor's convex end edge (a
+    notch).  (vertices, faces outward, the rotation (4, 4))."""
+    import trimesh
+
+    section = [(0.0, 0.0), (0.1, 0.0), (0.1, 0.005), (0.01, 0.005), (0.01, 0.05), (0.0, 0.05)]
+    v = np.array([(x, 0.0, z) for x, z in section] + [(x, 0.1, z) for x, z in section])
+    f = [t for i in range(6) for t in ((i, (i + 1) % 6, 6 + (i + 1) % 6), (i, 6 + (i + 1) % 6, 6 + i))]
+    f += [t for k in range(1, 5) for t in ((0, k + 1, k), (6, 6 + k, 7 + k))]
+    prism = trimesh.Trimesh(v, np.array(f), process=True)
+    prism.fix_normals()
+    R = (trimesh.transformations.rotation_matrix(math.radians(tilt_x), (1, 0, 0))
+         @ trimesh.transformations.rotation_matrix(math.radians(tilt_y), (0, 1, 0)))
+    return (np.c_[prism.vertices, np.ones(len(prism.vertices))] @ R.T)[:, :3], np.asarray(prism.faces), R
+
+
+def test_a_drop_run_into_a_notch_rests_there():
+    """Eight 30 uL drops on the floor of a tilted L prism, next to its wall: they run into the
+    floor/wall corner and down it to where it ends at the floor's end edge (a notch), merging.
+    There the drop's way ping-pongs between the faces (a corner turn, then a crossing back, 8
+    crossings a step: max_crossings used up, the step ends where it began).  Expected: after 3,000
+    steps the drop left there goes nowhere in 250 more and has speed 0 (it kept 0.69 m/s for ever
+    before: run in place, drawing and washing), within 5 mm of the notch."""
+    v, f, R = _notched_l_prism(30.0, -30.0)
+    params = DropParams()
+    mass = 30e-9 * params.rho
+    mesh = DropMesh(v, f, max_edge=2.0 * float(contact_width(mass, params.rho)))
+    starts = np.array([[0.013, y, 0.005, 1.0] for y in np.linspace(0.06, 0.095, 8)]) @ R.T
+    sim = DropSim(mesh, params, "cpu")
+    sim.seed(starts[:, :3], np.full(8, mass))
+    sim.run(3000)
+    before, stuck = sim.state().position, sim.counters()["stuck"]
+    sim.run(250)
+    st = sim.state()
+    assert sim.counters()["stuck"] - stuck == 250             # the notch holds one drop, every step
+    here = np.flatnonzero(st.status == 0)
+    assert len(here) == 1 and np.linalg.norm(st.position[here] - before[here]) < 1e-6
+    assert np.linalg.norm(st.velocity[here]) == 0.0
+    notch = (R @ np.array([0.01, 0.0, 0.005, 1.0]))[:3]
+    assert np.linalg.norm(st.position[here[0]] - notch) < 0.005
