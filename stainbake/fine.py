@@ -57,10 +57,6 @@ BUILD_THREADS = 2
 BUILD_BYTES = 3 * 48
 
 
-#: The R2 sequence's steps (Roberts 2018): a low-discrepancy sequence on the unit square.
-R2 = (0.7548776662466927, 0.5698402909980532)
-
-
 class _Reducer:
     """Sorts (key, amount) pairs and sums each key's run on a Warp device, in buffers reused for
     up to ``size`` pairs (the radix sort needs twice that)."""
@@ -155,7 +151,7 @@ def _sample_entries(store: "FineStore", tri: np.ndarray, per_face: np.ndarray, s
                     layers: np.ndarray, weights: np.ndarray, face_amount: np.ndarray,
                     device: str) -> tuple[list[tuple[np.ndarray, np.ndarray]], int]:
     """The store's entries from each chunk of about CHUNK samples (sorted unique keys, summed
-    amounts) and the keys' bit width: face f has ``per_face[f]`` samples (R2 sequence from
+    amounts) and the keys' bit width: face f has ``per_face[f]`` samples (kernels.fine.R2 from
     ``shift[f]``), at its layers / weights (F, 3) (:func:`face_layers`), ``face_amount[f]`` m^2 each."""
     import warp as wp
 

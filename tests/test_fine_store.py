@@ -86,7 +86,8 @@ def test_memory_of_a_texel_fine_store_on_the_bunny_fits_the_budget():
 def _reference_entries(vertices, faces, cell, samples_per_cell=6.0, seed=0):
     """The store's entries by the plain host method: every sample at once in numpy, its keys
     from its nearest cell and its face's layers, summed per key (np.unique): (keys, areas)."""
-    from stainbake.fine import BLOCK, LAYERS, R2, face_layers
+    from stainbake.fine import BLOCK, LAYERS, face_layers
+    from stainbake.kernels.fine import R2
     from stainbake.mesh import face_geometry, points_on_faces
 
     tri, area, normals = face_geometry(np.asarray(vertices, np.float64), faces)

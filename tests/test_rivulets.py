@@ -13,9 +13,11 @@ import sys
 
 import numpy as np
 import pytest
+import warp as wp
 
 from conftest import ROOT, SAMPLES
 from stainbake import patterns as pt
+from stainbake.effects.rivulets import ratio_at
 
 SCENE = ROOT / "pipelines" / "scenes" / "streaks.toml"
 
@@ -344,14 +346,22 @@ def test_a_footprint_each_half_cell_draws_the_trails_of_a_footprint_each_step(de
     assert np.corrcoef(each_step, each_half_cell)[0, 1] > 0.95
 
 
+@wp.kernel(enable_backward=False)
+def _read_ratio(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lower: wp.vec3d,
+                voxel: wp.float64, points: wp.array(dtype=wp.vec3d), side: wp.array(dtype=int),
+                out: wp.array(dtype=wp.float64)):
+    i = wp.tid()
+    out[i] = ratio_at(top, bottom, lower, voxel, points[i], side[i])
+
+
 def test_the_concentrations_device_read_is_the_host_trilinear_ratio(device):
-    """The kernel read_ratio against grid.trilinear (the host reference) on a two-sided field,
+    """The concentration's read (rivulets.ratio_at, here in a kernel over points) against
+    grid.trilinear (the host reference) on a two-sided field,
     at 20,000 random points (a quarter outside the grid, where both give 0; a third of the
     bottom field 0): the same to the bit on the CPU (the same float64 operations in the same
     order), to 1e-12 relative on a GPU (fused multiply-adds)."""
     import warp as wp
 
-    from stainbake.effects.rivulets import read_ratio
     from stainbake.grid import GridSpec, trilinear
 
     rng = np.random.default_rng(1)
@@ -367,7 +377,7 @@ def test_the_concentrations_device_read_is_the_host_trilinear_ratio(device):
         den = trilinear(bottom[s], spec, points[on])
         expected[on] = np.where(den > 0, trilinear(top[s], spec, points[on]) / np.maximum(den, 1e-30), 0.0)
     out = wp.zeros(len(points), dtype=wp.float64, device=device)
-    wp.launch(read_ratio, dim=len(points), device=device, inputs=[
+    wp.launch(_read_ratio, dim=len(points), device=device, inputs=[
         wp.array(top, dtype=float, device=device), wp.array(bottom, dtype=float, device=device),
         wp.vec3d(*[float(v) for v in spec.lower]), float(spec.voxel_size),
         wp.array(points, dtype=wp.vec3d, device=device), wp.array(side.astype(np.int32), dtype=int, device=device), out])

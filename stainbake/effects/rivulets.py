@@ -36,7 +36,7 @@ import warp as wp
 
 from stainbake.effects import dust
 from stainbake.effects.base import Effect
-from stainbake.kernels.fine import FineGrid, entry_centre, splat_column
+from stainbake.kernels.fine import LAYERS, FineGrid, entry_centre, splat_column
 from stainbake.params import param
 
 
@@ -170,15 +170,6 @@ def ratio_at(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lowe
     return wp.where(den > wp.float64(0.0), num / wp.max(den, wp.float64(1.0e-30)), wp.float64(0.0))
 
 
-@wp.kernel(enable_backward=False)
-def read_ratio(top: wp.array4d(dtype=float), bottom: wp.array4d(dtype=float), lower: wp.vec3d,
-               voxel: wp.float64, points: wp.array(dtype=wp.vec3d), side: wp.array(dtype=int),
-               out: wp.array(dtype=wp.float64)):
-    """(P,): :func:`ratio_at` at points (P, 3) m on their ``side``."""
-    i = wp.tid()
-    out[i] = ratio_at(top, bottom, lower, voxel, points[i], side[i])
-
-
 @wp.struct
 class EntryLattice:
     """The fine store's entries (block directory, keys, origin and cell in float64) and the
@@ -210,7 +201,7 @@ def entry_slots(g: EntryLattice, reference: wp.array(dtype=wp.vec3d), sided: int
         c = (ijk[0] * g.shape[1] + ijk[1]) * g.shape[2] + ijk[2]
         side = int(0)
         if sided != 0:
-            layer = g.local[e] % 6
+            layer = g.local[e] % LAYERS
             along = reference[c][layer // 2]
             if layer % 2 == 1:
                 along = -along
@@ -428,8 +419,8 @@ class Rivulets(Effect):
                 sim.seed(points[wave], np.full(len(wave), mass), spread=spread)
             sim.run(steps)
         # a trail ends where its drop stops (pinned, dried, fallen off), not where the clock does;
-        # a drop that advanced less than its footprint distance in a chunk is at rest (drops caught
-        # in a corner jitter there with a speed but no way: they drew a third of the bunny's settle)
+        # a drop that advanced less than its footprint distance in a chunk is at rest (it draws
+        # nothing new: its footprint waits for that advance)
         settle = 0
         before = None
         while settle * params.dt < p.lifetime and moving(sim, before, params.footprint_distance) > 0:

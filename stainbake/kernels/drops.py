@@ -126,7 +126,7 @@ class Physics:
     max_crossings: int      # edges one drop may cross in one step
     eps: float              # stand-off of a detaching drop from the surface, m
     min_mass: float         # lighter drops dry into the film, kg
-    footprint_distance: float  # m: a drop's footprint (dirt, sink) is done once it has run this far (0: each step)
+    footprint_distance: float  # m: a drop's footprint (dirt, sink) is done once it has advanced this far (0: each step)
 
 
 @wp.struct
@@ -1133,9 +1133,9 @@ def make_drop_kernels(sink=None) -> dict:
         lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
         r2 = 0.5 * w
         pick = wp.where(m_new < phys.min_mass or speed <= 0.0, 0.0, wp.pi * r2 * r2 * dt)
-        # with footprint_distance > 0 the footprint (dirt, sink) waits until the drop has run
-        # that far (a fraction of a fine cell: the steps between lie on the same cells), and
-        # then stands for the steps since: their time moving, distance, laid share, pick-up
+        # with footprint_distance > 0 the footprint (dirt, sink) waits until the drop has advanced
+        # that far (net; a fraction of a fine cell: the steps between lie on the same cells), and
+        # then stands for the steps since: their time moving, advance, laid share, pick-up
         foot_dt = dt
         foot_speed = speed
         flush = True

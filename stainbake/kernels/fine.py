@@ -259,9 +259,11 @@ def read_points(g: FineGrid, values: wp.array(dtype=float), points: wp.array(dty
 
 # --- building the store's entries (stainbake.fine.FineStore.from_mesh) --------------------------
 
-#: The R2 sequence's steps (Roberts 2018), as stainbake.fine.R2.
-R2_1 = wp.constant(wp.float64(0.7548776662466927))
-R2_2 = wp.constant(wp.float64(0.5698402909980532))
+#: The R2 sequence's steps (Roberts 2018): a low-discrepancy sequence on the unit square (a face's
+#: samples from their face's random shift cover it evenly: a cell's area to ~1/n, not 1/sqrt(n)).
+R2 = (0.7548776662466927, 0.5698402909980532)
+R2_1 = wp.constant(wp.float64(R2[0]))
+R2_2 = wp.constant(wp.float64(R2[1]))
 
 
 @wp.func
@@ -293,7 +295,7 @@ def sample_keys(tri: wp.array2d(dtype=wp.vec3d), first: wp.array(dtype=wp.int64)
     nearest cell at its face's ``slots[f]`` layers (``layers``, ``weights`` (F, 3), those with
     weight > 0 first), with amounts face_amount[f] (m^2 a sample) x weight; written at
     ``slot_first[f] + k slots[f] - slot0``; a sample outside the lattice writes ``sentinel``
-    keys and 0.  The same arithmetic as stainbake.fine's host reference (float64)."""
+    keys and 0.  In float64, the operations of the plain numpy method (tests/test_fine_store.py)."""
     i = wp.tid()
     s = sample0 + wp.int64(i)
     f = face_of_sample(first, first.shape[0] - 1, s)
