@@ -3,14 +3,19 @@
 A stage's key is ``hash(name, VERSION, cache format, its own params, its inputs' keys)``
 (:func:`stainbake.cache.stage_key`), so changing a bake-only setting reruns only the stages that
 read it and their dependants.  Stages run lazily from the requested target backwards: on a fully
-cached rerun only the last stage's artifact is read.
+cached rerun only the last stage's artifact is read.  A finished stage's artifact is written to
+the cache by one writer thread while the next stages run (hashing, zip and fsync free the GIL);
+the run waits for every write before it returns, and the arrays handed to the writer are made
+read-only, so a later stage that wrote into its input would fail instead of corrupting the cache.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
+
+import numpy as np
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -93,6 +98,8 @@ class Pipeline:
         keys = self.keys(job)
         result = RunResult(records={n: StageRecord(n, keys[n]) for n in self.order})
         self._pending: dict[str, Future] = {}
+        self._writes: list[tuple[str, Future]] = []
+        self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="stainbake-cache")
         pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
                                    initializer=interrupt.ignore_in_worker)
         try:
@@ -100,8 +107,10 @@ class Pipeline:
             self._resolve(job, target, keys, result)
         except BaseException:
             _stop_workers(pool)    # do not wait for a background stage nobody will read
+            self._finish_writes(result, cancel=True)   # the one being written lands whole
             raise
         pool.shutdown(wait=True)
+        self._finish_writes(result)
         for name in self.order:   # stages not needed this time: say whether they are cached
             rec = result.records[name]
             if rec.status == "pending":
@@ -178,11 +187,10 @@ class Pipeline:
     def _publish(self, name, stage, rec, keys, result, artifact, t0) -> Any:
         interrupt.check()          # an interrupt swallowed inside the stage stops here
         arrays, info = stage.encode(artifact)
-        try:
-            self.cache.save(name, stage.version, keys[name], arrays, info)
-        except OSError as exc:     # full or read-only disk, a folder in the way: bake on uncached
-            result.warnings.append(f"stage {name} was not cached ({exc.strerror or type(exc).__name__}: "
-                                   f"{exc.filename or self.cache.root}); the bake went on without it")
+        for value in arrays.values():
+            _freeze(value)
+        self._writes.append((name, self._writer.submit(self.cache.save, name, stage.version, keys[name],
+                                                       arrays, info)))
         rec.seconds = time.perf_counter() - t0
         if self.force:
             rec.status = "forced"
@@ -192,6 +200,29 @@ class Pipeline:
             rec.status = "miss"
         result.artifacts[name] = artifact
         return artifact
+
+
+    def _finish_writes(self, result: RunResult, cancel: bool = False) -> None:
+        """Wait for the cache writes (``cancel``: drop those not yet begun); a write that failed
+        with OSError (full or read-only disk, a folder in the way) is a warning: the bake went on."""
+        self._writer.shutdown(wait=True, cancel_futures=cancel)
+        for name, future in self._writes:
+            if future.cancelled():
+                continue
+            exc = future.exception()
+            if isinstance(exc, OSError):
+                result.warnings.append(f"stage {name} was not cached ({exc.strerror or type(exc).__name__}: "
+                                       f"{exc.filename or self.cache.root}); the bake went on without it")
+            elif exc is not None and not cancel:
+                raise exc
+        self._writes = []
+
+
+def _freeze(value) -> None:
+    """Make an array, and the arrays it views, read-only (it is being written to the cache)."""
+    while isinstance(value, np.ndarray):
+        value.flags.writeable = False
+        value = value.base
 
 
 def view(job, stage: Stage):
