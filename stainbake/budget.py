@@ -16,6 +16,7 @@ import os
 from dataclasses import dataclass
 
 from stainbake import fine as _fine
+from stainbake import stain as _stain
 from stainbake.errors import ConfigError
 
 GB = 1e9
@@ -49,6 +50,9 @@ PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32 + 49 * 4
 #: blurs' temporaries are freed).
 #: Measured: 355 bytes a cell at the peak on the CPU (3 M cells, one field blurred at a time).
 STAIN_DEVICE_BYTES = 2 * (6 * 4 + 12 + 4) + 12
+#: Per stain cell, the accumulate stage's blur on a GPU (stainbake.stain.BLUR_BATCH fields at once,
+#: each two-sided f32 and its ping-pong copy, the mask and its blur): counted beside the above.
+BLUR_DEVICE_BYTES = 2 * (2 * _stain.BLUR_BATCH * 4 + 2 * 4)
 STAIN_HOST_BYTES = 2 * (2 * 12 * 4) + 2 * 6 * 4 + 44 + 2 * 8 * 2 * 2 + 3 * 8
 
 #: Per texel of one texture set: device accumulators (base vec4, stain channels 5 f32, position
@@ -99,7 +103,8 @@ def estimate_memory(preset, effects: dict | None = None) -> list[Part]:
              sdf_voxels * (SDF_BYTES_PER_VOXEL - 16) + table),
         Part(f"simulate.max_particles={sim.max_particles}", 0.0,
              sim.max_particles * particle_bytes + hash_cells),
-        Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES, cells * cell_bytes),
+        Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES,
+             cells * (cell_bytes + BLUR_DEVICE_BYTES)),
         Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),
     ]
     if effects is not None and "rivulets" in effects:

@@ -122,27 +122,96 @@ def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: Gri
         return {"wetness": scale_to_unit(smooth.get("wetness", zeros), surface, None, 99),
                 "flow": np.sqrt(scale_to_unit(smooth.get("flow", zeros), surface, None, 99)),
                 "drip": zeros}
+    slots = np.flatnonzero(surface)            # the channels are 0 off the surface: work on its slots
+
+    def at(name):
+        return smooth[name].reshape(-1)[slots].astype(np.float64) if name in smooth else np.zeros(len(slots))
+
     rate = max(scale.rain_rate, 1e-12)
-    area = smooth.get("area")
+    area = at("area") if "area" in smooth else None
     if scale.film > 0 and area is not None and "wetness" in smooth:
         from stainbake.exposure import coverage
 
-        wet = coverage(smooth["wetness"].astype(np.float64), area, scale.window, scale.film)
+        wet = coverage(at("wetness"), area, scale.window, scale.film)
     else:
-        wet = np.clip(smooth["wet_time"] / scale.window, 0.0, 1.0)
-    vec = np.sqrt(sum(smooth.get(f"flow_{a}", zeros).astype(np.float64) ** 2 for a in "xyz"))
+        wet = np.clip(at("wet_time") / scale.window, 0.0, 1.0)
+    vec = np.sqrt(sum(at(f"flow_{a}") ** 2 for a in "xyz"))
     per_area = (np.where(area > 0, 1.0 / (scale.window * np.maximum(area, 1e-30)), 0.0) if area is not None
-                else np.full(surface.shape, 1.0 / (scale.window * spec.voxel_size ** 2)))
+                else np.full(len(slots), 1.0 / (scale.window * spec.voxel_size ** 2)))
     flow = 1.0 - np.exp(-vec * per_area / (rate * RUNOFF_LENGTH))
-    drip_flux = smooth.get("drip", zeros) * per_area
-    drip = 1.0 - np.exp(-drip_flux / rate)
-    return {name: np.where(surface, v, 0.0).astype(np.float32)
-            for name, v in (("wetness", wet), ("flow", flow), ("drip", drip))}
+    drip = 1.0 - np.exp(-(at("drip") * per_area) / rate)
+
+    def dense(values):
+        out = np.zeros(surface.size, dtype=np.float32)
+        out[slots] = values
+        return out.reshape(surface.shape)
+
+    return {"wetness": dense(wet), "flow": dense(flow), "drip": dense(drip)}
+
+
+#: Fields blurred at once on a GPU (each holds two float32 copies of a two-sided field there).
+BLUR_BATCH = 4
+
+
+def blur_fields(fields: dict[str, np.ndarray], surface: np.ndarray, blur_cells: float,
+                device: str = "cpu") -> dict[str, np.ndarray]:
+    """Each (sides, nx, ny, nz) field cleaned (NaN -> 0, negatives -> 0 unless its name starts
+    with ``flow_``) and blurred over ``surface`` (normalised convolution within each side, sigma
+    ``blur_cells`` cells), float32.  On a CUDA device the blur runs there in batches of
+    :data:`BLUR_BATCH` fields (:mod:`stainbake.kernels.blur`: scipy's filter, float64 sums);
+    on the CPU in scipy, several fields at once (scipy frees the GIL)."""
+    from stainbake.sim.threads import gaussian_blur, map_in_threads
+
+    if blur_cells > 0 and str(device).startswith("cuda"):
+        return _blur_on_device(fields, surface, blur_cells, device)
+    weight = gaussian_blur(surface.astype(np.float32), blur_cells) if blur_cells > 0 else None
+
+    def blurred(item):
+        k, v = item
+        return _masked_blur(np.nan_to_num(v if k.startswith("flow_") else np.maximum(v, 0.0)).astype(np.float32),
+                            surface, blur_cells, weight)
+
+    return dict(zip(fields, map_in_threads(blurred, list(fields.items()))))
+
+
+def _blur_on_device(fields: dict[str, np.ndarray], surface: np.ndarray, sigma: float, device: str) -> dict:
+    import warp as wp
+
+    from stainbake.kernels import blur as kernels
+
+    sides, shape = surface.shape[0], tuple(surface.shape[1:])
+    taps = kernels.gaussian_weights(sigma)
+    radius = (len(taps) - 1) // 2
+    weights = wp.array(taps, dtype=wp.float64, device=device)
+    mask = wp.array(surface.astype(np.float32), dtype=float, device=device)
+
+    def blur(stack):                      # three 1D passes, ping-pong; returns the blurred array
+        src, dst = stack, wp.empty_like(stack)
+        for axis in range(3):
+            step = [int(a == axis) for a in range(3)]
+            wp.launch(kernels.gaussian_pass, dim=src.shape, device=device,
+                      inputs=[src, dst, weights, radius, *step, shape[axis]])
+            src, dst = dst, src
+        return src
+
+    weight = blur(wp.clone(mask))
+    out, names = {}, list(fields)
+    for start in range(0, len(names), BLUR_BATCH):
+        part = names[start:start + BLUR_BATCH]
+        values = wp.array(np.stack([np.asarray(fields[n], np.float32) for n in part]).reshape((-1,) + shape),
+                          dtype=float, device=device)
+        keeps_sign = wp.array([int(n.startswith(kernels.SIGNED_PREFIX)) for n in part], dtype=wp.int32, device=device)
+        wp.launch(kernels.masked_fields, dim=values.shape, inputs=[values, keeps_sign, mask, sides], device=device)
+        values = blur(values)
+        wp.launch(kernels.normalise, dim=values.shape, inputs=[values, weight, mask, sides], device=device)
+        out.update(zip(part, values.numpy().reshape((len(part), sides) + shape)))
+    return out
 
 
 def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: np.ndarray,
                        blur_cells: float, effects: list = (), water: WaterScale | None = None,
-                       extend_cells: int = 4, reference: np.ndarray | None = None) -> StainVolume:
+                       extend_cells: int = 4, reference: np.ndarray | None = None,
+                       device: str = "cpu") -> StainVolume:
     """Turn the simulation's and exposure's surface fields (physical units) into a :class:`StainVolume`.
 
     fields: per-slot arrays (the water statistics, the exposure's ``area`` and deposits),
@@ -159,7 +228,7 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
     """
     from scipy.ndimage import distance_transform_edt
 
-    from stainbake.sim.threads import gaussian_blur, map_in_threads
+    from stainbake.sim.threads import map_in_threads
 
     fields = {k: as_sided(v, spec) for k, v in fields.items()}
     zeros = np.zeros(sided_shape(spec), dtype=np.float32)
@@ -170,14 +239,7 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
             surface |= np.asarray(fields[name]) > 0
     if not surface.any():
         raise ValueError("no stain grid cell lies on the surface")
-    weight = gaussian_blur(surface.astype(np.float32), blur_cells) if blur_cells > 0 else None
-
-    def blurred(item):
-        k, v = item
-        return _masked_blur(np.nan_to_num(v if k.startswith("flow_") else np.maximum(v, 0.0)).astype(np.float32),
-                            surface, blur_cells, weight)
-
-    smooth = dict(zip(fields, map_in_threads(blurred, list(fields.items()))))   # scipy frees the GIL
+    smooth = blur_fields(fields, surface, blur_cells, device)
     channels = water_channels(smooth, surface, spec, water)
     dirt = zeros
     for effect, params in effects:
@@ -189,18 +251,21 @@ def build_stain_volume(fields: dict[str, np.ndarray], spec: GridSpec, distance: 
                     dirt = dirt + added[name]
     channels["dirt"] = np.clip(dirt, 0, 1)
     # Extend surface values outward (within each side) so reads near the surface see surface values.
-    def nearest_surface(side):
+    def nearest_surface(side):      # the cells within reach (flat) and their nearest surface slots
         if not surface[side].any():
             return None
         gap, nearest = distance_transform_edt(~surface[side], return_indices=True)
-        return gap <= extend_cells, tuple(nearest)
+        near = np.flatnonzero(gap <= extend_cells)
+        return near, np.ravel_multi_index(tuple(n.reshape(-1)[near] for n in nearest), gap.shape)
 
     for side, found in enumerate(map_in_threads(nearest_surface, list(range(SIDES)))):   # frees the GIL too
         if found is not None:
             near, nearest = found
             for name, values in channels.items():
-                values[side] = np.where(near, values[side][nearest], 0.0)
-    channels = {name: values.astype(np.float32) for name, values in channels.items()}
+                extended = np.zeros(values[side].size, dtype=values.dtype)
+                extended[near] = values[side].reshape(-1).take(nearest)
+                values[side] = extended.reshape(values[side].shape)
+    channels = {name: values.astype(np.float32, copy=False) for name, values in channels.items()}
     area = smooth.get("area")
     return StainVolume(spec=spec, channels=channels,
                        area=None if area is None else np.where(surface, area, 0.0).astype(np.float32),

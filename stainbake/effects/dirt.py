@@ -48,5 +48,8 @@ def density_channel(smooth: dict[str, np.ndarray], kind: str, surface: np.ndarra
     deposit = smooth.get(kind)
     if area is None or deposit is None:
         return np.zeros(surface.shape, np.float32)
-    rho = np.where(surface & (area > 0), deposit / np.maximum(area, 1e-30), 0.0)
-    return (1.0 - np.exp(-rho / look_density)).astype(np.float32)
+    slots = np.flatnonzero(surface & (area > 0))        # 0 elsewhere: work on these only
+    rho = deposit.reshape(-1)[slots] / np.maximum(area.reshape(-1)[slots], 1e-30)
+    out = np.zeros(surface.size, np.float32)
+    out[slots] = 1.0 - np.exp(-rho / look_density)
+    return out.reshape(surface.shape)

@@ -33,7 +33,7 @@ def _run(job, inputs, progress):
                        film=particle_film(sim.diagnostics.get("particle_mass", 0.0)))
     fields = dict(sim.fields, **exposure.fields)
     volume = build_stain_volume(fields, sim.spec, distance, blur_cells, enabled(job.scene.effects), water,
-                                reference=reference)
+                                reference=reference, device=job.device)
     volume.texel_deposits = [d for d in (effect.texel_deposit(p, job.scene) for effect, p in enabled(job.scene.effects))
                              if d is not None]
     if exposure.fine is not None and "rivulets" in job.scene.effects:   # the store stays the expose's
