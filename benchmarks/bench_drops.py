@@ -55,8 +55,10 @@ def load_mesh(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
     return v, np.asarray(mesh.faces, np.int64), name
 
 
-def seed_points(mesh, n: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """n random points on upward-facing faces (n_z > 0.2), area-weighted: faces, points, masses (kg)."""
+def seed_points(mesh, n: int, rng, shuffled: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n random points on upward-facing faces (n_z > 0.2), area-weighted: faces, points, masses
+    (kg), in :func:`stainbake.drops.spatial_order` as the bake seeds them (``shuffled``: in the
+    random order drawn)."""
     up = np.flatnonzero(mesh.normals[:, 2] > 0.2)
     weights = mesh.areas[up] / mesh.areas[up].sum()
     faces = up[rng.choice(len(up), size=n, p=weights)]
@@ -64,6 +66,11 @@ def seed_points(mesh, n: int, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     points = points_on_faces(mesh.vertices[mesh.faces], faces, rng.random(n), rng.random(n))
     masses = rng.uniform(1.0e-5, 8.0e-5, n)
+    if not shuffled:                # as the bake seeds them (rivulets): along a Morton curve
+        from stainbake.drops import spatial_order
+
+        order = spatial_order(points)
+        faces, points, masses = faces[order], points[order], masses[order]
     return faces, points, masses
 
 
@@ -96,13 +103,13 @@ def kernel_shares(sim, steps: int) -> dict[str, float]:
 
 
 def measure(mesh, device: str, n: int, steps: int, warmup: int, merge: bool, store=None,
-            kernel_steps: int = 0) -> dict:
+            kernel_steps: int = 0, shuffled: bool = False) -> dict:
     import warp as wp
 
     from stainbake.drops import DropParams, DropSim
 
     rng = np.random.default_rng(0)
-    faces, points, masses = seed_points(mesh, n, rng)
+    faces, points, masses = seed_points(mesh, n, rng, shuffled)
     if store is None:
         sim = DropSim(mesh, DropParams(merge=merge), device)
         sim.seed(points, masses, faces)
@@ -118,7 +125,7 @@ def measure(mesh, device: str, n: int, steps: int, warmup: int, merge: bool, sto
     seconds = time.perf_counter() - t0
     after = sim.counters()
     st = sim.state()
-    row = {"device": device, "drops": n, "steps": steps, "seconds": seconds,
+    row = {"device": device, "drops": n, "order": "random" if shuffled else "Morton", "steps": steps, "seconds": seconds,
            "rate": n * steps / seconds, "attached": float((st.status == 0).mean()),
            "crossings": (after["crossings"] - before["crossings"]) / (n * steps),
            "ledger": sim.ledger()["relative"]}
@@ -144,6 +151,8 @@ def run(argv: list[str] | None = None) -> int:
     p.add_argument("--fine-cell", type=float, default=0.001, help="the fine store's cell with --footprint, m")
     p.add_argument("--kernel-steps", type=int, default=20,
                    help="steps timed kernel by kernel with --footprint (a sync after each launch)")
+    p.add_argument("--orders", nargs="+", choices=("morton", "random"), default=["morton", "random"],
+                   help="seed orders to time: along a Morton curve (as the bake seeds), and as drawn")
     p.add_argument("--mesh", default=str(BUNNY), help="mesh file (default: the Stanford bunny)")
     p.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "drops.md"), help="markdown output ('' for none)")
     args = p.parse_args(argv)
@@ -172,8 +181,10 @@ def run(argv: list[str] | None = None) -> int:
         for n in args.sizes:
             if device == "cpu" and n > args.cpu_max:
                 continue
-            print(f"{device}: {n} drops", file=sys.stderr)
-            rows.append(measure(mesh, device, n, args.steps, args.warmup, args.merge, store, args.kernel_steps))
+            for order in args.orders:
+                print(f"{device}: {n} drops, {order} order", file=sys.stderr)
+                rows.append(measure(mesh, device, n, args.steps, args.warmup, args.merge, store, args.kernel_steps,
+                                    shuffled=order == "random"))
     table = markdown(rows, mesh, name, args, store)
     print(table)
     if args.out:
@@ -185,7 +196,7 @@ def run(argv: list[str] | None = None) -> int:
 def markdown(rows: list[dict], mesh, name: str, args, store=None) -> str:
     import warp as wp
 
-    cpu = {r["drops"]: r["rate"] for r in rows if r["device"] == "cpu"}
+    cpu = {(r["drops"], r["order"]): r["rate"] for r in rows if r["device"] == "cpu"}
     merging = "on" if args.merge else "off"
     footprint = (f"; with dirt and the streak sink on a fine store of {store.entries:,} entries at "
                  f"{args.fine_cell * 1000:g} mm (--footprint)" if store is not None else "; no sink, no dirt")
@@ -198,23 +209,28 @@ def markdown(rows: list[dict], mesh, name: str, args, store=None) -> str:
         f"two wp.synchronize.  warp {wp.__version__}, {platform.machine()}, {os.cpu_count()} CPU cores (Warp CPU "
         f"kernels run on one), load average {os.getloadavg()[0]:.1f} at the end.",
         "",
-        "| device | drops | seconds | drop-steps/s | ns / drop-step | x CPU | attached at end | crossings / drop-step "
-        "| ledger residual |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "Seed order: Morton = along a Morton curve over the positions (stainbake.drops.spatial_order, as "
+        "the bake seeds each wave), random = as drawn.",
+        "",
+        "| device | drops | order | seconds | drop-steps/s | ns / drop-step | x CPU | attached at end | "
+        "crossings / drop-step | ledger residual |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        ratio = f"{r['rate'] / cpu[r['drops']]:.0f}" if r["device"] != "cpu" and r["drops"] in cpu else "-"
-        lines.append(f"| {r['device']} | {r['drops']:,} | {r['seconds']:.3f} | {r['rate']:.3g} | {1e9 / r['rate']:.0f} | "
+        key = (r["drops"], r["order"])
+        ratio = f"{r['rate'] / cpu[key]:.0f}" if r["device"] != "cpu" and key in cpu else "-"
+        lines.append(f"| {r['device']} | {r['drops']:,} | {r['order']} | {r['seconds']:.3f} | {r['rate']:.3g} | "
+                     f"{1e9 / r['rate']:.2f} | "
                      f"{ratio} | {r['attached']:.0%} | {r['crossings']:.3f} | {r['ledger']:.1e} |")
     timed = [r for r in rows if r.get("kernels")]
     if timed:
         names = list(dict.fromkeys(k for r in timed for k in r["kernels"]))
         lines += ["", f"Each kernel's time a step, ms ({args.kernel_steps} steps, a wp.synchronize after each "
                   f"launch); dirt ledger residual at the end:", "",
-                  "| device | drops | " + " | ".join(names) + " | dirt ledger |",
-                  "|---|---|" + "---|" * (len(names) + 1)]
+                  "| device | drops | order | " + " | ".join(names) + " | dirt ledger |",
+                  "|---|---|---|" + "---|" * (len(names) + 1)]
         for r in timed:
-            lines.append(f"| {r['device']} | {r['drops']:,} | "
+            lines.append(f"| {r['device']} | {r['drops']:,} | {r['order']} | "
                          + " | ".join(f"{r['kernels'].get(k, 0.0) * 1e3:.3f}" for k in names)
                          + f" | {r['dirt_ledger']:.1e} |")
     return "\n".join(lines) + "\n"

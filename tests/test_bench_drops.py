@@ -11,10 +11,11 @@ def test_bench_drops_footprint_times_each_kernel_and_keeps_the_dirt_ledger(tmp_p
                             "--mesh", str(tmp_path / "absent.obj"), "--out", str(out)]) == 0
     text = out.read_text()
     assert "with dirt and the streak sink" in text
-    header = [l for l in text.splitlines() if l.startswith("| device | drops | ") and "dirt ledger" in l][0]
-    row = [l for l in text.splitlines() if l.startswith("| cpu | 300 | ")][-1]
-    names = [c.strip() for c in header.split("|")[3:-2]]
-    times = [float(c) for c in row.split("|")[3:-2]]
+    header = [l for l in text.splitlines() if l.startswith("| device | drops | order | ") and "dirt ledger" in l][0]
+    row = [l for l in text.splitlines() if l.startswith("| cpu | 300 | Morton | ")][-1]
+    assert [l for l in text.splitlines() if l.startswith("| cpu | 300 | random | ")]   # both orders timed
+    names = [c.strip() for c in header.split("|")[4:-2]]
+    times = [float(c) for c in row.split("|")[4:-2]]
     assert {"dirt_cover", "dirt_exchange", "dirt_settle"} <= set(names)
     assert len(times) == len(names) and all(t > 0 for t in times)
     assert float(row.split("|")[-2]) < 1e-9                  # the dirt ledger closes

@@ -799,3 +799,21 @@ def test_a_drop_run_into_a_notch_rests_there():
     assert np.linalg.norm(st.velocity[here]) == 0.0
     notch = (R @ np.array([0.01, 0.0, 0.005, 1.0]))[:3]
     assert np.linalg.norm(st.position[here[0]] - notch) < 0.005
+
+
+def test_spatial_order_walks_a_morton_curve_so_neighbours_in_order_are_near():
+    """Expected: the 8 corners of a cube come in Z-order (x fastest, then y, then z); for 20,000
+    random points the permutation is complete and consecutive points lie > 10x closer than in
+    the random order drawn (measured 18x: the mean step is about the points' own spacing)."""
+    from stainbake.drops import spatial_order
+
+    corners = np.array([(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)[::-1]
+    np.testing.assert_array_equal(corners[spatial_order(corners)],
+                                  [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)])
+    rng = np.random.default_rng(5)
+    points = rng.random((20_000, 3)) * [1.0, 0.5, 0.2] + 3.0
+    order = spatial_order(points)
+    assert np.array_equal(np.sort(order), np.arange(len(points)))
+    step = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1).mean()
+    assert step(points[order]) * 10 < step(points), (step(points[order]), step(points))
+    assert len(spatial_order(np.zeros((0, 3)))) == 0 and list(spatial_order(np.ones((3, 3)))) == [0, 1, 2]

@@ -414,7 +414,10 @@ class Rivulets(Effect):
         wetted = float(face_area.sum())
         spread = math.sqrt(wetted / max(len(points), 1))
         steps = max(int(math.ceil(p.duration / params.dt / p.waves)), 1)
+        from stainbake.drops import spatial_order
+
         for wave in np.array_split(np.arange(len(points)), p.waves):
+            wave = wave[spatial_order(points[wave])]    # neighbouring threads, neighbouring drops
             if len(wave):
                 sim.seed(points[wave], np.full(len(wave), mass), spread=spread)
             sim.run(steps)
