@@ -83,9 +83,10 @@ def sdf_bricks(resolution: int, band: float) -> int:
     return int(min(total, math.ceil(near)))
 
 
-def estimate_memory(preset, effects: dict | None = None) -> list[Part]:
+def estimate_memory(preset, effects: dict | None = None, device: str | None = None) -> list[Part]:
     """Peak-memory terms of a :class:`~stainbake.config.Preset` (bytes), largest first, for the
-    enabled ``effects`` ({name: Params}; None: every registered effect, an upper bound)."""
+    enabled ``effects`` ({name: Params}; None: every registered effect, an upper bound) on
+    ``device`` (the accumulate blur's buffers exist on a CUDA device only; None: counted)."""
     from stainbake.effects import REGISTRY
 
     vox, sim, acc, bake = preset.voxelize, preset.simulate, preset.accumulate, preset.bake
@@ -104,7 +105,7 @@ def estimate_memory(preset, effects: dict | None = None) -> list[Part]:
         Part(f"simulate.max_particles={sim.max_particles}", 0.0,
              sim.max_particles * particle_bytes + hash_cells),
         Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES,
-             cells * (cell_bytes + BLUR_DEVICE_BYTES)),
+             cells * (cell_bytes + (BLUR_DEVICE_BYTES if device is None or str(device).startswith("cuda") else 0))),
         Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),
     ]
     if effects is not None and "rivulets" in effects:
@@ -165,7 +166,7 @@ def _gb(value: float) -> str:
 def check_memory(job, ram: float | None = None, device_memory: float | None = None) -> None:
     """Raise ConfigError when ``job``'s preset would not fit this machine (``ram`` and
     ``device_memory`` in bytes override what is measured)."""
-    parts = estimate_memory(job.preset, job.scene.effects)
+    parts = estimate_memory(job.preset, job.scene.effects, job.device)
     on_gpu = str(job.device).startswith("cuda")
     ram = available_ram() if ram is None else ram
     host = BASE_BYTES + sum(p.host_bytes + (0.0 if on_gpu else p.device_bytes) for p in parts)

@@ -476,3 +476,18 @@ def test_two_bakes_at_once_on_one_cache(tmp_path):
     verify = run_cli(["cache", "verify", "--cache-dir", str(cache)])
     assert verify.returncode == 0, verify.stdout
     assert not list(cache.rglob("*.tmp")), "temporary files left in the cache"
+
+
+def test_the_accumulate_blur_buffers_count_on_a_gpu_only():
+    """Expected: the final preset's accumulate term on cuda exceeds the cpu one by exactly
+    BLUR_DEVICE_BYTES a cell (the blur runs in scipy on the CPU and allocates nothing there)."""
+    from stainbake.budget import BLUR_DEVICE_BYTES, estimate_memory
+    from stainbake.config import load_preset
+
+    preset = load_preset("final")
+
+    def acc(device):
+        return next(p.device_bytes for p in estimate_memory(preset, None, device) if p.setting.startswith("accumulate"))
+
+    assert acc("cuda:0") - acc("cpu") == BLUR_DEVICE_BYTES * preset.accumulate.resolution ** 3
+    assert acc(None) == acc("cuda:0")
