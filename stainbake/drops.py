@@ -85,6 +85,9 @@ class DropParams:
     footprint_distance: float = 0.0      # m: a drop's footprint (dirt, sink) is done once it has
                                          # advanced this far (net: jitter in place does not count),
                                          # standing for the steps since (0: each step)
+    footprint_gather: int = 8            # steps: every this many, a drop whose footprint would be
+                                         # due before the next such step does it then (slow drops'
+                                         # footprints on the same steps, never further apart; 1: off)
     box_pad: float = 0.1                 # airborne drops are lost this far outside the mesh's box, m
     dt: float = 1.0e-3                   # step, s
     seed: int = 0                        # random streams (wander)
@@ -772,12 +775,14 @@ class DropSim:
         self.seeded += float(masses.astype(np.float64).sum())
         return np.arange(first, first + count)
 
-    def _record_launches(self, dt: float) -> list:
-        """The kernels of one step, recorded once (replayed without re-packing arguments)."""
+    def _record_launches(self, dt: float, gather: int = 0) -> list:
+        """The kernels of one step, recorded once (replayed without re-packing arguments);
+        ``gather`` > 0: a step on which footprints due within that many steps are done
+        (DropParams.footprint_gather)."""
         dev, n, d, led = self.device, self.n, self.drops, self.ledger_arrays
         foot = self.footprint
         launches = [wp.launch(self.kernels["step"], dim=n,
-                              inputs=[self.surface, self.phys, d, led, float(dt), self.dirt, foot],
+                              inputs=[self.surface, self.phys, d, led, float(dt), self.dirt, foot, int(gather)],
                               device=dev, record_cmd=True)]
         lanes = (n, foot.lanes)
         if self.dirt.on:                     # each drop's footprint shared among foot.lanes threads
@@ -802,16 +807,16 @@ class DropSim:
         dt = float(self.params.dt if dt is None else dt)
         if self.n == 0 or steps <= 0:
             return None
+        every = max(int(self.params.footprint_gather), 1)
         if self._launches is None or self._launches[0] != dt:
-            self._launches = (dt, self._record_launches(dt))
-        launches = self._launches[1]
+            self._launches = (dt, self._record_launches(dt, every if every > 1 else 0), self._record_launches(dt, 0))
         rows = 1 + steps // record_every if record_every > 0 else 0
         if rows:
             hist_x = wp.zeros((rows, self.n), dtype=wp.vec3, device=self.device)
             hist_s = wp.zeros((rows, self.n), dtype=int, device=self.device)
             wp.launch(K.record, dim=self.n, inputs=[self.drops, 0, hist_x, hist_s], device=self.device)
         for k in range(1, steps + 1):
-            for launch in launches:
+            for launch in self._launches[1 if (self.steps_done + k) % every == 0 else 2]:
                 launch.launch()
             if rows and k % record_every == 0:
                 wp.launch(K.record, dim=self.n, inputs=[self.drops, k // record_every, hist_x, hist_s],

@@ -515,6 +515,41 @@ def test_a_footprint_distance_lets_the_sink_see_the_whole_run_in_fewer_calls(inc
     assert 0 < calls <= ran / d + 1 and calls < 800, (calls, ran / d)
 
 
+def test_a_slow_drops_footprints_fall_on_the_gather_steps_never_further_apart(incline45, device):
+    """A 30 uL drop on the 45 deg incline (steady 23 mm/s: it advances 0.18 mm in 8 steps, less
+    than half the 1 mm footprint distance, so it counts as slow), 600 steps one at a time.
+    Expected with footprint_gather 8: every footprint on a step that is a multiple of 8, each
+    standing for at most 1 mm of run (+1 %), and the run summed as a whole (as above);
+    control with footprint_gather 1 (each footprint where it falls due): most are not."""
+    d = 1.0e-3
+
+    def footprints(gather):
+        state = CountSink()
+        state.calls = wp.zeros(len(incline45.faces), dtype=int, device=device)
+        state.distance = wp.zeros(1, dtype=float, device=device)
+        sim = DropSim(incline45, DropParams(footprint_distance=d, footprint_gather=gather, **NO_FILM), device,
+                      sink=count_sink, sink_state=state)
+        start = on_incline(45.0, 0.05, 0.003)
+        sim.seed([start], 3.0e-5)
+        calls, summed, out = 0, 0.0, []
+        for step in range(1, 601):
+            sim.run(1)
+            now = int(state.calls.numpy().sum()) // sim.footprint.lanes
+            if now > calls:
+                total = float(state.distance.numpy()[0])
+                out.append((step, total - summed))
+                calls, summed = now, total
+        ran = float(np.linalg.norm(sim.state().position[0] - start))
+        return out, summed, ran
+
+    batched, summed, ran = footprints(8)
+    assert len(batched) >= 5 and all(step % 8 == 0 for step, _ in batched), batched
+    assert max(run for _, run in batched) <= 1.01 * d, batched
+    assert ran - d - 0.01 * ran <= summed <= ran * 1.01, (summed, ran)
+    each, _, _ = footprints(1)
+    assert sum(step % 8 != 0 for step, _ in each) > len(each) / 2, each
+
+
 def test_sharing_a_drops_footprint_among_lanes_changes_nothing_but_summation_order(device):
     """The dirt test's plane and drops run with one thread per drop and with K.GPU_LANES threads
     sharing each drop's footprint (the GPU default).  On the CPU, which runs the lanes one after

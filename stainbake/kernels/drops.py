@@ -828,14 +828,17 @@ def make_drop_kernels(sink=None) -> dict:
     (read from the annotation of the sink's ``state`` parameter) that carries the arrays it
     accumulates into.  Returns {"step": kernel, "footprint": kernel, "State": S}: the step
     kernel takes (surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, dirt:
-    Dirt, foot: Footprint), the footprint kernel (dim (N, lanes)) (foot, state: S).
+    Dirt, foot: Footprint, gather: int), the footprint kernel (dim (N, lanes)) (foot, state: S).
+    ``gather`` > 0 marks a step on which footprints are gathered, the steps until the next
+    (see the step's docstring).
     """
     sink = face_water_sink if sink is None else sink
     State = list(sink.input_types.values())[-3]
     module = f"stainbake_drops_{sink.key}_{next(_modules)}"
 
     @wp.kernel(enable_backward=False, module=module)
-    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, dirt: Dirt, foot: Footprint):
+    def step(surf: Surface, phys: Physics, drops: Drops, led: Ledger, dt: float, dirt: Dirt, foot: Footprint,
+             gather: int):
         """One step of drop i (dt s).
 
         Attached: gravity along the face, retention F_r = c_r gamma w (lowered on wetted faces),
@@ -848,7 +851,13 @@ def make_drop_kernels(sink=None) -> dict:
         evaporates, dries out below min_mass; what it lays down and picks up along its footprint,
         and what the sink sees, are left in ``foot`` for the footprint kernels (:func:`dirt_cover`,
         :func:`dirt_exchange`, :func:`dirt_settle`, and the sink's ``footprint``), which share each
-        drop's points among ``foot.lanes`` threads.
+        drop's points among ``foot.lanes`` threads.  With footprint_distance > 0 a drop's footprint
+        is due once it has advanced that far; on a gather step (``gather`` > 0: the steps until
+        the next) a slow drop (one that advances at most half that far until the next gather
+        step, at its speed) does it already when it would be due before then: slow drops'
+        footprints fall on the same steps, never further apart and hardly more often (each
+        footprint costs its chain of fine-store reads in latency, whatever the number of drops
+        doing one).
 
         Airborne: ballistic step (gravity, linear air drag); it lands where the step's segment
         meets the mesh (wp.mesh_query_ray), attached there with its tangential velocity, or is
@@ -1146,7 +1155,9 @@ def make_drop_kernels(sink=None) -> dict:
             move = drops.pending_move[i] + (x - start)
             foot_dist = wp.length(move)
             foot_speed = wp.where(foot_dt > 0.0, foot_dist / foot_dt, 0.0)   # its mean over foot_dt
-            flush = foot_dist >= phys.footprint_distance or m_new < phys.min_mass
+            ahead = float(gather) * dt * speed           # its advance until the next gather step
+            flush = (foot_dist >= phys.footprint_distance or m_new < phys.min_mass
+                     or (ahead <= 0.5 * phys.footprint_distance and foot_dist + ahead >= phys.footprint_distance))
             keep = wp.where(flush, 0.0, 1.0)
             drops.pending_lay[i] = keep * lay
             drops.pending_pick[i] = keep * pick
