@@ -94,6 +94,10 @@ class Effect:
     #: ``dirt`` channel is their sum)
     channel_names: tuple[str, ...] = ()
     dirt: bool = False
+    #: its :meth:`expose` is host work of seconds that reads only the context, so the expose
+    #: stage may run it in a worker thread beside the others (False: in the bake's own thread,
+    #: e.g. an effect that drives the device for long, which Ctrl-C must stop at once)
+    expose_in_thread: bool = True
 
     # --- simulate -------------------------------------------------------------------------
     def surface_inputs(self, params) -> dict:
@@ -136,7 +140,9 @@ class Effect:
         """This effect over the exposure.  ``context``: :class:`stainbake.stages.expose.Context`
         (``water``: the :class:`~stainbake.exposure.SurfaceWater`, ``seconds`` of simulated
         rain the exposure stands for, ``surface_input(name, default)`` on its cells).  Returns
-        {"fields": {name: grid-shaped float32}, "ledger": terms (optional), "report": {...}}."""
+        {"fields": {name: grid-shaped float32}, "ledger": terms (optional), "report": {...}}.
+        It must not change the context nor depend on another effect's exposure: the effects of
+        a scene may expose at once (:attr:`expose_in_thread`)."""
         return {"fields": {}}
 
     # --- accumulate -----------------------------------------------------------------------

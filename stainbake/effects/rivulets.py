@@ -337,6 +337,7 @@ class Rivulets(Effect):
     Params = Params
     stage = "expose"
     channel_names = ("streak",)
+    expose_in_thread = False          # drives the device for tens of seconds: the bake's thread
 
     def expose(self, p: Params, context) -> dict:
         from stainbake.drops import DropMesh, DropParams, DropSim

@@ -8,6 +8,7 @@ Changing a dirt parameter or the exposure reruns this stage onward, never the ra
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,14 +56,17 @@ class Context:
     sigma: float = 0.0                # m: the water statistics' resolution (statistics_sigma)
     world: object = None              # the scene's WorldSettings (the exposure's rain_mm)
     fine: object = None
+    _fine_lock: object = field(default_factory=threading.Lock, repr=False, compare=False)
 
     def fine_store(self):
-        """The fine stain store of this bake's mesh (one for every effect that writes one)."""
-        if self.fine is None:
-            from stainbake.fine import FineStore
+        """The fine stain store of this bake's mesh (one for every effect that writes one; made
+        once even when effects expose at once)."""
+        with self._fine_lock:
+            if self.fine is None:
+                from stainbake.fine import FineStore
 
-            vertices, faces = self.mesh
-            self.fine = FineStore.from_mesh(vertices, faces, self.fine_cell, seed=self.seed, device=self.device)
+                vertices, faces = self.mesh
+                self.fine = FineStore.from_mesh(vertices, faces, self.fine_cell, seed=self.seed, device=self.device)
         return self.fine
 
     def surface_input(self, name: str, default: float) -> np.ndarray:
@@ -129,8 +133,9 @@ def _run(job, inputs, progress):
     out = Exposure(spec=spec, fields={"area": area.astype(np.float32)},
                    report={"seconds_of_simulated_rain": context.seconds, "rain_mm": job.scene.world.rain_mm,
                            "cells": int(len(water.cells)), "window_s": window})
-    for effect, params in enabled(in_stage(job.scene.effects, "expose")):
-        result = effect.expose(params, context)
+    effects = enabled(in_stage(job.scene.effects, "expose"))
+    beside = str(job.device).startswith("cuda")       # on a CPU the drops' kernels need the cores
+    for (effect, params), result in zip(effects, expose_effects(effects, context, beside)):
         out.fields.update(result.get("fields", {}))
         for kind, terms in ([(effect.channel_names[0], result["ledger"])] if "ledger" in result else []):
             out.ledgers[kind] = close(terms)
@@ -138,6 +143,29 @@ def _run(job, inputs, progress):
     out.fine = context.fine
     progress(1.0)
     return out
+
+
+def expose_effects(effects: list, context: Context, beside: bool = True) -> list[dict]:
+    """Each effect's :meth:`~stainbake.effects.base.Effect.expose` result, in order.  With
+    ``beside``, those that may (``expose_in_thread``) run in worker threads while this thread
+    runs the others (the dirt effects' host solves beside the rivulets' device loop, which
+    waits on the GPU; on a 2-core CPU the same took the drops' kernels 3.8 s longer for 1 s of
+    dirt: the bake passes beside on CUDA only): the same results as one after the other, as
+    no effect reads another's."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from stainbake.sim.threads import cpu_threads
+
+    beside = [i for i, (effect, _) in enumerate(effects) if beside and effect.expose_in_thread]
+    results: list = [None] * len(effects)
+    with ThreadPoolExecutor(max(1, min(len(beside), cpu_threads()))) as pool:
+        futures = {i: pool.submit(effects[i][0].expose, effects[i][1], context) for i in beside}
+        for i, (effect, params) in enumerate(effects):
+            if i not in futures:
+                results[i] = effect.expose(params, context)
+        for i, future in futures.items():
+            results[i] = future.result()
+    return results
 
 
 def _encode(exposure: Exposure):
