@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
-
-import numpy as np
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Callable
+
+import numpy as np
 
 from stainbake import interrupt
 from stainbake.cache import Cache, stage_key
@@ -200,7 +200,6 @@ class Pipeline:
             rec.status = "miss"
         result.artifacts[name] = artifact
         return artifact
-
 
     def _finish_writes(self, result: RunResult, cancel: bool = False) -> None:
         """Wait for the cache writes (``cancel``: drop those not yet begun); a write that failed

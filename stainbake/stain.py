@@ -152,12 +152,16 @@ def water_channels(smooth: dict[str, np.ndarray], surface: np.ndarray, spec: Gri
 #: Fields blurred at once on a GPU (each holds two float32 copies of a two-sided field there).
 BLUR_BATCH = 4
 
+#: A field whose name starts so is signed (the flow vector's components): blurred as it is;
+#: every other field is clamped at 0 first.
+SIGNED_PREFIX = "flow_"
+
 
 def blur_fields(fields: dict[str, np.ndarray], surface: np.ndarray, blur_cells: float,
                 device: str = "cpu") -> dict[str, np.ndarray]:
     """Each (sides, nx, ny, nz) field cleaned (NaN -> 0, negatives -> 0 unless its name starts
-    with ``flow_``) and blurred over ``surface`` (normalised convolution within each side, sigma
-    ``blur_cells`` cells), float32.  On a CUDA device the blur runs there in batches of
+    with :data:`SIGNED_PREFIX`) and blurred over ``surface`` (normalised convolution within each
+    side, sigma ``blur_cells`` cells), float32.  On a CUDA device the blur runs there in batches of
     :data:`BLUR_BATCH` fields (:mod:`stainbake.kernels.blur`: scipy's filter, float64 sums);
     on the CPU in scipy, several fields at once (scipy frees the GIL)."""
     from stainbake.sim.threads import gaussian_blur, map_in_threads
@@ -168,7 +172,7 @@ def blur_fields(fields: dict[str, np.ndarray], surface: np.ndarray, blur_cells: 
 
     def blurred(item):
         k, v = item
-        return _masked_blur(np.nan_to_num(v if k.startswith("flow_") else np.maximum(v, 0.0)).astype(np.float32),
+        return _masked_blur(np.nan_to_num(v if k.startswith(SIGNED_PREFIX) else np.maximum(v, 0.0)).astype(np.float32),
                             surface, blur_cells, weight)
 
     return dict(zip(fields, map_in_threads(blurred, list(fields.items()))))
@@ -200,7 +204,7 @@ def _blur_on_device(fields: dict[str, np.ndarray], surface: np.ndarray, sigma: f
         part = names[start:start + BLUR_BATCH]
         values = wp.array(np.stack([np.asarray(fields[n], np.float32) for n in part]).reshape((-1,) + shape),
                           dtype=float, device=device)
-        keeps_sign = wp.array([int(n.startswith(kernels.SIGNED_PREFIX)) for n in part], dtype=wp.int32, device=device)
+        keeps_sign = wp.array([int(n.startswith(SIGNED_PREFIX)) for n in part], dtype=wp.int32, device=device)
         wp.launch(kernels.masked_fields, dim=values.shape, inputs=[values, keeps_sign, mask, sides], device=device)
         values = blur(values)
         wp.launch(kernels.normalise, dim=values.shape, inputs=[values, weight, mask, sides], device=device)

@@ -340,7 +340,7 @@ class Rivulets(Effect):
     expose_in_thread = False          # drives the device for tens of seconds: the bake's thread
 
     def expose(self, p: Params, context) -> dict:
-        from stainbake.drops import DropMesh, DropParams, DropSim
+        from stainbake.drops import DropMesh, DropParams, DropSim, spatial_order
 
         clock = time.perf_counter()
         phases = {}                                     # s: where the effect's time goes
@@ -415,8 +415,6 @@ class Rivulets(Effect):
         wetted = float(face_area.sum())
         spread = math.sqrt(wetted / max(len(points), 1))
         steps = max(int(math.ceil(p.duration / params.dt / p.waves)), 1)
-        from stainbake.drops import spatial_order
-
         for wave in np.array_split(np.arange(len(points)), p.waves):
             wave = wave[spatial_order(points[wave])]    # neighbouring threads, neighbouring drops
             if len(wave):

@@ -15,11 +15,6 @@ import warp as wp
 
 wp.set_module_options({"fuse_fp": False})
 
-#: A field whose name starts so is signed (flow vector components): kept as is; every other
-#: field is clamped at 0 before the blur (as stainbake.stain.build_stain_volume does on the host).
-SIGNED_PREFIX = "flow_"
-
-
 def gaussian_weights(sigma: float, truncate: float = 4.0) -> np.ndarray:
     """scipy.ndimage's 1D Gaussian for ``sigma`` (cells): 2 r + 1 float64 weights summing to 1,
     r = int(truncate sigma + 0.5)."""

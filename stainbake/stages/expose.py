@@ -156,10 +156,10 @@ def expose_effects(effects: list, context: Context, beside: bool = True) -> list
 
     from stainbake.sim.threads import cpu_threads
 
-    beside = [i for i, (effect, _) in enumerate(effects) if beside and effect.expose_in_thread]
+    threaded = [i for i, (effect, _) in enumerate(effects) if beside and effect.expose_in_thread]
     results: list = [None] * len(effects)
-    with ThreadPoolExecutor(max(1, min(len(beside), cpu_threads()))) as pool:
-        futures = {i: pool.submit(effects[i][0].expose, effects[i][1], context) for i in beside}
+    with ThreadPoolExecutor(max(1, min(len(threaded), cpu_threads()))) as pool:
+        futures = {i: pool.submit(effects[i][0].expose, effects[i][1], context) for i in threaded}
         for i, (effect, params) in enumerate(effects):
             if i not in futures:
                 results[i] = effect.expose(params, context)
