@@ -3,8 +3,8 @@
     python benchmarks/bench_sim.py [--sizes 8000,64000,512000,2000000] [--devices cpu,cuda]
     stainbake bench sim ...
 
-A block of water resting on a plane (particle spacing l0, h = 2 l0: ~30 neighbours in the bulk)
-is stepped with all effects (rain, adhesion, insoluble and soluble dirt, evaporation, wind).
+A block of water in a closed tank that fits it (particle spacing l0, h = 2 l0: ~30 neighbours
+in the bulk; it settles and stays, so the counts hold while it is timed) is stepped with all effects (rain, adhesion, insoluble and soluble dirt, evaporation, wind).
 Each size and device: warm-up chunks (compilation, graph capture), then the median of many
 synchronised chunks of ``CHUNK_STEPS`` substeps as a bake runs them (on CUDA: CUDA graphs, the
 per-chunk sort by cell and the host read-back included), and the same chunks launched eagerly.
@@ -28,19 +28,19 @@ import numpy as np
 import warp as wp
 
 from stainbake.grid import GridSpec
-from stainbake.sim.analytic import plane, sdf_grid
+from stainbake.sim.analytic import container, sdf_grid
 from stainbake.effects import default_effects
 from stainbake.sim.settings import SimSettings
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ALL_EFFECTS = ("adhesion", "insoluble_dirt", "soluble_dirt", "evaporation", "wind")
-KERNELS = ("sort_by_cell", "advance_clock", "emit", "hash_grid_build", "pack_positions", "density", "forces",
+KERNELS = ("sort_by_cell", "advance_clock", "emit", "cell_grid", "pack_positions", "density", "forces",
            "exchange", "finish")
 
 
 def water_block(n: int, l0: float) -> tuple[np.ndarray, float, float]:
-    """``n`` particle positions on a cubic lattice of spacing l0 resting on z = 0: (n, 3) m,
-    the domain's width and the block's height (m)."""
+    """``n`` particle positions on a cubic lattice of spacing l0 resting on z = 0, centred on
+    x = y = 0: (n, 3) m, the block's width and height (m)."""
     side_x = max(1, round((4 * n) ** (1 / 3)))           # a slab twice as wide as it is tall
     side_z = max(1, math.ceil(n / side_x ** 2))
     idx = np.arange(n)
@@ -48,30 +48,34 @@ def water_block(n: int, l0: float) -> tuple[np.ndarray, float, float]:
     y = ((idx // side_x) % side_x + 0.5) * l0
     z = (idx // (side_x * side_x) + 0.6) * l0
     pos = np.stack([x, y, z], axis=1) - np.array([0.5 * side_x * l0, 0.5 * side_x * l0, 0.0])
-    # the domain is twice as wide as the block: it slumps and spreads, but stays inside
-    return pos.astype(np.float32), 2 * side_x * l0 + 4 * l0, side_z * l0
+    return pos.astype(np.float32), side_x * l0, side_z * l0
 
 
 def make_solver(n: int, device: str, l0: float = 0.01, shuffled: bool = False, slots: int | None = None):
-    """The block of ``n`` particles in a solver of ``slots`` slots (default n; a bake's are
-    mostly free); ``shuffled``: in random slot order (as rain arrives), else in lattice order
-    (already sorted along x, then y, then z)."""
+    """The block of about ``n`` particles in a closed tank that fits it (rounded inner edges,
+    radius > h; lattice points too close to them left out, so a few fewer than n), in a solver
+    of ``slots`` slots (default: as many as particles; a bake's are mostly free).  The water
+    settles and stays: the live and neighbour counts hold while it is timed.  ``shuffled``: in
+    random slot order (as rain arrives), else in lattice order (along x, then y, then z)."""
     from stainbake.sim.solver import Solver
 
     pos, width, height = water_block(n, l0)
-    if shuffled:
-        pos = pos[np.random.default_rng(0).permutation(len(pos))]
-    half = 0.5 * width
-    lo = np.array([-half, -half, -4 * l0])
-    hi = np.array([half, half, height + 8 * l0])
+    half = 0.5 * width + 0.5 * l0                     # the walls l0 beyond the outer lattice points
+    tank = container((-half, -half, 0.0), (half, half, height + 6 * l0), radius=2.5 * l0)
+    lo = np.array([-half, -half, 0.0]) - 3 * l0
+    hi = np.array([half, half, height + 6 * l0]) + 3 * l0
     voxel = 2 * l0
     spec = GridSpec.around(lo, hi, int(math.ceil((hi - lo).max() / voxel)) + 1, 0.0)
-    wall = sdf_grid(plane((0, 0, 0), (0, 0, 1)), spec, far=8 * l0)
+    wall = sdf_grid(tank, spec, far=8 * l0)
+    d, _ = tank(pos.astype(np.float64))
+    pos = pos[d > 0.45 * l0]
+    if shuffled:
+        pos = pos[np.random.default_rng(0).permutation(len(pos))]
     surface = GridSpec.around(lo, hi, int(math.ceil((hi - lo).max() / (2 * voxel))) + 1, 0.0)
     effects = default_effects(*ALL_EFFECTS)
     effects["rain"] = type(effects["rain"])(rate=0.0)    # the block is the water: no new rain
-    settings = SimSettings(particle_spacing=l0, max_particles=slots or n, duration=1.0,
-                           hash_grid_dim=min(256, max(32, int(round(width / (2 * l0))))))
+    settings = SimSettings(particle_spacing=l0, max_particles=slots or len(pos), duration=1.0,
+                           hash_grid_dim=min(256, max(32, int(round((hi - lo).max() / (2 * l0))))))
     solver = Solver(wall, surface, settings, effects, seed=0, device=device)
     solver.place(pos)
     return solver
@@ -163,8 +167,9 @@ def time_chunks(solver, device: str, repeats: int, graphs: bool) -> float:
 
 def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]:
     """Median seconds per substep of each launch (synchronised around each one), of the
-    hash-grid build and of one sort by cell: where a substep's time goes."""
-    original_launch, original_build = solver.launch, solver.particles.grid.build
+    cell grid's build (its keys, sort and bounds together) and of one sort by cell: where a
+    substep's time goes."""
+    original_launch, original_build = solver.launch, solver.particles.build_cells
     samples: dict[str, list[float]] = {}
 
     def timed(name, fn, *args):
@@ -177,13 +182,13 @@ def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]
     original_split = solver.launch_split
     solver.launch = lambda kernel, dim, inputs: timed(kernel.key.split("__")[-1], original_launch, kernel, dim, inputs)
     solver.launch_split = lambda kernel, inputs: timed(kernel.key.split("__")[-1], original_split, kernel, inputs)
-    solver.particles.grid.build = lambda x, h: timed("hash_grid_build", original_build, x, h)
+    solver.particles.build_cells = lambda: timed("cell_grid", original_build)
     try:
         for _ in range(repeats):
             solver._record_step()
     finally:
         solver.launch, solver.launch_split = original_launch, original_split
-        solver.particles.grid.build = original_build
+        solver.particles.build_cells = original_build
     parts = {k: statistics.median(v) * len(v) / repeats for k, v in samples.items()}
     sort = []
     for _ in range(repeats):
@@ -196,13 +201,11 @@ def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]
     return parts
 
 
-#: Tuning variants (--variants): solver switches, and whether the block starts shuffled.
+#: Tuning variants (--variants): what each changes on a fresh solver (the block is timed in
+#: lattice and in shuffled order).
 VARIANTS = {
-    "sorted, grid order (default)": {},
-    "sorted, slot order": {"grid_order": 0},
-    "unsorted, grid order": {"sort_particles": False},
-    "unsorted, slot order": {"sort_particles": False, "grid_order": 0},
-    "sorted, cell h/2": {"grid_cell": 0.5},
+    "default": lambda solver: None,
+    "slots not sorted each chunk": lambda solver: setattr(solver, "sort_particles", False),
 }
 
 
@@ -211,13 +214,12 @@ def variant_table(sizes: list[int], device: str, repeats: int) -> list[str]:
     lines = ["", f"Variants on {device} (ms / substep as a bake runs them; neighbours in brackets):", "",
              "| variant | order | " + " | ".join(f"{n}" for n in sizes) + " |",
              "|---|---|" + "---|" * len(sizes)]
-    for name, switches in VARIANTS.items():
+    for name, change in VARIANTS.items():
         for shuffled in (False, True):
             cells = []
             for n in sizes:
                 solver = make_solver(n, device, shuffled=shuffled)
-                for key, value in switches.items():
-                    setattr(solver, key, value * solver.h if key == "grid_cell" else value)
+                change(solver)
                 seconds = time_chunks(solver, device, repeats, graphs=True)
                 solver.sample_diagnostics()
                 cells.append(f"{seconds * 1e3:.3f} ({solver.neighbour_samples[-1]:.1f})")
@@ -310,13 +312,15 @@ def run(argv=None) -> int:
             launches = sum(solver.launches.values()) - before
             overhead = launch_overhead(device, launches)
             repeats = args.repeats if device != "cpu" else max(2, min(args.repeats, int(1e5 // n)))
+            solver.sample_diagnostics()
             seconds = time_chunks(solver, device, repeats, graphs=True)
+            solver.sample_diagnostics()
             eager = time_chunks(solver, device, repeats, graphs=False) if device != "cpu" else seconds
             parts = kernel_breakdown(solver, device, repeats=min(repeats, 10))
             breakdown[(device, n)] = parts
-            solver.sample_diagnostics()
-            live = solver.live_samples[-1]
-            neighbours = solver.neighbour_samples[-1] if solver.neighbour_samples else float("nan")
+            # the live and neighbour counts while the graphs were timed (the mean of before and after)
+            live = round(statistics.mean(solver.live_samples[-2:]))
+            neighbours = statistics.mean(solver.neighbour_samples[-2:]) if solver.neighbour_samples else float("nan")
             ns = seconds * 1e9 / max(live, 1)
             if device == "cpu":
                 cpu_ns[n] = ns

@@ -16,6 +16,7 @@ import functools
 
 import warp as wp
 
+from stainbake.kernels.cells import Cells, grid_point, row_span
 from stainbake.kernels.clock import COUNT_EMIT, COUNT_FIRST, COUNT_STEPS, TIME_NOW, Clock
 from stainbake.kernels.field import WallField, sample_wall
 from stainbake.kernels.order import parked_position as parked_position_at
@@ -163,9 +164,11 @@ def visc_lap(r: float, h: float, coef: float) -> float:
     return coef * (h - r)
 
 
-#: Neighbours a particle's list holds (``density`` writes it, ``forces`` reads it: the hash
-#: grid is walked once a substep, not twice).  A bulk particle has ~30 (h = 2 l0); one with
-#: more than this walks the hash grid again in ``forces`` (same neighbours, same order).
+#: Neighbours a particle's list holds (``density`` writes it, ``forces`` reads it: the cells
+#: are walked once a substep, not twice).  A bulk particle has ~30 (h = 2 l0); one with more
+#: than this walks the cells again in ``forces`` (same neighbours, same order).  The list is
+#: (NEIGHBOUR_SLOTS, n) by sorted position, so the threads of a warp read and write it
+#: together in whole cache lines.
 NEIGHBOUR_SLOTS = wp.constant(48)
 
 
@@ -216,15 +219,6 @@ def slot_of_thread(tid: int, part: int, parts: int) -> int:
     as many live particles wherever they sit among the slots; parts = 1: slot = tid."""
     block = tid // SPLIT_BLOCK
     return (block * parts + part) * SPLIT_BLOCK + tid - block * SPLIT_BLOCK
-
-
-@wp.func
-def particle_of_thread(grid: wp.uint64, grid_order: int, tid: int) -> int:
-    """The particle thread ``tid`` works on: the hash grid's order (grid_order = 1) or the
-    slots' own order (0; they are sorted by cell every chunk)."""
-    if grid_order != 0:
-        return wp.hash_grid_point_id(grid, tid)
-    return tid
 
 
 @wp.func
@@ -326,12 +320,12 @@ def in_domain(fluid: Fluid, x: wp.vec3) -> bool:
 # --- kernels that do not depend on the effect set ---------------------------------------------
 
 @wp.kernel(enable_backward=False)
-def pack_positions(x: wp.array(dtype=wp.vec3), pos4: wp.array(dtype=wp.vec4)):
-    """pos4 = (x, 0): the positions as one 16-byte load each for the neighbour loops (`density`
-    fills in the w component)."""
-    i = wp.tid()
-    xi = x[i]
-    pos4[i] = wp.vec4(xi[0], xi[1], xi[2], 0.0)
+def pack_positions(cells: Cells, x: wp.array(dtype=wp.vec3), pos4: wp.array(dtype=wp.vec4)):
+    """pos4[k] = (x of the slot at sorted position k, 0): the positions in cell order, one
+    16-byte load each for the neighbour walks (`density` fills in the w component)."""
+    k = wp.tid()
+    xi = x[cells.order[k]]
+    pos4[k] = wp.vec4(xi[0], xi[1], xi[2], 0.0)
 
 
 @wp.kernel(enable_backward=False)
@@ -345,18 +339,25 @@ def park_all(fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3
 
 
 @wp.kernel(enable_backward=False)
-def count_neighbours(grid: wp.uint64, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+def count_neighbours(cells: Cells, pos4: wp.array(dtype=wp.vec4), alive: wp.array(dtype=int),
                      h: float, out: wp.array(dtype=int)):
-    """Neighbours within h (self excluded) of each live particle; -1 for free slots."""
-    i = wp.tid()
+    """Neighbours within h (self excluded) of each live particle, by slot; -1 for free slots
+    (cells and pos4 as `density` sees them)."""
+    k = wp.tid()
+    i = cells.order[k]
     if alive[i] != 1:
         out[i] = -1
         return
-    xi = x[i]
+    p = pos4[k]
+    xi = wp.vec3(p[0], p[1], p[2])
+    q = grid_point(cells, xi)
     count = int(0)
-    for j in wp.hash_grid_query(grid, xi, h):
-        if j != i and wp.length_sq(x[j] - xi) < h * h:
-            count += 1
+    for seg in range(cells.segments):
+        span = row_span(cells, q, seg // 2, seg % 2)
+        for kj in range(span[0], span[1]):
+            pj = pos4[kj]
+            if kj != k and wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi) < h * h:
+                count += 1
     out[i] = count
 
 
@@ -432,41 +433,46 @@ def make_kernels(module: str, Fx, hooks: dict):
             wp.static(EMIT[k])(i, w, fx)
 
     @kernel
-    def density(grid: wp.uint64, grid_order: int, part: int, parts: int, fluid: Fluid, tables: Tables, field: WallField,
+    def density(cells: Cells, fluid: Fluid, part: int, parts: int, tables: Tables, field: WallField,
                 x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                 rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
                 wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int),
                 pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
                 neighbours: wp.array2d(dtype=int), neighbour_count: wp.array(dtype=int)):
         """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0.
-        Lists the neighbours j != i within h in hash-grid order, (n, NEIGHBOUR_SLOTS), and their
-        number (which may exceed the slots: ``forces`` then walks the grid itself).
-        Neighbour positions come from pos4 = (x, .) (`pack_positions`); packs what `forces` reads
-        of each neighbour into two 16-byte loads: pos4 = (x, p / rho^2), vel4 = (v, rho).  (A
-        neighbour may read pos4[i] while it is rewritten: its x part does not change.)  Launch
-        ``part`` of ``parts`` (:func:`slot_of_thread`; the CPU runs the parts at once,
-        :mod:`stainbake.sim.threads`)."""
-        slot = slot_of_thread(wp.tid(), part, parts)
-        if slot >= x.shape[0]:
+        Thread k takes the particle at sorted position k (slot ``cells.order[k]``) and walks
+        the cells around it (:func:`~stainbake.kernels.cells.row_span`); lists the neighbours
+        j != i within h by sorted position in walk order, (NEIGHBOUR_SLOTS, n) column k, and
+        their number (which may exceed the slots: ``forces`` then walks the cells itself).
+        Neighbour positions come from pos4 = (x, .) in sorted order (`pack_positions`); packs
+        what `forces` reads of each neighbour into two 16-byte loads: pos4 = (x, p / rho^2),
+        vel4 = (v, rho).  (A neighbour may read pos4[k] while it is rewritten: its x part does
+        not change.)  Launch ``part`` of ``parts`` (:func:`slot_of_thread`; the CPU runs the
+        parts at once, :mod:`stainbake.sim.threads`)."""
+        k = slot_of_thread(wp.tid(), part, parts)
+        if k >= x.shape[0]:
             return
-        i = particle_of_thread(grid, grid_order, slot)
+        i = cells.order[k]
         if alive[i] != 1:
-            vel4[i] = wp.vec4(0.0, 0.0, 0.0, 0.0)
+            vel4[k] = wp.vec4(0.0, 0.0, 0.0, 0.0)
             return
         xi = x[i]
         h = fluid.h
         r_sum = float(0.0)
         listed = int(0)
-        for j in wp.hash_grid_query(grid, xi, h):
-            pj = pos4[j]
-            r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
-            if r2 < h * h:
-                r_sum += poly6(r2, h, fluid.poly6_coef)
-                if j != i:
-                    if listed < NEIGHBOUR_SLOTS:
-                        neighbours[i, listed] = j
-                    listed += 1
-        neighbour_count[i] = listed
+        q = grid_point(cells, xi)
+        for seg in range(cells.segments):          # a run-time bound: the body is not unrolled
+            span = row_span(cells, q, seg // 2, seg % 2)
+            for kj in range(span[0], span[1]):
+                pj = pos4[kj]
+                r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
+                if r2 < h * h:
+                    r_sum += poly6(r2, h, fluid.poly6_coef)
+                    if kj != k:
+                        if listed < NEIGHBOUR_SLOTS:
+                            neighbours[listed, k] = kj
+                        listed += 1
+        neighbour_count[k] = listed
         value = fluid.mass * r_sum
         ws = sample_wall(field, xi)
         d = ws[0]
@@ -478,12 +484,12 @@ def make_kernels(module: str, Fx, hooks: dict):
         p = tait_pressure(value, fluid.rho0, fluid.tait_b)
         pressure[i] = p
         wall[i] = ws
-        pos4[i] = wp.vec4(xi[0], xi[1], xi[2], p / (value * value))
+        pos4[k] = wp.vec4(xi[0], xi[1], xi[2], p / (value * value))
         vi = v[i]
-        vel4[i] = wp.vec4(vi[0], vi[1], vi[2], value)
+        vel4[k] = wp.vec4(vi[0], vi[1], vi[2], value)
 
     @kernel
-    def forces(grid: wp.uint64, grid_order: int, part: int, parts: int, fluid: Fluid, tables: Tables, field: WallField,
+    def forces(cells: Cells, fluid: Fluid, part: int, parts: int, tables: Tables, field: WallField,
                surf: Surface,
                clock: Clock, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                alive: wp.array(dtype=int), rho: wp.array(dtype=float),
@@ -495,21 +501,21 @@ def make_kernels(module: str, Fx, hooks: dict):
                falling: wp.array(dtype=int), neighbours: wp.array2d(dtype=int),
                neighbour_count: wp.array(dtype=int), fx: Fx):
         """Pressure, viscosity, wall and effect forces over the neighbours ``density`` listed
-        (the hash grid again for a particle with more than the list holds); symplectic Euler; speed cap; projection
+        (the cells again for a particle with more than the list holds); symplectic Euler; speed cap; projection
         out of the wall; the contact cell (-1 when d >= r_c) at the new position, and the
         effects' contact hooks there.  The new state goes to x_out, v_out (live particles only;
         `finish` copies it back); the largest speed and acceleration to stats (read by the next
-        substep's clock).  A raindrop still falling (``falling[i]`` = 1: no neighbour and no wall
+        substep's clock).  Thread k takes sorted position k, as `density`.  A raindrop still falling (``falling[i]`` = 1: no neighbour and no wall
         within h since its emission) is at its terminal velocity, gravity balanced by air drag:
         it keeps its emission velocity; its first neighbour or wall ends that for good.  Launch
         ``part`` of ``parts``, as `density`."""
         dt = clock.dt[0]
         if dt <= 0.0:
             return
-        slot = slot_of_thread(wp.tid(), part, parts)
-        if slot >= x.shape[0]:
+        k = slot_of_thread(wp.tid(), part, parts)
+        if k >= x.shape[0]:
             return
-        i = particle_of_thread(grid, grid_order, slot)
+        i = cells.order[k]
         if alive[i] != 1:
             cell[i] = -1
             return
@@ -524,18 +530,21 @@ def make_kernels(module: str, Fx, hooks: dict):
         f_av = wp.vec3(0.0, 0.0, 0.0)
         h2 = h * h
         found = int(0)
-        listed = neighbour_count[i]
-        # pos4[j] = (x_j, p_j / rho_j^2), vel4[j] = (v_j, rho_j): two 16-byte loads a neighbour
+        listed = neighbour_count[k]
+        # pos4[j] = (x_j, p_j / rho_j^2), vel4[j] = (v_j, rho_j) by sorted position: two 16-byte loads a neighbour
         if listed <= NEIGHBOUR_SLOTS:
-            for k in range(listed):
-                j = neighbours[i, k]
+            for m in range(listed):
+                j = neighbours[m, k]
                 f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j],
                                                  f_p, f_v, f_av, found)
         else:
-            for j in wp.hash_grid_query(grid, xi, h):
-                if j != i:
-                    f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j],
-                                                     f_p, f_v, f_av, found)
+            q = grid_point(cells, xi)
+            for seg in range(cells.segments):
+                span = row_span(cells, q, seg // 2, seg % 2)
+                for j in range(span[0], span[1]):
+                    if j != k:
+                        f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j],
+                                                         vel4[j], f_p, f_v, f_av, found)
         # force densities: f_p = -rho_i sum_j m (p_i/rho_i^2 + p_j/rho_j^2) grad W (standard
         # symmetric WCSPH form; Muller's (p_i + p_j)/(2 rho_j) gives half the gradient)
         f_p = (rho_i * fluid.mass) * f_p

@@ -2,6 +2,8 @@
 
 Slots are re-sorted by grid cell at the start of every chunk (:meth:`Particles.sort_by_cell`),
 so a slot index names a particle only until then; ``emission`` names it for its whole life.
+Every substep sorts the particles by cell again for the neighbour walks (:meth:`Particles.build_cells`:
+sorted positions, not slots, which stay where they are within a chunk).
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from stainbake.kernels import cells as cell_grid
 from stainbake.kernels import order, sph
 
 
@@ -17,10 +20,11 @@ class Particles:
 
     x, v (m, m/s) and their next values; alive (0 free, 1 live, 2 non-finite); age (s); water
     (kg, float64); emission (the particle's id); falling (1: a raindrop still at its
-    terminal velocity, see sph.forces); rho, pressure, wall samples (d, n), packed
-    neighbour state pos4 = (x, p/rho^2), vel4 = (v, rho), the neighbour lists (n, 48) and
-    counts density writes for forces, contact cell; the free-slot stack;
-    the water ledger ``book`` (sph.BOOK_*), counters and per-step stats.
+    terminal velocity, see sph.forces); rho, pressure, wall samples (d, n), contact cell; the
+    cell grid ``cells`` (:mod:`stainbake.kernels.cells`) and, by its sorted positions, the
+    packed neighbour state pos4 = (x, p/rho^2), vel4 = (v, rho) and the neighbour lists
+    (48, n) and counts `density` writes for `forces`; the free-slot stack; the water ledger
+    ``book`` (sph.BOOK_*), counters and per-step stats.
     """
 
     def __init__(self, n: int, model, sim, hash_grid_dim: int):
@@ -38,17 +42,15 @@ class Particles:
         self.rho = zeros("rho", n, float)
         self.pressure = zeros("pressure", n, float)
         self.wall_sample = zeros("wall_sample", n, wp.vec4)
-        self.pos4 = zeros("pos4", n, wp.vec4)        # (x, p / rho^2) for neighbour loops
-        self.vel4 = zeros("vel4", n, wp.vec4)        # (v, rho)
-        self.neighbours = zeros("neighbour_list", (n, sph.NEIGHBOUR_SLOTS), int)   # density -> forces
-        self.neighbour_count = zeros("neighbour_count", n, int)
+        self.pos4 = zeros("pos4", n, wp.vec4)        # (x, p / rho^2) by sorted position
+        self.vel4 = zeros("vel4", n, wp.vec4)        # (v, rho) by sorted position
+        self.neighbours = zeros("neighbour_list", (sph.NEIGHBOUR_SLOTS, n), int)   # density -> forces
+        self.neighbour_count = zeros("neighbour_count", n, int)                    # by sorted position
         self.cell = zeros("cell", n, int)
         self.last_cell = zeros("last_cell", n, int)   # contact cell last substep, -(k+2) airborne since k, -1 never
         self.falling = zeros("falling", n, int)       # 1: a raindrop still at its terminal velocity
         self.free_stack = zeros("free_stack", n, int)
         self.free_top = zeros("free_top", 1, int)
-        self.sort_keys = zeros("sort_keys", 2 * n, int)   # radix sort needs 2n
-        self.sort_perm = zeros("sort_perm", 2 * n, int)
         self.scratch64 = zeros("scratch64", n, wp.float64)
         self.book = zeros("book", sph.BOOK_SIZE, wp.float64)
         self.counters = zeros("counters", sph.COUNT_SIZE, int)
@@ -56,9 +58,7 @@ class Particles:
         self.penetration = zeros("penetration", 1, float)
         launch(sph.park_all, n, [model.fluid, self.x, self.v, self.alive])
         self.next_placed_id = -1          # emission numbers of placed particles: -1, -2, ...
-        self.grid = wp.HashGrid(hash_grid_dim, hash_grid_dim, hash_grid_dim, device=device)
-        if wp.get_device(device).is_cuda:
-            self.grid.reserve(n)          # no allocation inside a captured graph
+        self.cells = self.make_cells(hash_grid_dim, model.h)
         self.rebuild_free_stack(np.zeros(n, np.int32))
         #: per-particle arrays of the effects that carry over between substeps
         self.effect_arrays: list[wp.array] = []
@@ -68,28 +68,51 @@ class Particles:
         return [self.x, self.v, self.alive, self.age, self.water, self.emission,
                 self.last_cell, self.falling] + self.effect_arrays
 
+    def make_cells(self, dim: int, cell: float) -> cell_grid.Cells:
+        """The cell grid (``dim`` cells an axis before the keys wrap, side ``cell`` m >= h, from
+        the domain's lower corner) and its arrays."""
+        zeros = self.sim.zeros
+        c = cell_grid.Cells()
+        c.origin = self.model.fluid.lower
+        c.inv_cell = 1.0 / cell
+        c.dim = int(dim)
+        c.free_key = int(dim) ** 3
+        c.segments = 18
+        c.keys = zeros("cell_keys", 2 * self.n, int)        # the radix sort needs 2n
+        c.order = zeros("cell_order", 2 * self.n, int)
+        c.start = zeros("cell_start", c.free_key, int)
+        c.end = zeros("cell_end", c.free_key, int)
+        return c
+
+    def build_cells(self) -> None:
+        """Sort the slots by the cell of their current position (free slots last) into
+        ``cells.order`` and record each cell's run of sorted positions."""
+        c, n = self.cells, self.n
+        self.sim.launch(cell_grid.cell_keys, n, [c, self.x, self.alive])
+        wp.utils.radix_sort_pairs(c.keys, c.order, n, 0, c.free_key.bit_length())
+        self.sim.launches["radix_sort"] += 1
+        c.start.fill_(-1)
+        self.sim.launch(cell_grid.cell_bounds, n, [c, n])
+
     def sort_by_cell(self, sort: bool = True) -> None:
-        """Quarantine non-finite particles, sort the slots by hash cell (free slots last),
-        permute every carried array and rebuild the free-slot stack.  Values that a substep
-        recomputes (density, pressure, wall samples, contact cells) are not carried; their
-        arrays, and x_next / v_next, serve as the permutation's scratch.  ``sort`` False:
-        quarantine only (the free-slot stack is kept as it is)."""
-        n, h = self.n, self.model.h
-        keys, perm = self.sort_keys, self.sort_perm
-        fluid = self.model.fluid
-        self.sim.launch(order.cell_keys, n, [fluid.lower, 1.0 / h, fluid.park, 2.0 * h,
-                                          self.x, self.v, self.alive, keys, perm])
+        """Quarantine non-finite particles, sort the slots by cell (free slots last), permute
+        every carried array and rebuild the free-slot stack.  Values that a substep recomputes
+        (density, pressure, wall samples, contact cells) are not carried; their arrays, and
+        x_next / v_next, serve as the permutation's scratch.  ``sort`` False: quarantine only
+        (the free-slot stack is kept as it is)."""
+        n = self.n
+        self.sim.launch(order.quarantine, n, [self.model.fluid.park, 2.0 * self.model.h, self.x, self.v, self.alive])
         if not sort:
             return
-        wp.utils.radix_sort_pairs(keys, perm, n)
-        self.sim.launches["radix_sort"] += 1
-        self.sim.launch(order.free_stack_from_sorted, n, [keys, n, self.free_stack, self.free_top])
+        self.build_cells()
+        c = self.cells
+        self.sim.launch(order.free_stack_from_sorted, n, [c.keys, c.free_key, n, self.free_stack, self.free_top])
         scratch = {wp.vec3: [self.x_next, self.v_next], wp.float32: [self.rho], wp.int32: [self.cell],
                    wp.float64: [self.scratch64]}
         for array in self.carried_arrays():
             pool = scratch[array.dtype]
             tmp = pool.pop(0)
-            self.sim.launch(order.gather, n, [perm, array, tmp])
+            self.sim.launch(order.gather, n, [c.order, array, tmp])
             wp.copy(array, tmp)
             pool.append(tmp)
 

@@ -105,11 +105,8 @@ class Solver:
         self.graph_replays = 0
         self._graphs: dict[int, tuple] = {}
         self._warm = False
-        # tuning switches (benchmarks/bench_sim.py --variants): sort slots by cell each chunk;
-        # threads walk particles in the hash grid's order (1) or the slots' (0); grid cell (m)
+        # tuning switch (benchmarks/bench_sim.py --variants): sort the slots by cell each chunk
         self.sort_particles = True
-        self.grid_order = 1
-        self.grid_cell = self.h
 
     def _init_clock(self) -> None:
         """The device clock (time 0, no end: steps run until a run sets one) and the constants of
@@ -257,7 +254,7 @@ class Solver:
             self._record_step()
 
     def _record_step(self) -> None:
-        """Launch one substep: clock, rain, hash grid, density, forces (with the contact hooks),
+        """Launch one substep: clock, rain, cell grid, density, forces (with the contact hooks),
         the effects' exchange (if any), finish."""
         k, p, m = self.kernels, self.particles, self.model
         self.launch(clk.advance_clock, 1, [self.limits, self.clock, p.step_stats])
@@ -266,7 +263,7 @@ class Solver:
                      p.age, p.water, p.emission, p.book, p.counters, p.last_cell, p.falling,
                      self.fx])
         self.compute_density()
-        self.launch_split(k["forces"], [p.grid.id, self.grid_order, m.fluid, m.tables, m.field,
+        self.launch_split(k["forces"], [p.cells, m.fluid, m.tables, m.field,
                                           m.surf, self.clock, p.x, p.v, p.alive, p.rho, p.pressure,
                                           p.wall_sample, p.pos4, p.vel4, p.x_next, p.v_next, p.cell,
                                           p.step_stats, p.penetration, p.counters, p.falling,
@@ -278,13 +275,12 @@ class Solver:
                                           p.free_stack, p.free_top, p.last_cell, self.fx])
 
     def compute_density(self) -> None:
-        """Hash grid over the current positions, then density, pressure, wall samples and each
-        particle's neighbour list (for ``forces``)."""
+        """The cell grid over the current positions, then density, pressure, wall samples and
+        each particle's neighbour list (for ``forces``)."""
         p, m = self.particles, self.model
-        p.grid.build(p.x, self.grid_cell)
-        self.launches["hash_grid_build"] += 1
-        self.launch(sph.pack_positions, self.n, [p.x, p.pos4])
-        self.launch_split(self.kernels["density"], [p.grid.id, self.grid_order, m.fluid, m.tables,
+        p.build_cells()
+        self.launch(sph.pack_positions, self.n, [p.cells, p.x, p.pos4])
+        self.launch_split(self.kernels["density"], [p.cells, m.fluid, m.tables,
                                                       m.field, p.x, p.v, p.alive, p.rho, p.pressure,
                                                       p.wall_sample, p.counters, p.pos4, p.vel4,
                                                       p.neighbours, p.neighbour_count])
@@ -358,13 +354,14 @@ class Solver:
         return self.spinup
 
     def sample_diagnostics(self) -> None:
-        """Record the live count and the mean neighbour count (a hash-grid pass)."""
+        """Record the live count and the mean neighbour count (a pass over the cell grid)."""
         p = self.particles
         nbr = self.arrays.get("neighbours")
         if nbr is None:
             nbr = self.zeros("neighbours", self.n, int)
-        p.grid.build(p.x, self.h)
-        self.launch(sph.count_neighbours, self.n, [p.grid.id, p.x, p.alive, self.h, nbr])
+        p.build_cells()
+        self.launch(sph.pack_positions, self.n, [p.cells, p.x, p.pos4])
+        self.launch(sph.count_neighbours, self.n, [p.cells, p.pos4, p.alive, self.h, nbr])
         counts = nbr.numpy()
         live = counts >= 0
         self.live_samples.append(int(live.sum()))
