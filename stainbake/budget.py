@@ -34,10 +34,9 @@ SURFACE_AREA_FACTOR = 2.0
 
 #: Per particle, the SPH core: x, v and their next values (4 vec3), wall sample and the packed
 #: neighbour state (3 vec4), water f64, age/rho/pressure f32, alive/emission/cell/free-stack
-#: i32, the sort by cell's keys and permutation (2 x 2 i32) and f64 scratch, the hash grid's
-#: per-point sort buffers (4 i32, 2x for radix sort) and the neighbour list with its count
-#: (48 + 1 i32).  Effects add ``Effect.particle_bytes``.
-PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 32 + 49 * 4
+#: i32, the cell grid's keys and order (2 x 2 i32, twice for the radix sort), f64 scratch and
+#: the neighbour list with its count (48 + 1 i32).  Effects add ``Effect.particle_bytes``.
+PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 49 * 4
 
 #: Per stain cell (two-sided: :data:`stainbake.grid.SIDES` slots a cell): on the device, the six
 #: water statistics f32, the flow vector vec3 and the wet-step marker i32 for both sides, and
@@ -98,7 +97,7 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
     sdf_voxels = bricks * BRICK_VOXELS
     cells = acc.resolution ** 3
     texels = bake.texture_size ** 2
-    hash_cells = sim.hash_grid_dim ** 3 * 8                  # cell start/end i32
+    hash_cells = sim.hash_grid_dim ** 3 * 8                  # cell grid's start/end i32
     parts = [
         Part(f"voxelize.resolution={vox.resolution}", sdf_voxels * 16 + table,
              sdf_voxels * (SDF_BYTES_PER_VOXEL - 16) + table),
