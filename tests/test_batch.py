@@ -276,6 +276,16 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _bake_reports(out):
+    """The bake.json files under ``out``, scanned again when a folder being published is renamed
+    under the scan (a staging folder becomes its ready name, then the asset's)."""
+    while True:
+        try:
+            return list(out.rglob("bake.json"))
+        except FileNotFoundError:
+            continue
+
+
 def test_killed_batch_resumes_without_redoing_finished_assets(tmp_path):
     src = good_assets(tmp_path / "src")
     ledge_tower(src / "sub" / "tower2.obj")
@@ -285,7 +295,7 @@ def test_killed_batch_resumes_without_redoing_finished_assets(tmp_path):
            "--jobs", "1", *TINY]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline, children = time.time() + 120, set()
-    while not list(out.rglob("bake.json")):
+    while not _bake_reports(out):
         children |= _descendants(proc.pid)
         assert proc.poll() is None, proc.stderr.read().decode()
         assert time.time() < deadline, "no asset finished in time"
@@ -293,7 +303,7 @@ def test_killed_batch_resumes_without_redoing_finished_assets(tmp_path):
     children |= _descendants(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    finished = {p.parent: p.read_bytes() for p in out.rglob("bake.json")}
+    finished = {p.parent: p.read_bytes() for p in _bake_reports(out)}
     assert 1 <= len(finished) < 4
     deadline = time.time() + 10                            # workers notice and exit too
     while any(_alive(c) for c in children) and time.time() < deadline:

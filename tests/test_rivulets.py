@@ -93,16 +93,19 @@ def streaks_below_block(out, spacing=0.0005, depth=0.3, margin=0.006, level=0.2,
 
 def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes):
     """The wall water the block's top catches drains along the corner where the top meets the
-    wall, down the corners of its sides with the wall, and on down the wall from the block's two
-    lower corners (docs/physics.md 5.5): expected with rain, a streak within 1 cm of each lower
-    corner (x = 0.4 and 0.6 m), each narrower than 15 mm (the rivulet is at most 2 l_c = 5.4 mm
-    wide; the 512 px draft map blurs it) and more than 10x longer than wide (measured: 11.5 mm x
-    the whole 0.3 m looked at, at each corner; the same with the Gibbs pinning and the drip
-    cells as without); with the rain off (control) no streak below the block at all."""
+    wall, down the corners of its sides with the wall, and on down the wall from the block's
+    lower corners (docs/physics.md 5.5): expected with rain, a streak within 1 cm of a lower
+    corner (x = 0.4 or 0.6 m) and none elsewhere below the block, each narrower than 15 mm (the
+    rivulet is at most 2 l_c = 5.4 mm wide; the 512 px draft map blurs it) and more than 10x
+    longer than wide (measured: 11.5-13 mm x the whole 0.3 m looked at); with the rain off
+    (control) no streak below the block at all.  The top is level, so which end of its corner
+    the water leaves by, or both, is the realisation's: measured at the draft preset, seeds 0
+    and 1 drain at the right end only, seed 2 at both (the hash-grid code before 951b026: both on
+    the CPU, the left only on CUDA); three streaks is the strict target below."""
     on = streaks_below_block(bakes[30.0])
-    corners = {c: [s for s in on if abs(s[0] + 0.5 * s[1] - c) < 0.01] for c in BLOCK_X}
-    assert all(corners.values()), on
-    for x, width, length in (s for found in corners.values() for s in found):
+    at_corner = [s for s in on if min(abs(s[0] + 0.5 * s[1] - c) for c in BLOCK_X) < 0.01]
+    assert at_corner and at_corner == on, on
+    for x, width, length in on:
         assert width < 0.015 and length > 10 * width, on
     assert streaks_below_block(bakes[0.0]) == []
 
