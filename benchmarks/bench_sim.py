@@ -204,7 +204,8 @@ def kernel_breakdown(solver, device: str, repeats: int = 10) -> dict[str, float]
 #: Tuning variants (--variants): what each changes on a fresh solver (the block is timed in
 #: lattice and in shuffled order).
 VARIANTS = {
-    "default": lambda solver: None,
+    "one thread a particle": lambda solver: solver.use_row_lanes(False),
+    "9 row lanes a particle": lambda solver: solver.use_row_lanes(True),
     "slots not sorted each chunk": lambda solver: setattr(solver, "sort_particles", False),
 }
 

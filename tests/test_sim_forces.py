@@ -39,12 +39,14 @@ def reference_accelerations(x, v, solver):
     return (f_p + f_v + f_av) / rho[:, None]
 
 
+@pytest.mark.parametrize("rows", [False, True], ids=["thread a particle", "row lanes"])
 @pytest.mark.parametrize("seed, squeeze", [(0, 0.95), (1, 0.95), (2, 0.8)])
-def test_one_substep_matches_brute_force_and_conserves_momentum(monkeypatch, seed, squeeze):
+def test_one_substep_matches_brute_force_and_conserves_momentum(monkeypatch, seed, squeeze, rows):
     """squeeze 0.95: every particle's neighbours fit the list `density` writes for `forces`
     (sph.NEIGHBOUR_SLOTS); 0.8: the block's inner particles have more, and `forces` walks the
-    hash grid for them (both paths asserted taken)."""
-    from stainbake.kernels.sph import NEIGHBOUR_SLOTS
+    cells for them (both paths asserted taken).  rows: the row-lane path (sph.RowSums, CUDA's
+    for small counts), whose per-row lists overflow at 0.8 too (asserted)."""
+    from stainbake.kernels.sph import NEIGHBOUR_SLOTS, ROW_SLOTS
 
     monkeypatch.setattr(solver_module, "GRAVITY", 0.0)
     rng = np.random.default_rng(seed)
@@ -55,11 +57,15 @@ def test_one_substep_matches_brute_force_and_conserves_momentum(monkeypatch, see
     s = SimSettings(particle_spacing=L0, max_particles=len(x), speed_cap=20.0,    # no capping here:
                     dt_max=0.005 if squeeze > 0.9 else 1e-5)               # a short step when squeezed
     solver = Solver(NO_WALL, WALL, s, parse_effects({"rain": {"rate": 0.0}}, "effects"), 0, "cpu")
+    solver.use_row_lanes(rows)
     solver.place(x, v)
     before = by_id(solver.live_state())
     dt = solver.step()
     counts = solver.particles.neighbour_count.numpy()
     assert counts.min() > 0 and (counts.max() > NEIGHBOUR_SLOTS) == (squeeze < 0.9), (counts.min(), counts.max())
+    if rows:
+        per_row = solver.particles.rows.count.numpy()
+        assert (per_row.max() > ROW_SLOTS) == (squeeze < 0.9), per_row.max()
     after = by_id(solver.live_state())
     assert np.array_equal(before["id"], after["id"])
     a_kernel = (after["v"] - before["v"]) / dt

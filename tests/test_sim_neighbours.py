@@ -16,14 +16,17 @@ NO_WALL = sdf_grid(plane((0, 0, -10.0), (0, 0, 1)), WALL)   # d > h everywhere: 
 
 @settings(max_examples=24, deadline=None)
 @given(n=st.integers(1, 400), extent=st.floats(0.03, 0.35), ratio=st.sampled_from([1.5, 2.0, 2.6]),
-       dim=st.sampled_from([3, 4, 32]), corner=st.booleans(), seed=st.integers(0, 2**31 - 1))
-def test_density_and_counts_match_brute_force(n, extent, ratio, dim, corner, seed):
+       dim=st.sampled_from([3, 4, 32]), corner=st.booleans(), rows=st.booleans(),
+       seed=st.integers(0, 2**31 - 1))
+def test_density_and_counts_match_brute_force(n, extent, ratio, dim, corner, rows, seed):
     """dim 3 and 4: cells 3-4 apart share keys on every axis (the walk's rows wrap); corner:
-    the particles sit around the domain's lower corner (negative cell indices too)."""
+    the particles sit around the domain's lower corner (negative cell indices too); rows: the
+    row-lane path (9 threads a particle, CUDA's for small counts)."""
     rng = np.random.default_rng(seed)
     x = rng.uniform(-extent / 2, extent / 2, size=(n, 3)) + (np.array(WALL.origin) if corner else 0.0)
     s = SimSettings(particle_spacing=0.02, smoothing_ratio=ratio, max_particles=n + 7, hash_grid_dim=dim)
     solver = Solver(NO_WALL, WALL, s, parse_effects({"rain": {"rate": 0.0}}, "effects"), 0, "cpu")
+    solver.use_row_lanes(rows)
     solver.place(x)
     solver.compute_density()
     state = solver.live_state()

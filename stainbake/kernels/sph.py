@@ -171,6 +171,29 @@ def visc_lap(r: float, h: float, coef: float) -> float:
 #: together in whole cache lines.
 NEIGHBOUR_SLOTS = wp.constant(48)
 
+#: Rows of cells a neighbour walk visits (:mod:`stainbake.kernels.cells`), and the neighbours
+#: one row's list holds on the row-lane path (:class:`RowSums`; a row with more walks itself).
+ROWS = wp.constant(9)
+ROW_SLOTS = wp.constant(16)
+
+
+@wp.struct
+class RowSums:
+    """The row-lane path for small particle counts: 9 threads a particle, one per row of cells,
+    do the neighbour walks (`density_rows`, `forces_rows`), and `density` and `forces` add the
+    rows' sums in row order instead of walking.  At 8k particles one thread a particle leaves
+    most of a GPU idle behind its ~200 candidates walked one after another.  All (9, n) by
+    sorted position; ``on`` 0: unused (1 x 1 placeholders)."""
+
+    on: int
+    density: wp.array2d(dtype=float)      # sum of W_poly6 over the row's neighbours (self too), 1/m^3
+    count: wp.array2d(dtype=int)          # the row's neighbours j != i
+    lists: wp.array2d(dtype=int)          # (9 ROW_SLOTS, n): row r's in rows r ROW_SLOTS...
+    f_p: wp.array2d(dtype=wp.vec3)        # add_pair's sums over the row (pressure,
+    f_v: wp.array2d(dtype=wp.vec3)        # viscosity,
+    f_av: wp.array2d(dtype=wp.vec3)       # artificial viscosity)
+    found: wp.array2d(dtype=int)          # neighbours within h found by forces_rows
+
 
 @wp.func
 def add_pair(fluid: Fluid, xi: wp.vec3, vi: wp.vec3, pi_over_rho2: float, rho_i: float, h2: float,
@@ -361,6 +384,74 @@ def count_neighbours(cells: Cells, pos4: wp.array(dtype=wp.vec4), alive: wp.arra
     out[i] = count
 
 
+@wp.kernel(enable_backward=False)
+def density_rows(cells: Cells, fluid: Fluid, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
+                 pos4: wp.array(dtype=wp.vec4), rows: RowSums):
+    """Row ``row`` of particle k's walk (launched (ROWS, n)): its W_poly6 sum (self included)
+    and its neighbours' sorted positions, as `density` walks them."""
+    row, k = wp.tid()
+    i = cells.order[k]
+    if alive[i] != 1:
+        return
+    xi = x[i]
+    h = fluid.h
+    q = grid_point(cells, xi)
+    r_sum = float(0.0)
+    listed = int(0)
+    for zpart in range(2):
+        span = row_span(cells, q, row, zpart)
+        for kj in range(span[0], span[1]):
+            pj = pos4[kj]
+            r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
+            if r2 < h * h:
+                r_sum += poly6(r2, h, fluid.poly6_coef)
+                if kj != k:
+                    if listed < ROW_SLOTS:
+                        rows.lists[row * ROW_SLOTS + listed, k] = kj
+                    listed += 1
+    rows.density[row, k] = r_sum
+    rows.count[row, k] = listed
+
+
+@wp.kernel(enable_backward=False)
+def forces_rows(cells: Cells, fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                alive: wp.array(dtype=int), rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
+                pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4), rows: RowSums):
+    """`forces`' pair sums over row ``row`` of particle k's neighbours (launched (ROWS, n)):
+    over the row's list, or the row walked again when it holds more than ROW_SLOTS."""
+    row, k = wp.tid()
+    i = cells.order[k]
+    if alive[i] != 1:
+        return
+    h = fluid.h
+    xi = x[i]
+    vi = v[i]
+    rho_i = rho[i]
+    pi_over_rho2 = pressure[i] / (rho_i * rho_i)
+    f_p = wp.vec3(0.0, 0.0, 0.0)
+    f_v = wp.vec3(0.0, 0.0, 0.0)
+    f_av = wp.vec3(0.0, 0.0, 0.0)
+    found = int(0)
+    listed = rows.count[row, k]
+    if listed <= ROW_SLOTS:
+        for m in range(listed):
+            j = rows.lists[row * ROW_SLOTS + m, k]
+            f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h * h, pos4[j], vel4[j],
+                                             f_p, f_v, f_av, found)
+    else:
+        q = grid_point(cells, xi)
+        for zpart in range(2):
+            span = row_span(cells, q, row, zpart)
+            for j in range(span[0], span[1]):
+                if j != k:
+                    f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h * h, pos4[j],
+                                                     vel4[j], f_p, f_v, f_av, found)
+    rows.f_p[row, k] = f_p
+    rows.f_v[row, k] = f_v
+    rows.f_av[row, k] = f_av
+    rows.found[row, k] = found
+
+
 # --- kernels composed with the effects' hooks -------------------------------------------------
 
 def make_kernels(module: str, Fx, hooks: dict):
@@ -438,8 +529,10 @@ def make_kernels(module: str, Fx, hooks: dict):
                 rho: wp.array(dtype=float), pressure: wp.array(dtype=float),
                 wall: wp.array(dtype=wp.vec4), counters: wp.array(dtype=int),
                 pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
-                neighbours: wp.array2d(dtype=int), neighbour_count: wp.array(dtype=int)):
+                neighbours: wp.array2d(dtype=int), neighbour_count: wp.array(dtype=int), rows: RowSums):
         """rho_i = sum_j m W_poly6 (self included) + Z_rho(d_i); Tait pressure clamped >= 0.
+        With ``rows.on`` the walk was done by `density_rows`: its rows' sums are added in
+        row order instead (the same neighbours; the count is theirs).
         Thread k takes the particle at sorted position k (slot ``cells.order[k]``) and walks
         the cells around it (:func:`~stainbake.kernels.cells.row_span`); lists the neighbours
         j != i within h by sorted position in walk order, (NEIGHBOUR_SLOTS, n) column k, and
@@ -460,18 +553,23 @@ def make_kernels(module: str, Fx, hooks: dict):
         h = fluid.h
         r_sum = float(0.0)
         listed = int(0)
-        q = grid_point(cells, xi)
-        for seg in range(cells.segments):          # a run-time bound: the body is not unrolled
-            span = row_span(cells, q, seg // 2, seg % 2)
-            for kj in range(span[0], span[1]):
-                pj = pos4[kj]
-                r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
-                if r2 < h * h:
-                    r_sum += poly6(r2, h, fluid.poly6_coef)
-                    if kj != k:
-                        if listed < NEIGHBOUR_SLOTS:
-                            neighbours[listed, k] = kj
-                        listed += 1
+        if rows.on != 0:
+            for r in range(ROWS):
+                r_sum += rows.density[r, k]
+                listed += rows.count[r, k]
+        else:
+            q = grid_point(cells, xi)
+            for seg in range(cells.segments):          # a run-time bound: the body is not unrolled
+                span = row_span(cells, q, seg // 2, seg % 2)
+                for kj in range(span[0], span[1]):
+                    pj = pos4[kj]
+                    r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
+                    if r2 < h * h:
+                        r_sum += poly6(r2, h, fluid.poly6_coef)
+                        if kj != k:
+                            if listed < NEIGHBOUR_SLOTS:
+                                neighbours[listed, k] = kj
+                            listed += 1
         neighbour_count[k] = listed
         value = fluid.mass * r_sum
         ws = sample_wall(field, xi)
@@ -499,7 +597,7 @@ def make_kernels(module: str, Fx, hooks: dict):
                cell: wp.array(dtype=int), stats: wp.array(dtype=float),
                penetration: wp.array(dtype=float), counters: wp.array(dtype=int),
                falling: wp.array(dtype=int), neighbours: wp.array2d(dtype=int),
-               neighbour_count: wp.array(dtype=int), fx: Fx):
+               neighbour_count: wp.array(dtype=int), rows: RowSums, fx: Fx):
         """Pressure, viscosity, wall and effect forces over the neighbours ``density`` listed
         (the cells again for a particle with more than the list holds); symplectic Euler; speed cap; projection
         out of the wall; the contact cell (-1 when d >= r_c) at the new position, and the
@@ -532,7 +630,13 @@ def make_kernels(module: str, Fx, hooks: dict):
         found = int(0)
         listed = neighbour_count[k]
         # pos4[j] = (x_j, p_j / rho_j^2), vel4[j] = (v_j, rho_j) by sorted position: two 16-byte loads a neighbour
-        if listed <= NEIGHBOUR_SLOTS:
+        if rows.on != 0:                          # `forces_rows` summed the pairs, a row each
+            for r in range(ROWS):
+                f_p += rows.f_p[r, k]
+                f_v += rows.f_v[r, k]
+                f_av += rows.f_av[r, k]
+                found += rows.found[r, k]
+        elif listed <= NEIGHBOUR_SLOTS:
             for m in range(listed):
                 j = neighbours[m, k]
                 f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j],

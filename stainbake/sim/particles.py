@@ -59,6 +59,7 @@ class Particles:
         launch(sph.park_all, n, [model.fluid, self.x, self.v, self.alive])
         self.next_placed_id = -1          # emission numbers of placed particles: -1, -2, ...
         self.cells = self.make_cells(hash_grid_dim, model.h)
+        self.rows = self.make_rows(False)
         self.rebuild_free_stack(np.zeros(n, np.int32))
         #: per-particle arrays of the effects that carry over between substeps
         self.effect_arrays: list[wp.array] = []
@@ -83,6 +84,23 @@ class Particles:
         c.start = zeros("cell_start", c.free_key, int)
         c.end = zeros("cell_end", c.free_key, int)
         return c
+
+    def make_rows(self, on: bool) -> sph.RowSums:
+        """The row-lane path's arrays (:class:`~stainbake.kernels.sph.RowSums`; ``on`` False:
+        placeholders, the path unused)."""
+        r = sph.RowSums()
+        r.on = int(bool(on))
+        n = self.n if on else 1
+        rows = int(sph.ROWS) if on else 1
+        zeros = self.sim.zeros
+        r.density = zeros("row_density", (rows, n), float)
+        r.count = zeros("row_count", (rows, n), int)
+        r.lists = zeros("row_lists", (rows * int(sph.ROW_SLOTS) if on else 1, n), int)
+        r.f_p = zeros("row_f_p", (rows, n), wp.vec3)
+        r.f_v = zeros("row_f_v", (rows, n), wp.vec3)
+        r.f_av = zeros("row_f_av", (rows, n), wp.vec3)
+        r.found = zeros("row_found", (rows, n), int)
+        return r
 
     def build_cells(self) -> None:
         """Sort the slots by the cell of their current position (free slots last) into

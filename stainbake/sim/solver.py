@@ -37,6 +37,9 @@ from stainbake.sim.threads import SplitLauncher, cpu_threads
 CHUNK_STEPS = 32
 #: Entries of the device dt log; the host reads it before it could wrap.
 DT_LOG_SIZE = 4096
+#: On CUDA, runs of at most this many particle slots take the row-lane path (sph.RowSums: 9
+#: threads a particle for the neighbour walks; measured faster there, BENCHMARKS.md).
+ROW_LANES_MAX_SLOTS = 32768
 #: Spin-up: the water on the wall is compared between successive intervals of this length (s).
 STEADY_INTERVAL = 0.2
 
@@ -76,6 +79,8 @@ class Solver:
         self.h, self.l0, self.mass = model.h, model.l0, model.mass
         self.n = settings.max_particles
         self.particles = Particles(self.n, model, self, settings.hash_grid_dim)
+        if wp.get_device(device).is_cuda and self.n <= ROW_LANES_MAX_SLOTS:
+            self.use_row_lanes(True)
         #: the neighbour passes on the CPU run on all cores (threads.py); CUDA launches whole
         self.split = self.split_launcher(1 if wp.get_device(device).is_cuda else cpu_threads())
         self.surface_inputs = dict(surface_inputs or {})
@@ -107,6 +112,11 @@ class Solver:
         self._warm = False
         # tuning switch (benchmarks/bench_sim.py --variants): sort the slots by cell each chunk
         self.sort_particles = True
+
+    def use_row_lanes(self, on: bool) -> None:
+        """Take the row-lane path (9 threads a particle walk the neighbours, sph.RowSums) or not;
+        before the first chunk (a captured graph keeps the path it was captured with)."""
+        self.particles.rows = self.particles.make_rows(on)
 
     def _init_clock(self) -> None:
         """The device clock (time 0, no end: steps run until a run sets one) and the constants of
@@ -263,11 +273,14 @@ class Solver:
                      p.age, p.water, p.emission, p.book, p.counters, p.last_cell, p.falling,
                      self.fx])
         self.compute_density()
+        if p.rows.on:
+            self.launch(sph.forces_rows, (int(sph.ROWS), self.n),
+                        [p.cells, m.fluid, p.x, p.v, p.alive, p.rho, p.pressure, p.pos4, p.vel4, p.rows])
         self.launch_split(k["forces"], [p.cells, m.fluid, m.tables, m.field,
                                           m.surf, self.clock, p.x, p.v, p.alive, p.rho, p.pressure,
                                           p.wall_sample, p.pos4, p.vel4, p.x_next, p.v_next, p.cell,
                                           p.step_stats, p.penetration, p.counters, p.falling,
-                                          p.neighbours, p.neighbour_count, self.fx])
+                                          p.neighbours, p.neighbour_count, p.rows, self.fx])
         if k["exchange"] is not None:
             self.launch(k["exchange"], self.n, [m.surf, self.clock, p.alive, p.cell, self.fx])
         self.launch(k["finish"], self.n, [m.fluid, m.surf, self.clock, p.x_next, p.v_next, p.x,
@@ -280,10 +293,12 @@ class Solver:
         p, m = self.particles, self.model
         p.build_cells()
         self.launch(sph.pack_positions, self.n, [p.cells, p.x, p.pos4])
+        if p.rows.on:
+            self.launch(sph.density_rows, (int(sph.ROWS), self.n), [p.cells, m.fluid, p.x, p.alive, p.pos4, p.rows])
         self.launch_split(self.kernels["density"], [p.cells, m.fluid, m.tables,
                                                       m.field, p.x, p.v, p.alive, p.rho, p.pressure,
                                                       p.wall_sample, p.counters, p.pos4, p.vel4,
-                                                      p.neighbours, p.neighbour_count])
+                                                      p.neighbours, p.neighbour_count, p.rows])
 
     def _read_clock(self) -> None:
         self.time = float(self.clock.time.numpy()[0])
