@@ -37,6 +37,9 @@ SURFACE_AREA_FACTOR = 2.0
 #: i32, the cell grid's keys and order (2 x 2 i32, twice for the radix sort), f64 scratch and
 #: the neighbour list with its count (48 + 1 i32).  Effects add ``Effect.particle_bytes``.
 PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 49 * 4
+#: Per particle on the row-lane path (CUDA, at most solver.ROW_LANES_MAX_SLOTS slots): 9 rows of
+#: a W sum, a count, a found count (3 x 4), three pair sums (3 x 12) and a list of 16 (16 x 4).
+ROW_LANE_BYTES = 9 * (3 * 4 + 3 * 12 + 16 * 4)
 
 #: Per stain cell (two-sided: :data:`stainbake.grid.SIDES` slots a cell): on the device, the six
 #: water statistics f32, the flow vector vec3 and the wet-step marker i32 for both sides, and
@@ -87,6 +90,7 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
     enabled ``effects`` ({name: Params}; None: every registered effect, an upper bound) on
     ``device`` (the accumulate blur's buffers exist on a CUDA device only; None: counted)."""
     from stainbake.effects import REGISTRY
+    from stainbake.sim.solver import ROW_LANES_MAX_SLOTS
 
     vox, sim, acc, bake = preset.voxelize, preset.simulate, preset.accumulate, preset.bake
     active = [e for name, e in REGISTRY.items() if effects is None or name in effects]
@@ -97,14 +101,16 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
     sdf_voxels = bricks * BRICK_VOXELS
     cells = acc.resolution ** 3
     texels = bake.texture_size ** 2
+    on_cuda = device is None or str(device).startswith("cuda")
     hash_cells = sim.hash_grid_dim ** 3 * 8                  # cell grid's start/end i32
     parts = [
         Part(f"voxelize.resolution={vox.resolution}", sdf_voxels * 16 + table,
              sdf_voxels * (SDF_BYTES_PER_VOXEL - 16) + table),
         Part(f"simulate.max_particles={sim.max_particles}", 0.0,
-             sim.max_particles * particle_bytes + hash_cells),
+             sim.max_particles * particle_bytes + hash_cells
+             + (sim.max_particles * ROW_LANE_BYTES if on_cuda and sim.max_particles <= ROW_LANES_MAX_SLOTS else 0)),
         Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES,
-             cells * (cell_bytes + (BLUR_DEVICE_BYTES if device is None or str(device).startswith("cuda") else 0))),
+             cells * (cell_bytes + (BLUR_DEVICE_BYTES if on_cuda else 0))),
         Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),
     ]
     if effects is not None and "rivulets" in effects:
