@@ -384,6 +384,26 @@ def count_neighbours(cells: Cells, pos4: wp.array(dtype=wp.vec4), alive: wp.arra
     out[i] = count
 
 
+@wp.func
+def density_run(pos4: wp.array(dtype=wp.vec4), xi: wp.vec3, h: float, coef: float, first: int, last: int,
+                k: int, lists: wp.array2d(dtype=int), offset: int, capacity: int, r_sum: float, listed: int):
+    """`density`'s walk over one run of sorted positions [first, last): r_sum += W_poly6 of each
+    candidate within h (self included; coef as poly6's), and each neighbour j != k listed in
+    lists[offset + m, k] while m < capacity (the count goes on).  Returns (r_sum, listed)."""
+    total = float(r_sum)
+    count = int(listed)
+    for kj in range(first, last):
+        pj = pos4[kj]
+        r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
+        if r2 < h * h:
+            total += poly6(r2, h, coef)
+            if kj != k:
+                if count < capacity:
+                    lists[offset + count, k] = kj
+                count += 1
+    return total, count
+
+
 @wp.kernel(enable_backward=False)
 def density_rows(cells: Cells, fluid: Fluid, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                  pos4: wp.array(dtype=wp.vec4), rows: RowSums):
@@ -400,15 +420,8 @@ def density_rows(cells: Cells, fluid: Fluid, x: wp.array(dtype=wp.vec3), alive: 
     listed = int(0)
     for zpart in range(2):
         span = row_span(cells, q, row, zpart)
-        for kj in range(span[0], span[1]):
-            pj = pos4[kj]
-            r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
-            if r2 < h * h:
-                r_sum += poly6(r2, h, fluid.poly6_coef)
-                if kj != k:
-                    if listed < ROW_SLOTS:
-                        rows.lists[row * ROW_SLOTS + listed, k] = kj
-                    listed += 1
+        r_sum, listed = density_run(pos4, xi, h, fluid.poly6_coef, span[0], span[1], k, rows.lists,
+                                    row * ROW_SLOTS, ROW_SLOTS, r_sum, listed)
     rows.density[row, k] = r_sum
     rows.count[row, k] = listed
 
@@ -561,15 +574,8 @@ def make_kernels(module: str, Fx, hooks: dict):
             q = grid_point(cells, xi)
             for seg in range(cells.segments):          # a run-time bound: the body is not unrolled
                 span = row_span(cells, q, seg // 2, seg % 2)
-                for kj in range(span[0], span[1]):
-                    pj = pos4[kj]
-                    r2 = wp.length_sq(wp.vec3(pj[0], pj[1], pj[2]) - xi)
-                    if r2 < h * h:
-                        r_sum += poly6(r2, h, fluid.poly6_coef)
-                        if kj != k:
-                            if listed < NEIGHBOUR_SLOTS:
-                                neighbours[listed, k] = kj
-                            listed += 1
+                r_sum, listed = density_run(pos4, xi, h, fluid.poly6_coef, span[0], span[1], k, neighbours,
+                                            0, NEIGHBOUR_SLOTS, r_sum, listed)
         neighbour_count[k] = listed
         value = fluid.mass * r_sum
         ws = sample_wall(field, xi)
