@@ -605,14 +605,16 @@ def make_kernels(module: str, Fx, hooks: dict):
                falling: wp.array(dtype=int), neighbours: wp.array2d(dtype=int),
                neighbour_count: wp.array(dtype=int), rows: RowSums, fx: Fx):
         """Pressure, viscosity, wall and effect forces over the neighbours ``density`` listed
-        (the cells again for a particle with more than the list holds); symplectic Euler; speed cap; projection
-        out of the wall; the contact cell (-1 when d >= r_c) at the new position, and the
-        effects' contact hooks there.  The new state goes to x_out, v_out (live particles only;
-        `finish` copies it back); the largest speed and acceleration to stats (read by the next
-        substep's clock).  Thread k takes sorted position k, as `density`.  A raindrop still falling (``falling[i]`` = 1: no neighbour and no wall
-        within h since its emission) is at its terminal velocity, gravity balanced by air drag:
-        it keeps its emission velocity; its first neighbour or wall ends that for good.  Launch
-        ``part`` of ``parts``, as `density`."""
+        (the cells again for a particle with more than the list holds; with ``rows.on`` the
+        rows' pair sums of `forces_rows`, added in row order); symplectic Euler; speed cap;
+        projection out of the wall; the contact cell (-1 when d >= r_c) at the new position,
+        and the effects' contact hooks there.  The new state goes to x_out, v_out (live
+        particles only; `finish` copies it back); the largest speed and acceleration to stats
+        (read by the next substep's clock).  Thread k takes sorted position k, as `density`.
+        A raindrop still falling (``falling[i]`` = 1: no neighbour and no wall within h since
+        its emission) is at its terminal velocity, gravity balanced by air drag: it keeps its
+        emission velocity; its first neighbour or wall ends that for good.  Launch ``part`` of
+        ``parts``, as `density`."""
         dt = clock.dt[0]
         if dt <= 0.0:
             return

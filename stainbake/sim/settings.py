@@ -44,7 +44,9 @@ class SimSettings:
     max_lifetime: float = param(4.0, lo=0.01, hi=600.0, unit="s",
                                 doc="a particle older than this deposits what it carries and respawns")
     dt_max: float = param(0.005, lo=1e-6, hi=0.1, unit="s", doc="upper bound of the time step")
-    hash_grid_dim: int = param(128, lo=8, hi=1024, unit="", doc="hash grid cells per axis")
+    hash_grid_dim: int = param(128, lo=8, hi=1024, unit="",
+                               doc="cells per axis of the neighbour search's cell grid before its keys "
+                                   "wrap (8 B a cell: 16 MB at 128)")
 
     @property
     def h(self) -> float:
