@@ -4,7 +4,8 @@
     stainbake bench sim ...
 
 A block of water in a closed tank that fits it (particle spacing l0, h = 2 l0: ~30 neighbours
-in the bulk; it settles and stays, so the counts hold while it is timed) is stepped with all effects (rain, adhesion, insoluble and soluble dirt, evaporation, wind).
+in the bulk; it settles and stays, so the counts hold while it is timed) is stepped with all
+effects (rain, adhesion, insoluble and soluble dirt, evaporation, wind).
 Each size and device: warm-up chunks (compilation, graph capture), then the median of many
 synchronised chunks of ``CHUNK_STEPS`` substeps as a bake runs them (on CUDA: CUDA graphs, the
 per-chunk sort by cell and the host read-back included), and the same chunks launched eagerly.

@@ -404,6 +404,39 @@ def density_run(pos4: wp.array(dtype=wp.vec4), xi: wp.vec3, h: float, coef: floa
     return total, count
 
 
+@wp.func
+def pairs_in_run(fluid: Fluid, xi: wp.vec3, vi: wp.vec3, pi_over_rho2: float, rho_i: float, first: int,
+                 last: int, k: int, pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
+                 f_p: wp.vec3, f_v: wp.vec3, f_av: wp.vec3, found: int):
+    """:func:`add_pair` over the sorted positions [first, last) but k's own (a walked run)."""
+    a = wp.vec3(f_p)
+    b = wp.vec3(f_v)
+    c = wp.vec3(f_av)
+    count = int(found)
+    for j in range(first, last):
+        if j != k:
+            a, b, c, count = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, fluid.h * fluid.h, pos4[j], vel4[j],
+                                      a, b, c, count)
+    return a, b, c, count
+
+
+@wp.func
+def pairs_in_list(fluid: Fluid, xi: wp.vec3, vi: wp.vec3, pi_over_rho2: float, rho_i: float,
+                  lists: wp.array2d(dtype=int), offset: int, listed: int, k: int,
+                  pos4: wp.array(dtype=wp.vec4), vel4: wp.array(dtype=wp.vec4),
+                  f_p: wp.vec3, f_v: wp.vec3, f_av: wp.vec3, found: int):
+    """:func:`add_pair` over the ``listed`` neighbours in lists[offset + m, k]."""
+    a = wp.vec3(f_p)
+    b = wp.vec3(f_v)
+    c = wp.vec3(f_av)
+    count = int(found)
+    for m in range(listed):
+        j = lists[offset + m, k]
+        a, b, c, count = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, fluid.h * fluid.h, pos4[j], vel4[j],
+                                  a, b, c, count)
+    return a, b, c, count
+
+
 @wp.kernel(enable_backward=False)
 def density_rows(cells: Cells, fluid: Fluid, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int),
                  pos4: wp.array(dtype=wp.vec4), rows: RowSums):
@@ -436,7 +469,6 @@ def forces_rows(cells: Cells, fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.ar
     i = cells.order[k]
     if alive[i] != 1:
         return
-    h = fluid.h
     xi = x[i]
     vi = v[i]
     rho_i = rho[i]
@@ -447,18 +479,14 @@ def forces_rows(cells: Cells, fluid: Fluid, x: wp.array(dtype=wp.vec3), v: wp.ar
     found = int(0)
     listed = rows.count[row, k]
     if listed <= ROW_SLOTS:
-        for m in range(listed):
-            j = rows.lists[row * ROW_SLOTS + m, k]
-            f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h * h, pos4[j], vel4[j],
-                                             f_p, f_v, f_av, found)
+        f_p, f_v, f_av, found = pairs_in_list(fluid, xi, vi, pi_over_rho2, rho_i, rows.lists, row * ROW_SLOTS,
+                                              listed, k, pos4, vel4, f_p, f_v, f_av, found)
     else:
         q = grid_point(cells, xi)
         for zpart in range(2):
             span = row_span(cells, q, row, zpart)
-            for j in range(span[0], span[1]):
-                if j != k:
-                    f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h * h, pos4[j],
-                                                     vel4[j], f_p, f_v, f_av, found)
+            f_p, f_v, f_av, found = pairs_in_run(fluid, xi, vi, pi_over_rho2, rho_i, span[0], span[1], k,
+                                                 pos4, vel4, f_p, f_v, f_av, found)
     rows.f_p[row, k] = f_p
     rows.f_v[row, k] = f_v
     rows.f_av[row, k] = f_av
@@ -634,7 +662,6 @@ def make_kernels(module: str, Fx, hooks: dict):
         f_p = wp.vec3(0.0, 0.0, 0.0)
         f_v = wp.vec3(0.0, 0.0, 0.0)
         f_av = wp.vec3(0.0, 0.0, 0.0)
-        h2 = h * h
         found = int(0)
         listed = neighbour_count[k]
         # pos4[j] = (x_j, p_j / rho_j^2), vel4[j] = (v_j, rho_j) by sorted position: two 16-byte loads a neighbour
@@ -645,18 +672,14 @@ def make_kernels(module: str, Fx, hooks: dict):
                 f_av += rows.f_av[r, k]
                 found += rows.found[r, k]
         elif listed <= NEIGHBOUR_SLOTS:
-            for m in range(listed):
-                j = neighbours[m, k]
-                f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j], vel4[j],
-                                                 f_p, f_v, f_av, found)
+            f_p, f_v, f_av, found = pairs_in_list(fluid, xi, vi, pi_over_rho2, rho_i, neighbours, 0, listed, k,
+                                                  pos4, vel4, f_p, f_v, f_av, found)
         else:
             q = grid_point(cells, xi)
             for seg in range(cells.segments):
                 span = row_span(cells, q, seg // 2, seg % 2)
-                for j in range(span[0], span[1]):
-                    if j != k:
-                        f_p, f_v, f_av, found = add_pair(fluid, xi, vi, pi_over_rho2, rho_i, h2, pos4[j],
-                                                         vel4[j], f_p, f_v, f_av, found)
+                f_p, f_v, f_av, found = pairs_in_run(fluid, xi, vi, pi_over_rho2, rho_i, span[0], span[1], k,
+                                                     pos4, vel4, f_p, f_v, f_av, found)
         # force densities: f_p = -rho_i sum_j m (p_i/rho_i^2 + p_j/rho_j^2) grad W (standard
         # symmetric WCSPH form; Muller's (p_i + p_j)/(2 rho_j) gives half the gradient)
         f_p = (rho_i * fluid.mass) * f_p
