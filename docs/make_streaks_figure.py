@@ -2,7 +2,7 @@
 mirror, each baked with the default scene and with the streaks scene (the default plus the
 effect rivulets), the dirt map side by side with a close-up below the protrusion, made by the tool.
 
-    .venv/bin/python docs/make_streaks_figure.py [--preset draft] [--map dirt]
+    .venv/bin/python docs/make_streaks_figure.py [--preset draft] [--map dirt] [--no-bake]
 
 Rows: sample_meshes/plate.obj, sample_meshes/car.obj; panels: the default scene, the streaks
 scene, each with its close-up; the two bakes of a model share the rain (the rivulets act in the
@@ -38,8 +38,9 @@ def row(model: Path, args, run) -> Image.Image:
     panels = []
     for scene, name in (("default", "default scene"), ("streaks", "with rivulets (scene streaks)")):
         out = Path(args.out) / model.stem / scene
-        subprocess.run(run + [str(model), "-o", str(out), "--scene", scene, "--preset", args.preset,
-                              "--cache-dir", str(Path(args.out) / "cache"), "--quiet"], check=True)
+        if not args.no_bake:
+            subprocess.run(run + [str(model), "-o", str(out), "--scene", scene, "--preset", args.preset,
+                                  "--cache-dir", str(Path(args.out) / "cache"), "--quiet"], check=True)
         picture = out / f"{model.stem}_{args.map}_view.png"
         subprocess.run(run + ["preview", str(out / f"{model.stem}.glb"), "--map", args.map, "-o", str(picture),
                               "--size", args.size], check=True, stdout=subprocess.DEVNULL)
@@ -64,6 +65,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "out" / "streaks"))
     p.add_argument("--image", default=str(ROOT / "docs" / "images" / "streaks_plate.png"))
     p.add_argument("--size", default="520x520")
+    p.add_argument("--no-bake", action="store_true",
+                   help="render the bakes already under --out/<model>/<scene> (e.g. made on a GPU machine)")
     args = p.parse_args(argv)
     run = [sys.executable, "-m", "stainbake.cli"]
     rows = [row(Path(m), args, run) for m in args.models]

@@ -689,6 +689,7 @@ class DropSim:
         d.slot = wp.zeros(n, dtype=int, device=dev)
         d.drain = wp.zeros(n, dtype=wp.vec3, device=dev)
         d.spread = wp.zeros(n, dtype=float, device=dev)
+        d.lead = wp.zeros(n, dtype=float, device=dev)
         for name, dtype in PENDING.items():
             setattr(d, name, wp.zeros(n, dtype=dtype, device=dev))
         self.drops = d
@@ -744,6 +745,7 @@ class DropSim:
         old_load = self.drops.load.numpy() if self.n else None
         old_slot = self.drops.slot.numpy() if self.n else None
         old_spread = self.drops.spread.numpy() if self.n else None
+        old_lead = self.drops.lead.numpy() if self.n else None
         old_pending = {name: getattr(self.drops, name).numpy() for name in PENDING} if self.n else {}
         first = self.n
         self._allocate(first + count)
@@ -763,8 +765,9 @@ class DropSim:
         wet = np.clip(self.surface.film.numpy()[faces] / np.maximum(cap, 1e-30), 0.0, 1.0) * (cap > 0)
         put(d.wet, wet.astype(np.float32), None if old_wet is None else old_wet, float)
         put(d.load, np.zeros(count), None if old_load is None else old_load, wp.float64)
-        put(d.spread, np.broadcast_to(np.asarray(spread, np.float32), (count,)).copy(),
-            None if old_spread is None else old_spread, float)
+        spread = np.broadcast_to(np.asarray(spread, np.float32), (count,)).copy()
+        put(d.spread, spread, None if old_spread is None else old_spread, float)
+        put(d.lead, spread, None if old_lead is None else old_lead, float)
         for name, dtype in PENDING.items():
             zeros = np.zeros((count, 3) if dtype is wp.vec3 else count, np.float32)
             put(getattr(d, name), zeros, old_pending.get(name), dtype)

@@ -495,6 +495,39 @@ def test_drops_carry_dirt_down_their_path_and_the_dirt_ledger_closes(device):
     assert np.array_equal(results[0][0], initial)                # no drops: nothing moves
 
 
+def test_a_sampled_drop_washes_its_share_from_nothing_at_the_seed(device):
+    """A sampled drop stands for the rain on its share, a sheet whose runoff grows down the share:
+    over the first ``spread`` of its way (here 3 cm) it picks up in proportion to the way it has
+    run.  One 50 uL drop down a 45 deg plane with spread 3 cm against the same drop with spread 0
+    (a merged drop: full strength from the start), little pick-up (first order, so a pass takes
+    ~1 % and the amounts stay linear).  Expected: the dirt taken per 7.5 mm band downhill of the
+    seed, over the unspread drop's, is the band's mean of min(1, d / 3 cm): 0.125, 0.375,
+    0.625, 0.875, then 1 (within 0.08); the totals beyond 3 cm agree to 3 %."""
+    from stainbake.drops import make_dirt
+    from stainbake.fine import FineStore
+
+    v, f = incline(45.0, 0.4, 0.12, 0.002)
+    mesh = DropMesh(v, f)
+    store = FineStore.from_mesh(v, f, cell=0.002)
+    initial = 1e-3 * store.area.astype(np.float64)
+    centres, _ = store.entry_geometry()
+    d = centres @ downhill(45.0) - 0.02
+    band = 0.0075
+    taken = {}
+    for spread in (0.03, 0.0):
+        dirt = make_dirt(store, initial, pickup=0.5, device=device)
+        sim = DropSim(mesh, DropParams(), device, dirt=dirt)
+        sim.seed([on_incline(45.0, 0.02)], 5.0e-5, spread=spread)
+        sim.run(4000)
+        assert sim.state().position[0] @ downhill(45.0) > 0.12           # it ran well past 2 spreads
+        removed = np.maximum(initial - dirt.ground.numpy(), 0.0)
+        taken[spread] = np.array([removed[(d >= b * band) & (d < (b + 1) * band)].sum() for b in range(8)])
+    ratio = taken[0.03] / taken[0.0]
+    expected = np.minimum(1.0, (np.arange(8) + 0.5) * band / 0.03)
+    assert np.all(np.abs(ratio - expected) < 0.08), (ratio.round(3), expected)
+    assert abs(taken[0.03][4:].sum() / taken[0.0][4:].sum() - 1.0) < 0.03
+
+
 def test_a_footprint_distance_lets_the_sink_see_the_whole_run_in_fewer_calls(incline45, device):
     """One running drop, 800 steps, its footprint done each 0.5 mm it runs (footprint_distance):
     the distance the sink sums (speed x dt of each call) is the distance the drop ran, less at

@@ -146,6 +146,7 @@ class Drops:
     drain: wp.array(dtype=wp.vec3)       # the way a filament drains along its corner (0: not drawn)
     spread: wp.array(dtype=float)        # m: width over which the real water it stands for runs
                                          # (its sampling share; 0 once it merged or a corner took it)
+    lead: wp.array(dtype=float)          # m: of the first ``spread`` of its way, what it has still to run
     # what its footprint has not done yet (Physics.footprint_distance > 0): s moving, m advanced
     # (the sum of its steps' displacements: a drop jittering in place advances nothing), share of
     # its load to lay, m^2 s of contact to pick up over
@@ -1142,6 +1143,17 @@ def make_drop_kernels(sink=None) -> dict:
         lay = wp.where(m_new < phys.min_mass, 1.0, wp.clamp((m - m_new) / m, 0.0, 1.0))
         r2 = 0.5 * w
         pick = wp.where(m_new < phys.min_mass or speed <= 0.0, 0.0, wp.pi * r2 * r2 * dt)
+        # a sampled drop stands for its share's rain, which runs down the share as a sheet whose
+        # runoff grows from nothing at the share's top: over the first ``spread`` of its way it
+        # washes in proportion to the way it has run (a trail does not start at full strength
+        # at its seed, a square top where a shelter ends)
+        lead = drops.lead[i]
+        if lead > 0.0:
+            ran = wp.length(x - start)
+            spread = drops.spread[i]
+            if spread > 0.0:
+                pick = pick * wp.clamp(1.0 - (lead - 0.5 * ran) / spread, 0.0, 1.0)
+            drops.lead[i] = wp.max(lead - ran, 0.0)
         # with footprint_distance > 0 the footprint (dirt, sink) waits until the drop has advanced
         # that far (net; a fraction of a fine cell: the steps between lie on the same cells), and
         # then stands for the steps since: their time moving, advance, laid share, pick-up
