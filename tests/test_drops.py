@@ -374,10 +374,23 @@ class CountSink:
 
 @wp.func
 def count_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
-               state: CountSink, lane: int, lanes: int):
+               weight: float, state: CountSink, lane: int, lanes: int):
     wp.atomic_add(state.calls, face, 1)              # on every lane: lanes calls a drop-step
     if lane == 0:
         wp.atomic_add(state.distance, 0, speed * dt)
+
+
+@wp.struct
+class GatherSink:
+    distance: wp.array(dtype=float)     # (2,) m run in contact; the same x the sink's weight
+
+
+@wp.func
+def gather_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
+                weight: float, state: GatherSink, lane: int, lanes: int):
+    if lane == 0:
+        wp.atomic_add(state.distance, 0, speed * dt)
+        wp.atomic_add(state.distance, 1, speed * dt * weight)
 
 
 def test_a_custom_sink_sees_every_attached_drop_every_step(incline45, device):
@@ -502,7 +515,9 @@ def test_a_sampled_drop_washes_its_share_from_nothing_at_the_seed(device):
     (a merged drop: full strength from the start), little pick-up (first order, so a pass takes
     ~1 % and the amounts stay linear).  Expected: the dirt taken per 7.5 mm band downhill of the
     seed, over the unspread drop's, is the band's mean of min(1, d / 3 cm): 0.125, 0.375,
-    0.625, 0.875, then 1 (within 0.08); the totals beyond 3 cm agree to 3 %."""
+    0.625, 0.875, then 1 (within 0.08); the totals beyond 3 cm agree to 3 %; and the sink sees
+    the same weight: the way it ran times its weight is the way less half a spread (within 2 mm;
+    all of the way unspread)."""
     from stainbake.drops import make_dirt
     from stainbake.fine import FineStore
 
@@ -516,10 +531,14 @@ def test_a_sampled_drop_washes_its_share_from_nothing_at_the_seed(device):
     taken = {}
     for spread in (0.03, 0.0):
         dirt = make_dirt(store, initial, pickup=0.5, device=device)
-        sim = DropSim(mesh, DropParams(), device, dirt=dirt)
+        sink = GatherSink()
+        sink.distance = wp.zeros(2, dtype=float, device=device)
+        sim = DropSim(mesh, DropParams(), device, dirt=dirt, sink=gather_sink, sink_state=sink)
         sim.seed([on_incline(45.0, 0.02)], 5.0e-5, spread=spread)
         sim.run(4000)
         assert sim.state().position[0] @ downhill(45.0) > 0.12           # it ran well past 2 spreads
+        ran, gathered = sink.distance.numpy()
+        assert abs(gathered - (ran - 0.5 * spread)) < 0.002, (ran, gathered, spread)
         removed = np.maximum(initial - dirt.ground.numpy(), 0.0)
         taken[spread] = np.array([removed[(d >= b * band) & (d < (b + 1) * band)].sum() for b in range(8)])
     ratio = taken[0.03] / taken[0.0]

@@ -92,10 +92,11 @@ ALONG = wp.constant(4)
 
 @wp.func
 def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float, dt: float,
-                state: StreakSink, lane: int, lanes: int):
+                weight: float, state: StreakSink, lane: int, lanes: int):
     """What a moving attached drop leaves in the fine store over dt (a step, or the steps since
-    it last did, DropParams.footprint_distance): contact area x dt and m |v| dt,
-    spread over FOOTPRINT or more points (at most a cell apart) across the width w its water runs over
+    it last did, DropParams.footprint_distance): contact area x dt and m |v| dt, times
+    ``weight`` (the share of the water a sampled drop stands for gathered under it: less than 1
+    over the first spread of its way), spread over FOOTPRINT or more points (at most a cell apart) across the width w its water runs over
     (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
     Gaussian weights (sigma w / 2, cut at +-w),
     perpendicular to the downhill direction in the face's plane, and, where the step is longer
@@ -131,7 +132,7 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
         k = q - j * points
         pj = x + ((float(j) + 0.5) / float(along) - 0.5) * step * back
         t = 2.0 * (float(k) + 0.5) / float(points) - 1.0           # -1 .. 1 across
-        share = wp.exp(-GAUSS * t * t) / (total * float(along))
+        share = weight * wp.exp(-GAUSS * t * t) / (total * float(along))
         p = pj + (t * w) * across
         splat_column(state.grid, state.wet, state.flow, p, n, share * contact * dt, share * mass * speed * dt)
 

@@ -184,6 +184,7 @@ class Footprint:
     dt: wp.array(dtype=float)            # s: the time the sink's footprint stands for
     speed: wp.array(dtype=float)         # m/s
     width: wp.array(dtype=float)         # m: the width its water runs over
+    weight: wp.array(dtype=float)        # share of the water it stands for gathered under it (0..1)
     lay: wp.array(dtype=float)           # share of its load it lays down (0..1)
     pick: wp.array(dtype=float)          # m^2 s: contact area x dt it picks up over (0: none)
     covered: wp.array(dtype=float)       # m^2: its footprint's weighted ground area (gathered)
@@ -231,10 +232,11 @@ class FaceWater:
 
 @wp.func
 def face_water_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, width: float,
-                    dt: float, state: FaceWater, lane: int, lanes: int):
+                    dt: float, weight: float, state: FaceWater, lane: int, lanes: int):
     """Default sink: per face, drop residence time (s; equals the wet time while the face holds at
     most one drop) and water passed, sum of m |v| dt / mean chord (kg: a drop crossing the face
-    adds about its mass).  On lane 0 only."""
+    adds about its mass; the drop's own water: ``weight``, the share of a sampled drop's
+    water gathered under it, is not applied).  On lane 0 only."""
     if lane != 0:
         return
     wp.atomic_add(state.wet_time, face, dt)
@@ -819,11 +821,13 @@ def make_drop_kernels(sink=None) -> dict:
     its own.
 
     ``sink`` is a ``wp.func`` with the signature ``(x: vec3, n: vec3, face: int, mass: float,
-    speed: float, width: float, dt: float, state: S, lane: int, lanes: int)``, called each step
+    speed: float, width: float, dt: float, weight: float, state: S, lane: int, lanes: int)``, called each step
     (each ``Physics.footprint_distance`` run, where that is > 0) by ``lanes`` threads (lane
     0..lanes-1) for every drop attached at the end of the step (position m, face normal, face,
     mass kg, speed m/s (its mean over dt), the width its water runs over m (its contact width,
-    or its ``spread`` where wider), dt s: the step, or the time moving since the last call):
+    or its ``spread`` where wider), dt s: the step, or the time moving since the last call,
+    weight: the share of the water a sampled drop stands for gathered under it, 0..1 over the
+    first ``spread`` of its way, then 1):
     each lane does its share of the work
     (a sink of one atomic add does it on lane 0), where S is a ``wp.struct`` of the caller's
     (read from the annotation of the sink's ``state`` parameter) that carries the arrays it
@@ -1147,13 +1151,15 @@ def make_drop_kernels(sink=None) -> dict:
         # runoff grows from nothing at the share's top: over the first ``spread`` of its way it
         # washes in proportion to the way it has run (a trail does not start at full strength
         # at its seed, a square top where a shelter ends)
+        gathered = float(1.0)
         lead = drops.lead[i]
         if lead > 0.0:
             ran = wp.length(x - start)
             spread = drops.spread[i]
             if spread > 0.0:
-                pick = pick * wp.clamp(1.0 - (lead - 0.5 * ran) / spread, 0.0, 1.0)
+                gathered = wp.clamp(1.0 - (lead - 0.5 * ran) / spread, 0.0, 1.0)
             drops.lead[i] = wp.max(lead - ran, 0.0)
+        pick = pick * gathered
         # with footprint_distance > 0 the footprint (dirt, sink) waits until the drop has advanced
         # that far (net; a fraction of a fine cell: the steps between lie on the same cells), and
         # then stands for the steps since: their time moving, advance, laid share, pick-up
@@ -1180,6 +1186,7 @@ def make_drop_kernels(sink=None) -> dict:
             foot.n[i] = n
             foot.v[i] = v
             foot.width[i] = wp.max(w, drops.spread[i])
+            foot.weight[i] = gathered
         if dirt.on != 0 and flush and (lay > 0.0 or pick > 0.0):   # done by the footprint kernels
             foot.on[i] = FOOT_DIRT
             foot.lay[i] = lay
@@ -1227,6 +1234,6 @@ def make_drop_kernels(sink=None) -> dict:
         i, lane = wp.tid()
         if (foot.on[i] & FOOT_SINK) != 0:
             wp.static(sink)(foot.x[i], foot.n[i], foot.face[i], foot.mass[i], foot.speed[i], foot.width[i],
-                            foot.dt[i], sink_state, lane, foot.lanes)
+                            foot.dt[i], foot.weight[i], sink_state, lane, foot.lanes)
 
     return {"step": step, "footprint": footprint, "State": State, "module": module}
