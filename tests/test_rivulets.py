@@ -557,3 +557,27 @@ def test_the_rain_lands_on_the_faces_that_face_it_within_a_cell():
     share = within_cell_share(cell, exposure)
     assert share[:4].sum() == pytest.approx(4.0) and share[0] / share[2] == pytest.approx(1 / np.sin(lean))
     assert share[4:] == pytest.approx([1.0, 1.0])
+
+
+def test_the_rain_per_area_is_read_trilinearly_so_seeding_has_no_step_at_cell_edges():
+    """arrival_per_area against closed forms on a row of stain cells 1 cm apart: at a cell's
+    centre its own arrival per area (2, 6 kg/(m^2 s)); between two centres the ratio of the
+    linear reads of kg and m^2 (a quarter of the way from a 1e-4 m^2 cell to a 3e-4 m^2 one:
+    (0.75 x 2e-4 + 0.25 x 18e-4) / (0.75 x 1e-4 + 0.25 x 3e-4) = 4.0, no step where the
+    nearest cell changes); a cell with no surface counts in neither (its neighbour's value all
+    the way to it); 0 where no surface is near."""
+    from stainbake.effects.rivulets import arrival_per_area
+    from stainbake.grid import GridSpec
+
+    spec = GridSpec(origin=(0.0, 0.0, 0.0), voxel_size=0.01, shape=(4, 2, 2))
+    flat = lambda i: np.ravel_multi_index((i, 0, 0), spec.shape)
+    cells = np.array([flat(0), flat(1), flat(1)])               # repeats sum
+    arrival = np.array([2e-4, 9e-4, 9e-4])                       # kg/s
+    area = np.array([1e-4, 1.5e-4, 1.5e-4])                      # m^2: 2 and 6 kg/(m^2 s)
+    at = arrival_per_area(cells, arrival, area, spec)
+    lower = np.asarray(spec.lower)
+    x = lambda i: lower + [0.01 * i, 0.0, 0.0]
+    got = at(np.array([x(0), x(1), x(0.25), x(0.5 - 1e-6), x(0.5 + 1e-6), x(1.5), x(2.5)]))
+    assert got[:3] == pytest.approx([2.0, 6.0, 4.0])
+    assert got[3] == pytest.approx(got[4], abs=1e-3)             # continuous across the edge
+    assert got[5] == pytest.approx(6.0) and got[6] == 0.0        # the empty cell counts in neither

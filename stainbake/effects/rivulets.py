@@ -318,6 +318,25 @@ def rain_exposure(normals: np.ndarray, directions: np.ndarray) -> np.ndarray:
     return np.maximum(-(np.asarray(normals, np.float64) @ d.T), 0.0).mean(axis=1)
 
 
+def arrival_per_area(cells: np.ndarray, arrival: np.ndarray, area: np.ndarray, spec):
+    """The rain's arrival per area at points: a function (P, 3) m -> (P,) kg/(m^2 s).  The
+    arrival (K,) kg/s and the surface area (K,) m^2 of the stain cells ``cells`` (K,) (flat
+    indices into ``spec``'s grid, repeats summed) are each read trilinearly and divided (cells
+    off the surface count in neither; 0 where no surface is near): the nearest cell's value would
+    start the drops' trails at the cells' edges, a staircase where a shelter ends."""
+    from stainbake.grid import trilinear
+
+    shape = tuple(spec.shape)
+    ncell = int(np.prod(shape))
+    kg = np.bincount(cells, weights=arrival, minlength=ncell).reshape(shape)
+    m2 = np.bincount(cells, weights=area, minlength=ncell).reshape(shape)
+
+    def at(points):
+        num, den = trilinear(kg, spec, points), trilinear(m2, spec, points)
+        return np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
+    return at
+
+
 def within_cell_share(cell: np.ndarray, exposure: np.ndarray) -> np.ndarray:
     """A cell's rain shared among its area-uniform samples (cell (P,) their cells, exposure (P,)
     :func:`rain_exposure`) as their exposure over the cell's mean exposure, (P,): the rain lands
@@ -407,20 +426,15 @@ class Rivulets(Effect):
         water = context.water
         arrival = water.arrival                        # kg/s per slot
         ncell = int(np.prod(water.spec.shape))
-        per_area = np.zeros(ncell)
-        np.add.at(per_area, water.cells % ncell, arrival)
-        area = np.zeros(ncell)
-        np.add.at(area, water.cells % ncell, water.area)
-        per_area = np.where(area > 0, per_area / np.maximum(area, 1e-30), 0.0)     # kg/(m^2 s)
         spec = water.spec
-
+        per_area = arrival_per_area(water.cells % ncell, arrival, water.area, spec)
         directions = rain_directions(context.effects)
 
         def arrival_at(points, normals):
             ijk = np.clip(np.rint((points - spec.lower) / spec.voxel_size).astype(np.int64), 0,
                           np.asarray(spec.shape) - 1)
             cell = np.ravel_multi_index(ijk.T, spec.shape)
-            return per_area[cell] * within_cell_share(cell, rain_exposure(normals, directions))
+            return per_area(points) * within_cell_share(cell, rain_exposure(normals, directions))
 
         rng = np.random.default_rng(p.seed)
         total_arrival = float(arrival.sum())            # kg/s of rain reaching the surface
