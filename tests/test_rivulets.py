@@ -100,7 +100,8 @@ def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes)
     longer than wide (measured: 5.5-13.5 mm x 0.22-0.3 m of the 0.3 m looked at); with the rain off
     (control) no streak below the block at all.  The top is level, so which end of its corner
     the water leaves by, or both, is the realisation's: measured at the draft preset, seed 0
-    drains at both ends (with the drops seeded independently and area-uniform: seeds 0 and 1 at
+    drains at the left end (at the standard preset at the right; with the nearest stain cell's
+    arrival read for the seeding, at both ends; with the drops seeded independently and area-uniform: seeds 0 and 1 at
     the right end only, seed 2 at both; the hash-grid code before 951b026: both on the CPU, the
     left only on CUDA); three streaks is the strict target below."""
     on = streaks_below_block(bakes[30.0])
@@ -118,8 +119,9 @@ def test_at_least_three_streaks_below_the_block(bakes):
     """Issue 19's target: at least 3 distinct streaks below the block, each narrow and more than
     10x longer than wide.  Width is read on the 512 px draft map (a texel ~2 mm: the issue's 3
     texels at 2048 px, 1.5 mm, cannot be resolved there), so narrow means < 15 mm here.
-    Measured with rain (the fixture's bake): 2 streaks, 5.5 mm x 225 mm and 13 mm x 298 mm,
-    one at each lower corner (as on main before the pinning and the drip cells): the block's front drops are pinned at
+    Measured with rain (the fixture's bake): 1 streak, 11.5 mm x 298 mm, at the left lower corner
+    (with the nearest stain cell's arrival read for the seeding 2, 5.5 mm x 225 mm and 13 mm x
+    298 mm, one at each lower corner (as on main before the pinning and the drip cells): the block's front drops are pinned at
     its lower edge until they drip (~60 uL), none wraps onto the underside, and the corner
     under the block is fed only at its ends, by the side corners, whose water passes straight
     down (heavier than the corner holds), so none of its drip cells drips.  Control: with the
@@ -286,7 +288,7 @@ def test_streaks_form_below_the_mirror_only_with_rain(car_bakes):
     below its base's lowest point, x in the base's span (0.095-0.205 m).  Expected with rain: a
     streak column more than 1 cm inside the span (not only the water running down beside the
     housing) and more than 15 % of the columns below in a streak (measured at seeds 0 / 1 / 2:
-    49 / 43 / 58 %, in 5 runs 4-27 mm wide; at the standard preset 24 / 31 / 37 %; the
+    59 / 51 / 56 %; at the standard preset 32 / 35 / 35 %; the
     housing before it led its water back, a
     bump meeting the door in a crease with a faceted rim: 3.6 %, one run at the span's edge).
     Control: with the rain off no streak column anywhere (expected 0)."""
@@ -305,9 +307,11 @@ def car_seed_bakes(tmp_path_factory):
 def test_the_mirror_streaks_stand_out_from_the_rest_of_the_door(car_bakes, car_seed_bakes):
     """Issue 19's target on the car, "streaks below the protrusion and not elsewhere", held on
     three realisations (seeds 0, 1, 2: the drops' paths are the rain's draw): the share of
-    streak columns below the mirror more than 3x the share beside it.  Measured: 49 % / 6.1 %
-    (8.0x), 43 % / 8.0 % (5.3x), 58 % / 12.5 % (4.7x); at the standard preset (not run here:
-    issue 19 asks for it there too) 3.4x, 5.9x, 8.9x.  Beside it run trails of the door's own
+    streak columns below the mirror more than 3x the share beside it.  Measured: 59 % / 5.4 %
+    (11.0x), 51 % / 1.8 % (27x), 56 % / 8.2 % (6.9x); at the standard preset (not run here:
+    issue 19 asks for it there too) 6.2x, 5.4x, 6.0x.  With the nearest stain cell's arrival
+    read for the seeding (before the trilinear read) 8.0x, 5.3x, 4.7x and 3.4x, 5.9x, 8.9x at
+    standard.  Beside it run trails of the door's own
     rain.  History (docs/physics.md 5.5): with a level belt ledge 6.3x, 5.9x, 5.5x and 2.3x at
     standard (the SPH's water spilled over the ledge onto the door); with the drops seeded by
     independent draws (an eighth of them on another's point, merging where they start) and
