@@ -229,7 +229,7 @@ def car() -> tuple[np.ndarray, np.ndarray]:
     underside rising out at 50 deg to a rounded nose 4.4 cm out and its top falling out at 8 deg
     (:func:`housing_profile`), so rain on the top runs out, round the nose and back along the
     underside to the door, as the water of a real mirror does along its base; graded to 3 mm
-    around it."""
+    around it, 2 cm elsewhere."""
     m, belt = CAR_MIRROR, CAR_BELT
     half_l, b, h = 0.5, 0.2, 0.18
     keep = 1.0 - belt["inset"] / b                 # the glass's half-width over the door's
@@ -252,7 +252,10 @@ def car() -> tuple[np.ndarray, np.ndarray]:
     ledge = arc[(z == belt["z"]) | (z == inner)]                  # its edges: ring points
     on_side = (y < -0.9 * b) & (np.abs(z) < 0.8 * h)
     side_arc = np.interp([belt["z"] + 0.02, m["z"] - 1.6 * m["sz"]], z[on_side][::-1], arc[on_side][::-1])
-    s = _graded(0.0, arc[-1], min(side_arc), max(side_arc), 0.003, 0.05)[:-1]      # closed ring
+    # 2 cm apart away from the mirror: no facet of the glass and roof bends by more than ~15 deg
+    # (at 5 cm the glass's facets bent by up to 33 deg, over the drops' 30 deg edge angle, and
+    # pinned rows of drops on a smooth body)
+    s = _graded(0.0, arc[-1], min(side_arc), max(side_arc), 0.003, 0.02)[:-1]      # closed ring
     s = np.sort(np.r_[s[np.abs(s[:, None] - ledge[None, :]).min(axis=1) > 0.002], ledge])
     ring_y, ring_z = np.interp(s, arc, y), np.interp(s, arc, z)
     xs = _graded(-half_l, half_l, m["x"] - 1.6 * m["sx"], m["x"] + 1.6 * m["sx"], 0.003, 0.05)
