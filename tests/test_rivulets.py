@@ -288,7 +288,7 @@ def test_streaks_form_below_the_mirror_only_with_rain(car_bakes):
     below its base's lowest point, x in the base's span (0.095-0.205 m).  Expected with rain: a
     streak column more than 1 cm inside the span (not only the water running down beside the
     housing) and more than 15 % of the columns below in a streak (measured at seeds 0 / 1 / 2:
-    59 / 51 / 56 %; at the standard preset 32 / 35 / 35 %; the
+    41 / 46 / 56 %; at the standard preset 36 / 37 / 40 %; the
     housing before it led its water back, a
     bump meeting the door in a crease with a faceted rim: 3.6 %, one run at the span's edge).
     Control: with the rain off no streak column anywhere (expected 0)."""
@@ -307,11 +307,12 @@ def car_seed_bakes(tmp_path_factory):
 def test_the_mirror_streaks_stand_out_from_the_rest_of_the_door(car_bakes, car_seed_bakes):
     """Issue 19's target on the car, "streaks below the protrusion and not elsewhere", held on
     three realisations (seeds 0, 1, 2: the drops' paths are the rain's draw): the share of
-    streak columns below the mirror more than 3x the share beside it.  Measured: 59 % / 5.4 %
-    (11.0x), 51 % / 1.8 % (27x), 56 % / 8.2 % (6.9x); at the standard preset (not run here:
-    issue 19 asks for it there too) 6.2x, 5.4x, 6.0x.  With the nearest stain cell's arrival
-    read for the seeding (before the trilinear read) 8.0x, 5.3x, 4.7x and 3.4x, 5.9x, 8.9x at
-    standard.  Beside it run trails of the door's own
+    streak columns below the mirror more than 3x the share beside it.  Measured: 41 % / 6.9 %
+    (6.0x), 46 % / 7.7 % (5.9x), 56 % / 14.6 % (3.8x); at the standard preset (not run here:
+    issue 19 asks for it there too) 11.2x, 11.5x, 18.2x.  With the glass faceted at 5 cm (its
+    facets pinned a row of drops and held its water) 11x, 27x, 6.9x, and with the nearest stain
+    cell's arrival read for the seeding as well 8.0x, 5.3x, 4.7x (3.4x, 5.9x, 8.9x at
+    standard).  Beside it run trails of the door's own
     rain.  History (docs/physics.md 5.5): with a level belt ledge 6.3x, 5.9x, 5.5x and 2.3x at
     standard (the SPH's water spilled over the ledge onto the door); with the drops seeded by
     independent draws (an eighth of them on another's point, merging where they start) and
