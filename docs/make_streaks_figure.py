@@ -38,7 +38,12 @@ def row(model: Path, args, run) -> Image.Image:
     panels = []
     for scene, name in (("default", "default scene"), ("streaks", "with rivulets (scene streaks)")):
         out = Path(args.out) / model.stem / scene
-        if not args.no_bake:
+        if args.no_bake:
+            if not (out / f"{model.stem}.glb").exists():
+                print(f"make_streaks_figure: --no-bake but no {model.stem}.glb in {out}; bake it there "
+                      "first or drop --no-bake", file=sys.stderr)
+                raise SystemExit(2)
+        else:
             subprocess.run(run + [str(model), "-o", str(out), "--scene", scene, "--preset", args.preset,
                                   "--cache-dir", str(Path(args.out) / "cache"), "--quiet"], check=True)
         picture = out / f"{model.stem}_{args.map}_view.png"

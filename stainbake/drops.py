@@ -696,8 +696,9 @@ class DropSim:
         f = K.Footprint()
         f.lanes = self.lanes
         for name, dtype in [("on", int), ("x", wp.vec3), ("n", wp.vec3), ("v", wp.vec3), ("face", int),
-                            ("mass", float), ("dt", float), ("speed", float), ("width", float), ("weight", float), ("lay", float), ("pick", float),
-                            ("covered", float), ("laid", wp.float64), ("picked", wp.float64)]:
+                            ("mass", float), ("dt", float), ("speed", float), ("width", float), ("weight", float),
+                            ("lay", float), ("pick", float), ("covered", float), ("laid", wp.float64),
+                            ("picked", wp.float64)]:
             setattr(f, name, wp.zeros(n, dtype=dtype, device=dev))
         self.footprint = f
         self.gain_l = wp.zeros(n, dtype=wp.float64, device=dev)

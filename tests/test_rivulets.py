@@ -101,9 +101,9 @@ def test_runoff_diverted_by_the_block_leaves_its_lower_corners_as_streaks(bakes)
     (control) no streak below the block at all.  The top is level, so which end of its corner
     the water leaves by, or both, is the realisation's: measured at the draft preset, seed 0
     drains at the left end (at the standard preset at the right; with the nearest stain cell's
-    arrival read for the seeding, at both ends; with the drops seeded independently and area-uniform: seeds 0 and 1 at
-    the right end only, seed 2 at both; the hash-grid code before 951b026: both on the CPU, the
-    left only on CUDA); three streaks is the strict target below."""
+    arrival read for the seeding, at both ends; with the drops seeded independently and
+    area-uniform, seeds 0 and 1 at the right end only, seed 2 at both; the hash-grid code before
+    951b026: both on the CPU, the left only on CUDA); three streaks is the strict target below."""
     on = streaks_below_block(bakes[30.0])
     at_corner = [s for s in on if min(abs(s[0] + 0.5 * s[1] - c) for c in BLOCK_X) < 0.01]
     assert at_corner and at_corner == on, on
@@ -120,9 +120,10 @@ def test_at_least_three_streaks_below_the_block(bakes):
     10x longer than wide.  Width is read on the 512 px draft map (a texel ~2 mm: the issue's 3
     texels at 2048 px, 1.5 mm, cannot be resolved there), so narrow means < 15 mm here.
     Measured with rain (the fixture's bake): 1 streak, 11.5 mm x 298 mm, at the left lower corner
-    (with the nearest stain cell's arrival read for the seeding 2, 5.5 mm x 225 mm and 13 mm x
-    298 mm, one at each lower corner (as on main before the pinning and the drip cells): the block's front drops are pinned at
-    its lower edge until they drip (~60 uL), none wraps onto the underside, and the corner
+    (with the nearest stain cell's arrival read for the seeding: 2, 5.5 mm x 225 mm and 13 mm x
+    298 mm, one at each lower corner, as on main before the pinning and the drip cells).  The
+    block's front drops are pinned at its lower edge until they drip (~60 uL), none wraps onto
+    the underside, and the corner
     under the block is fed only at its ends, by the side corners, whose water passes straight
     down (heavier than the corner holds), so none of its drip cells drips.  Control: with the
     rain off no streak at all (expected 0, measured 0; also asserted, without xfail, by the
@@ -288,9 +289,9 @@ def test_streaks_form_below_the_mirror_only_with_rain(car_bakes):
     below its base's lowest point, x in the base's span (0.095-0.205 m).  Expected with rain: a
     streak column more than 1 cm inside the span (not only the water running down beside the
     housing) and more than 15 % of the columns below in a streak (measured at seeds 0 / 1 / 2:
-    41 / 46 / 56 %; at the standard preset 36 / 37 / 40 %; the
-    housing before it led its water back, a
-    bump meeting the door in a crease with a faceted rim: 3.6 %, one run at the span's edge).
+    41 / 46 / 56 %; at the standard preset 36 / 37 / 40 %; the housing before it led its water
+    back, a bump meeting the door in a crease with a faceted rim: 3.6 %, one run at the span's
+    edge).
     Control: with the rain off no streak column anywhere (expected 0)."""
     inner, below, _ = mirror_shares(car_bakes[30.0])
     assert inner and below > 0.15, (inner, below)
@@ -312,8 +313,7 @@ def test_the_mirror_streaks_stand_out_from_the_rest_of_the_door(car_bakes, car_s
     issue 19 asks for it there too) 11.2x, 11.5x, 18.2x.  With the glass faceted at 5 cm (its
     facets pinned a row of drops and held its water) 11x, 27x, 6.9x, and with the nearest stain
     cell's arrival read for the seeding as well 8.0x, 5.3x, 4.7x (3.4x, 5.9x, 8.9x at
-    standard).  Beside it run trails of the door's own
-    rain.  History (docs/physics.md 5.5): with a level belt ledge 6.3x, 5.9x, 5.5x and 2.3x at
+    standard).  Beside it run trails of the door's own rain.  History (docs/physics.md 5.5): with a level belt ledge 6.3x, 5.9x, 5.5x and 2.3x at
     standard (the SPH's water spilled over the ledge onto the door); with the drops seeded by
     independent draws (an eighth of them on another's point, merging where they start) and
     area-uniform within a stain cell, 4.6x, 3.3x, 1.3x; with a 13 mm ledge the glass's runoff

@@ -96,9 +96,9 @@ def streak_sink(x: wp.vec3, n: wp.vec3, face: int, mass: float, speed: float, wi
     """What a moving attached drop leaves in the fine store over dt (a step, or the steps since
     it last did, DropParams.footprint_distance): contact area x dt and m |v| dt, times
     ``weight`` (the share of the water a sampled drop stands for gathered under it: less than 1
-    over the first spread of its way), spread over FOOTPRINT or more points (at most a cell apart) across the width w its water runs over
-    (its contact width, or its sampling spread: :meth:`stainbake.drops.DropSim.seed`) with
-    Gaussian weights (sigma w / 2, cut at +-w),
+    over the first spread of its way), spread over FOOTPRINT or more points (at most a cell
+    apart) across the width w its water runs over (its contact width, or its sampling spread:
+    :meth:`stainbake.drops.DropSim.seed`) with Gaussian weights (sigma w / 2, cut at +-w),
     perpendicular to the downhill direction in the face's plane, and, where the step is longer
     than half a cell, over up to ALONG points back along it (the downhill way it came); each
     point goes to its column's entries (:func:`stainbake.kernels.fine.splat_column`: it lies in

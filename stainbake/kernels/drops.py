@@ -1153,11 +1153,10 @@ def make_drop_kernels(sink=None) -> dict:
         # at its seed, a square top where a shelter ends)
         gathered = float(1.0)
         lead = drops.lead[i]
-        if lead > 0.0:
+        spread = drops.spread[i]                     # 0 once it merged or a corner took it
+        if lead > 0.0 and spread > 0.0:
             ran = wp.length(x - start)
-            spread = drops.spread[i]
-            if spread > 0.0:
-                gathered = wp.clamp(1.0 - (lead - 0.5 * ran) / spread, 0.0, 1.0)
+            gathered = wp.clamp(1.0 - (lead - 0.5 * ran) / spread, 0.0, 1.0)
             drops.lead[i] = wp.max(lead - ran, 0.0)
         pick = pick * gathered
         # with footprint_distance > 0 the footprint (dirt, sink) waits until the drop has advanced
