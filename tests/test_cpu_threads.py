@@ -74,9 +74,10 @@ def test_parts_take_every_slot_once_and_share_the_live_ones():
         owner[slot] = part
 
     launcher = SplitLauncher("cpu", 3, [], [])
-    for n in (1, 4095, 10000, 65536, 65537):
+    # the draft preset's 8000 slots take more than one thread (2048 slots a part at least)
+    for n, expected in [(1, 1), (4095, 1), (4096, 2), (8000, 3), (10000, 3), (65536, 3), (65537, 3)]:
         parts = launcher.parts(n)
-        assert parts == max(1, min(3, n // 4096))
+        assert parts == expected, n
         seen, owner = wp.zeros(n, dtype=int, device="cpu"), wp.zeros(n, dtype=int, device="cpu")
         for part, dim in enumerate(launcher.dims(n, parts)):
             wp.launch(mark, dim=dim, inputs=[part, parts, seen, owner], device="cpu")

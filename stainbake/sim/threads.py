@@ -24,8 +24,9 @@ from stainbake.kernels.sph import SPLIT_BLOCK as BLOCK
 
 #: Environment variable that caps the threads of one CPU bake (a batch gives each worker its share).
 THREADS_ENV = "STAINBAKE_CPU_THREADS"
-#: Fewer slots than this per part are not worth a thread.
-MIN_SLOTS_PER_THREAD = 4096
+#: Fewer slots than this per part are not worth a thread.  (At 4096 the draft preset's 8000 slots
+#: ran on one thread; at 2048 they take two: the 8k substep on 2 cores 0.63x, BENCHMARKS.md log 29.)
+MIN_SLOTS_PER_THREAD = 2048
 #: Grid fields blurred at once (:func:`map_in_threads`): each holds a few field-sized
 #: temporaries, so more would cost memory for little (budget.STAIN_HOST_BYTES counts them).
 BLUR_THREADS = 2
