@@ -55,14 +55,15 @@ def _cell_grid(solver):
 
 
 @pytest.mark.parametrize("device", ["cpu"] + (["cuda"] if wp.is_cuda_available() else []))
-@pytest.mark.parametrize("n", [1, 37, 512, 3000, 4096])
+@pytest.mark.parametrize("n", [1, 37, 512, 3000, 4096, 8000, 16384])
 def test_the_block_sort_builds_the_radix_sorts_cell_grid(device, n):
     """The cell grid sorted in one thread block (packed (key, slot): bitonic, unstable) against
     the radix sort (stable): the same keys and slots by sorted position, the same occupied
     cells with the same runs and the same packed positions, to the bit; ``n`` slots with a
     tenth free and a few non-finite (they sort last, with the free ones), at dim 4 (keys shared
     by cells 4 apart: runs of several cells) and 32; then the particles move (a second build
-    must clear the cells the first occupied: expected none left marked)."""
+    must clear the cells the first occupied: expected none left marked).  8000 and 16384: tiles
+    past 4096 slots, which run on fewer threads (on 1024 an H100 refuses them: CUDA error 701)."""
     builds = {}
     for block in (False, True):
         for dim in (4, 32):

@@ -57,6 +57,10 @@ class Cells:
 BLOCK_SORT_MAX_SLOTS = 16384
 #: Threads of the block sort's one block.
 BLOCK_SORT_THREADS = 1024
+#: The largest tile the block sort runs on :data:`BLOCK_SORT_THREADS` threads: a larger one takes
+#: fewer (half per doubling), as its registers per thread grow with the slots each thread holds
+#: (an 8192-slot tile on 1024 threads asks more registers than a block has: CUDA error 701).
+BLOCK_SORT_FULL_TILE = 4096
 #: Bytes of shared memory the block sort takes a tile slot.
 BLOCK_SORT_SHARED_BYTES = 9
 PACKED_LAST = wp.constant(wp.int64(0x7FFFFFFFFFFFFFFF))    # pads the tile beyond n: sorts last
@@ -71,6 +75,12 @@ def block_sort_tile(n: int, max_shared_bytes: int) -> int:
     if tile > BLOCK_SORT_MAX_SLOTS or tile * BLOCK_SORT_SHARED_BYTES > max_shared_bytes:
         return 0
     return tile
+
+
+def block_sort_threads(tile: int) -> int:
+    """Threads of the block sort's one block for a ``tile``-slot tile: :data:`BLOCK_SORT_THREADS`,
+    halved for each doubling past :data:`BLOCK_SORT_FULL_TILE`."""
+    return BLOCK_SORT_THREADS * min(BLOCK_SORT_FULL_TILE, tile) // tile
 
 
 @wp.func
@@ -151,7 +161,7 @@ def block_sort_kernel(tile: int):
     power of two) in shared memory and writes keys / order by sorted position, each occupied
     cell's start / end and, when ``pack`` is 1, pos4[k] = (x of the slot at k, 0) (as
     sph.pack_positions).  Launch with
-    ``wp.launch_tiled(kernel, dim=[1], ..., block_dim=BLOCK_SORT_THREADS)``."""
+    ``wp.launch_tiled(kernel, dim=[1], ..., block_dim=block_sort_threads(tile))``."""
     if tile not in _BLOCK_SORTS:
         @wp.kernel(enable_backward=False, module=f"stainbake_block_sort_{tile}")
         def sort_cells_in_block(cells: Cells, packed_keys: wp.array(dtype=wp.int64), n: int,

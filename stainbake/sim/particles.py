@@ -126,7 +126,7 @@ class Particles:
             sim.launch(cell_grid.cell_keys_block, tile, [c, self.x, self.alive, n])
             kernel = cell_grid.block_sort_kernel(tile)
             wp.launch_tiled(kernel, dim=[1], inputs=[c, c.packed, n, self.x, int(pack), self.pos4],
-                            block_dim=cell_grid.BLOCK_SORT_THREADS, device=self.device)
+                            block_dim=cell_grid.block_sort_threads(tile), device=self.device)
             sim.launches["sort_cells_in_block"] += 1
             return
         sim.launch(cell_grid.cell_keys, n, [c, self.x, self.alive])
