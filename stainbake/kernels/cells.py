@@ -55,11 +55,11 @@ class Cells:
 #: The largest slot count the block sort takes (a power of two): its tile of ``tile`` int64
 #: keys and int8 payloads (9 B a slot) must fit one block's shared memory (227 KB on an H100).
 BLOCK_SORT_MAX_SLOTS = 16384
-#: Threads of the block sort's one block.
+#: Threads of the block sort's one block, at most (:func:`block_sort_threads`).
 BLOCK_SORT_THREADS = 1024
-#: The largest tile the block sort runs on :data:`BLOCK_SORT_THREADS` threads: a larger one takes
-#: fewer (half per doubling), as its registers per thread grow with the slots each thread holds
-#: (an 8192-slot tile on 1024 threads asks more registers than a block has: CUDA error 701).
+#: The largest tile the block sort runs on :data:`BLOCK_SORT_THREADS` threads; a larger one takes
+#: half as many per doubling.  An H100 refused the 8192-slot tile on 1024 threads (CUDA error
+#: 701, too many resources: read as registers, which grow with the slots each thread holds).
 BLOCK_SORT_FULL_TILE = 4096
 #: Bytes of shared memory the block sort takes a tile slot.
 BLOCK_SORT_SHARED_BYTES = 9
