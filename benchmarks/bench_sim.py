@@ -208,8 +208,8 @@ VARIANTS = {
     "one thread a particle": lambda solver: solver.use_row_lanes(False),
     "9 row lanes a particle": lambda solver: solver.use_row_lanes(True),
     "slots not sorted each chunk": lambda solver: setattr(solver, "sort_particles", False),
-    "cells sorted in one block (small counts)": lambda solver: solver.particles.use_block_sort(True),
-    "cells radix-sorted": lambda solver: solver.particles.use_block_sort(False),
+    "cells by a counting sort": lambda solver: solver.particles.use_count_sort(True),
+    "cells radix-sorted": lambda solver: solver.particles.use_count_sort(False),
 }
 
 

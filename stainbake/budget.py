@@ -40,10 +40,11 @@ PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 49 * 4
 #: Per particle on the row-lane path (CUDA, at most solver.ROW_LANES_MAX_SLOTS slots): 9 rows of
 #: a W sum, a count, a found count (3 x 4), three pair sums (3 x 12) and a list of 16 (16 x 4).
 ROW_LANE_BYTES = 9 * (3 * 4 + 3 * 12 + 16 * 4)
-#: Per particle on the block sort's path (CUDA with solver.BLOCK_SORT_ON_CUDA, at most
-#: cells.BLOCK_SORT_MAX_SLOTS slots): its packed keys, int64 over a power-of-two tile (at most
-#: twice the slots).
-BLOCK_SORT_BYTES = 2 * 8
+#: On the counting sort's path (CUDA, at most cells.COUNT_SORT_MAX_SLOTS slots): per particle a
+#: free flag and its scan, and its rank in its cell (3 x i32); per hash cell a count and its
+#: scan (2 x i32).
+COUNT_SORT_PARTICLE_BYTES = 3 * 4
+COUNT_SORT_CELL_BYTES = 2 * 4
 
 #: Per stain cell (two-sided: :data:`stainbake.grid.SIDES` slots a cell): on the device, the six
 #: water statistics f32, the flow vector vec3 and the wet-step marker i32 for both sides, and
@@ -94,8 +95,8 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
     enabled ``effects`` ({name: Params}; None: every registered effect, an upper bound) on
     ``device`` (the accumulate blur's buffers exist on a CUDA device only; None: counted)."""
     from stainbake.effects import REGISTRY
-    from stainbake.kernels.cells import BLOCK_SORT_MAX_SLOTS
-    from stainbake.sim.solver import BLOCK_SORT_ON_CUDA, ROW_LANES_MAX_SLOTS
+    from stainbake.kernels.cells import COUNT_SORT_MAX_SLOTS
+    from stainbake.sim.solver import COUNT_SORT_ON_CUDA, ROW_LANES_MAX_SLOTS
 
     vox, sim, acc, bake = preset.voxelize, preset.simulate, preset.accumulate, preset.bake
     active = [e for name, e in REGISTRY.items() if effects is None or name in effects]
@@ -114,8 +115,8 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
         Part(f"simulate.max_particles={sim.max_particles}", 0.0,
              sim.max_particles * particle_bytes + hash_cells
              + (sim.max_particles * ROW_LANE_BYTES if on_cuda and sim.max_particles <= ROW_LANES_MAX_SLOTS else 0)
-             + (sim.max_particles * BLOCK_SORT_BYTES
-                if on_cuda and BLOCK_SORT_ON_CUDA and sim.max_particles <= BLOCK_SORT_MAX_SLOTS else 0)),
+             + (sim.max_particles * COUNT_SORT_PARTICLE_BYTES + sim.hash_grid_dim ** 3 * COUNT_SORT_CELL_BYTES
+                if on_cuda and COUNT_SORT_ON_CUDA and sim.max_particles <= COUNT_SORT_MAX_SLOTS else 0)),
         Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES,
              cells * (cell_bytes + (BLUR_DEVICE_BYTES if on_cuda else 0))),
         Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),

@@ -19,18 +19,18 @@ NO_WALL = sdf_grid(plane((0, 0, -10.0), (0, 0, 1)), WALL)   # d > h everywhere: 
 @settings(max_examples=24, deadline=None)
 @given(n=st.integers(1, 400), extent=st.floats(0.03, 0.35), ratio=st.sampled_from([1.5, 2.0, 2.6]),
        dim=st.sampled_from([3, 4, 32]), corner=st.booleans(), rows=st.booleans(),
-       block=st.booleans(), seed=st.integers(0, 2**31 - 1))
-def test_density_and_counts_match_brute_force(n, extent, ratio, dim, corner, rows, block, seed):
+       count_sort=st.booleans(), seed=st.integers(0, 2**31 - 1))
+def test_density_and_counts_match_brute_force(n, extent, ratio, dim, corner, rows, count_sort, seed):
     """dim 3 and 4: cells 3-4 apart share keys on every axis (the walk's rows wrap); corner:
     the particles sit around the domain's lower corner (negative cell indices too); rows: the
-    row-lane path (9 threads a particle, CUDA's for small counts); block: the cells sorted in
-    one thread block (Particles.use_block_sort, meant for CUDA's small counts)."""
+    row-lane path (9 threads a particle, CUDA's for small counts); count_sort: the cell grid
+    built by the counting sort (Particles.use_count_sort, CUDA's for small counts)."""
     rng = np.random.default_rng(seed)
     x = rng.uniform(-extent / 2, extent / 2, size=(n, 3)) + (np.array(WALL.origin) if corner else 0.0)
     s = SimSettings(particle_spacing=0.02, smoothing_ratio=ratio, max_particles=n + 7, hash_grid_dim=dim)
     solver = Solver(NO_WALL, WALL, s, parse_effects({"rain": {"rate": 0.0}}, "effects"), 0, "cpu")
     solver.use_row_lanes(rows)
-    assert solver.particles.use_block_sort(block) == block
+    solver.particles.use_count_sort(count_sort)
     solver.place(x)
     solver.compute_density()
     state = solver.live_state()
@@ -55,21 +55,22 @@ def _cell_grid(solver):
 
 
 @pytest.mark.parametrize("device", ["cpu"] + (["cuda"] if wp.is_cuda_available() else []))
-@pytest.mark.parametrize("n", [1, 37, 512, 3000, 4096, 8000, 16384])
-def test_the_block_sort_builds_the_radix_sorts_cell_grid(device, n):
-    """The cell grid sorted in one thread block (packed (key, slot): bitonic, unstable) against
-    the radix sort (stable): the same keys and slots by sorted position, the same occupied
-    cells with the same runs and the same packed positions, to the bit; ``n`` slots with a
-    tenth free and a few non-finite (they sort last, with the free ones), at dim 4 (keys shared
-    by cells 4 apart: runs of several cells) and 32; then the particles move (a second build
-    must clear the cells the first occupied: expected none left marked).  8000 and 16384: tiles
-    past 4096 slots, which run on fewer threads (on 1024 an H100 refuses them: CUDA error 701)."""
+@pytest.mark.parametrize("n", [1, 37, 512, 3000, 8000, 40000])
+def test_the_counting_sort_builds_the_radix_sorts_cell_grid(device, n):
+    """The cell grid built by the counting sort (a count per cell, a scan, two scatters; the
+    cell counts taken with atomics, in no set order on CUDA) against the radix sort (stable):
+    the same keys and slots by sorted position, the same occupied cells with the same runs and
+    the same packed positions, to the bit; ``n`` slots with a tenth free and a few non-finite
+    (they sort last, with the free ones), at dim 4 (keys shared by cells 4 apart: runs of
+    several cells) and 32; then the particles move (a second build must clear the cells the
+    first occupied: expected none left marked) and a third build runs on the same positions
+    (the same grid again)."""
     builds = {}
-    for block in (False, True):
+    for count_sort in (False, True):
         for dim in (4, 32):
             s = SimSettings(particle_spacing=0.02, max_particles=n, hash_grid_dim=dim)
             solver = Solver(NO_WALL, WALL, s, parse_effects({"rain": {"rate": 0.0}}, "effects"), 0, device)
-            assert solver.particles.use_block_sort(block) == block
+            solver.particles.use_count_sort(count_sort)
             live = max(1, n - n // 10)
             x = np.random.default_rng(n + dim).uniform(-0.3, 0.3, size=(live, 3))
             x[: live // 50] = np.nan
@@ -77,8 +78,8 @@ def test_the_block_sort_builds_the_radix_sorts_cell_grid(device, n):
             first = _cell_grid(solver)
             moved = np.random.default_rng(n + dim + 1).uniform(-0.1, 0.1, size=(n, 3)).astype(np.float32)
             solver.particles.x.assign(moved)
-            builds[block, dim] = first, _cell_grid(solver)
+            builds[count_sort, dim] = first, _cell_grid(solver), _cell_grid(solver)
     for dim in (4, 32):
-        for radix, block in zip(builds[False, dim], builds[True, dim]):
-            for a, b in zip(radix, block):
+        for radix, counted in zip(builds[False, dim], builds[True, dim]):
+            for a, b in zip(radix, counted):
                 assert np.array_equal(a, b, equal_nan=True), (dim, a, b)

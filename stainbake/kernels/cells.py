@@ -24,13 +24,11 @@ measured: no faster on the CPU or an H100, where the threads of a cell then walk
 (Constant loops over the rows would be unrolled 18 times by Warp: measured 1.7x slower forces
 on an H100, whose code then carried 18 copies of its rare fallback walk.)
 
-At small counts (up to :data:`BLOCK_SORT_MAX_SLOTS` slots; ``Particles.use_block_sort``) one
-thread block can sort instead of the radix sort's four launches (:func:`block_sort_kernel`),
-meant for CUDA, where the radix sort is a quarter of an 8k substep: each slot's key and slot
-packed in one int64 (:func:`cell_keys_block`), so the unstable bitonic sort of ``wp.tile_sort``
-gives the radix sort's order (by key, then slot) to the bit; the same block records the cells'
-runs and packs the positions, and only the cells the last build occupied are cleared (``start``
-is -1 everywhere else).  BENCHMARKS.md, optimisation log 28.
+At small counts (``Particles.use_count_sort``, CUDA's default up to
+:data:`COUNT_SORT_MAX_SLOTS` slots) a counting sort takes the radix sort's place: where the
+radix sort's launches are each latency-bound (a quarter of an 8k substep), a count per cell,
+one scan and two scatters build the same grid to the bit (:func:`count_cells`,
+:func:`scatter_by_cell`, :func:`place_by_cell`).  BENCHMARKS.md, optimisation logs 28 and 30.
 """
 
 import warp as wp
@@ -49,38 +47,14 @@ class Cells:
     order: wp.array(dtype=int)        # (2 n,) the slot at each sorted position (radix scratch beyond n)
     start: wp.array(dtype=int)        # (dim^3,) first sorted position of each cell, -1: empty
     end: wp.array(dtype=int)          # (dim^3,) one past its last (valid where start >= 0)
-    packed: wp.array(dtype=wp.int64)  # (tile,) the block sort's (key << 32 | slot); (1,) unused
+    counts: wp.array(dtype=int)       # (F + n,) the counting sort's: a count per key, then a
+                                      # free flag per slot (F = free_key + 1); (1,) unused
+    offsets: wp.array(dtype=int)      # (F + n,) their exclusive scan; (1,) unused
+    rank: wp.array(dtype=int)         # (n,) each live slot's place in its cell's run; (1,) unused
 
 
-#: The largest slot count the block sort takes (a power of two): its tile of ``tile`` int64
-#: keys and int8 payloads (9 B a slot) must fit one block's shared memory (227 KB on an H100).
-BLOCK_SORT_MAX_SLOTS = 16384
-#: Threads of the block sort's one block, at most (:func:`block_sort_threads`).
-BLOCK_SORT_THREADS = 1024
-#: The largest tile the block sort runs on :data:`BLOCK_SORT_THREADS` threads; a larger one takes
-#: half as many per doubling.  An H100 refused the 8192-slot tile on 1024 threads (CUDA error
-#: 701, too many resources: read as registers, which grow with the slots each thread holds).
-BLOCK_SORT_FULL_TILE = 4096
-#: Bytes of shared memory the block sort takes a tile slot.
-BLOCK_SORT_SHARED_BYTES = 9
-PACKED_LAST = wp.constant(wp.int64(0x7FFFFFFFFFFFFFFF))    # pads the tile beyond n: sorts last
-SLOT_BITS = wp.constant(wp.int64(32))
-SLOT_MASK = wp.constant(wp.int64(0xFFFFFFFF))
-
-
-def block_sort_tile(n: int, max_shared_bytes: int) -> int:
-    """The block sort's tile for ``n`` slots (the next power of two, at least 32), or 0 where it
-    is over :data:`BLOCK_SORT_MAX_SLOTS` or its tile would not fit ``max_shared_bytes``."""
-    tile = max(32, 1 << max(0, int(n) - 1).bit_length())
-    if tile > BLOCK_SORT_MAX_SLOTS or tile * BLOCK_SORT_SHARED_BYTES > max_shared_bytes:
-        return 0
-    return tile
-
-
-def block_sort_threads(tile: int) -> int:
-    """Threads of the block sort's one block for a ``tile``-slot tile: :data:`BLOCK_SORT_THREADS`,
-    halved for each doubling past :data:`BLOCK_SORT_FULL_TILE`."""
-    return BLOCK_SORT_THREADS * min(BLOCK_SORT_FULL_TILE, tile) // tile
+#: On CUDA, the counting sort (:func:`count_cells`) replaces the radix sort up to this many slots.
+COUNT_SORT_MAX_SLOTS = 32768
 
 
 @wp.func
@@ -139,55 +113,69 @@ def cell_bounds(cells: Cells, n: int):
 
 
 @wp.kernel(enable_backward=False)
-def cell_keys_block(cells: Cells, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), n: int):
-    """The block sort's input, one thread a tile slot s: packed[s] = key << 32 | s
-    (:func:`slot_key`), PACKED_LAST beyond n; and start = -1 at the cell of sorted position s
-    in the last build (keys still holds it), so no cell of the last build stays marked."""
+def count_cells(cells: Cells, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), n: int):
+    """The counting sort's first pass, one thread a slot s: keys[n + s] = its key
+    (:func:`slot_key`); a live slot adds 1 to counts[key] and keeps the count it found in
+    rank[s] (its place in the cell's run, in no set order), a free one sets counts[F + s] = 1
+    (F = free_key + 1; counts[:F] is all 0 on entry, counts[free_key] stays 0); and start = -1
+    at the cell of sorted position s in the last build (keys[:n] still holds it), so no cell of
+    the last build stays marked."""
     s = wp.tid()
-    if s >= n:
-        cells.packed[s] = PACKED_LAST
-        return
     old = cells.keys[s]
     if old >= 0 and old < cells.free_key:
         cells.start[old] = -1
-    cells.packed[s] = (wp.int64(slot_key(cells, x, alive, s)) << SLOT_BITS) | wp.int64(s)
+    key = slot_key(cells, x, alive, s)
+    cells.keys[n + s] = key
+    if key == cells.free_key:
+        cells.counts[cells.free_key + 1 + s] = 1
+        cells.rank[s] = 0
+    else:
+        cells.counts[cells.free_key + 1 + s] = 0
+        cells.rank[s] = wp.atomic_add(cells.counts, key, 1)
 
 
-_BLOCK_SORTS: dict[int, object] = {}
+@wp.kernel(enable_backward=False)
+def scatter_by_cell(cells: Cells, n: int):
+    """After the exclusive scan of counts into offsets (offsets[key]: the cell's first sorted
+    position): order[n + offsets[key] + rank[s]] = s for each live slot s, each cell's slots in
+    its run in the order the counts were taken."""
+    s = wp.tid()
+    key = cells.keys[n + s]
+    if key != cells.free_key:
+        cells.order[n + cells.offsets[key] + cells.rank[s]] = s
 
 
-def block_sort_kernel(tile: int):
-    """The one-block kernel that sorts ``tile`` packed keys (``packed_keys``: ``cells.packed``, a
-    power of two) in shared memory and writes keys / order by sorted position, each occupied
-    cell's start / end and, when ``pack`` is 1, pos4[k] = (x of the slot at k, 0) (as
-    sph.pack_positions).  Launch with
-    ``wp.launch_tiled(kernel, dim=[1], ..., block_dim=block_sort_threads(tile))``."""
-    if tile not in _BLOCK_SORTS:
-        @wp.kernel(enable_backward=False, module=f"stainbake_block_sort_{tile}")
-        def sort_cells_in_block(cells: Cells, packed_keys: wp.array(dtype=wp.int64), n: int,
-                                x: wp.array(dtype=wp.vec3), pack: int, pos4: wp.array(dtype=wp.vec4)):
-            _block, lane = wp.tid()
-            packed = wp.tile_load(packed_keys, shape=tile)      # (a struct's array cannot be tiled)
-            payload = wp.tile_zeros(shape=tile, dtype=wp.int8)
-            wp.tile_sort(packed, payload)
-            k = lane
-            while k < n:
-                key = int(packed[k] >> SLOT_BITS)
-                slot = int(packed[k] & SLOT_MASK)
-                cells.keys[k] = key
-                cells.order[k] = slot
-                if key != cells.free_key:
-                    if k == 0 or int(packed[k - 1] >> SLOT_BITS) != key:
-                        cells.start[key] = k
-                    if k == n - 1 or int(packed[k + 1] >> SLOT_BITS) != key:
-                        cells.end[key] = k + 1
-                if pack != 0:
-                    xi = x[slot]
-                    pos4[k] = wp.vec4(xi[0], xi[1], xi[2], 0.0)
-                k += wp.block_dim()
-
-        _BLOCK_SORTS[tile] = sort_cells_in_block
-    return _BLOCK_SORTS[tile]
+@wp.kernel(enable_backward=False)
+def place_by_cell(cells: Cells, n: int, x: wp.array(dtype=wp.vec3), pack: int,
+                  pos4: wp.array(dtype=wp.vec4)):
+    """The counting sort's last pass, one thread a slot s: its sorted position k (a live slot:
+    its cell's first position + the cell's slots below s, counted in the scattered run, so the
+    radix sort's stable order, by key, then slot; a free slot: offsets[F + s], the live count
+    plus the free slots below s), keys[k] and order[k]; the first of a cell writes its
+    start / end and every one clears counts[key] for the next build; ``pack`` 1: pos4[k] = (x of
+    s, 0) (as sph.pack_positions)."""
+    s = wp.tid()
+    key = cells.keys[n + s]
+    k = int(0)
+    if key == cells.free_key:
+        k = cells.offsets[cells.free_key + 1 + s]
+    else:
+        first = cells.offsets[key]
+        last = cells.offsets[key + 1]          # key + 1 <= free_key, whose offset is the live count
+        below = int(0)
+        for j in range(first, last):
+            if cells.order[n + j] < s:
+                below += 1
+        k = first + below
+        if below == 0:
+            cells.start[key] = first
+            cells.end[key] = last
+        cells.counts[key] = 0
+    cells.keys[k] = key
+    cells.order[k] = s
+    if pack != 0:
+        xs = x[s]
+        pos4[k] = wp.vec4(xs[0], xs[1], xs[2], 0.0)
 
 
 @wp.func

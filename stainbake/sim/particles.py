@@ -59,6 +59,7 @@ class Particles:
         launch(sph.park_all, n, [model.fluid, self.x, self.v, self.alive])
         self.next_placed_id = -1          # emission numbers of placed particles: -1, -2, ...
         self.cells = self.make_cells(hash_grid_dim, model.h)
+        self.use_count_sort(False)
         self.rows = self.make_rows(False)
         self.rebuild_free_stack(np.zeros(n, np.int32))
         #: per-particle arrays of the effects that carry over between substeps
@@ -84,20 +85,20 @@ class Particles:
         c.start = zeros("cell_start", c.free_key, int)
         c.start.fill_(-1)                                     # no cell occupied yet
         c.end = zeros("cell_end", c.free_key, int)
-        c.packed = zeros("cell_packed", 1, wp.int64)           # the block sort's (use_block_sort)
-        self.block_tile = 0
         return c
 
-    def use_block_sort(self, on: bool) -> bool:
-        """Sort by cell in one thread block (:func:`~stainbake.kernels.cells.block_sort_kernel`)
-        or with the radix sort; on where the slots fit its tile (its shared memory on this
-        device).  Returns whether the block sort is on."""
-        device = wp.get_device(self.device)
-        shared = device.max_shared_memory_per_block if device.is_cuda else 1 << 30
-        tile = cell_grid.block_sort_tile(self.n, shared) if on else 0
-        self.block_tile = tile
-        self.cells.packed = self.sim.zeros("cell_packed", max(tile, 1), wp.int64)
-        return tile > 0
+    def use_count_sort(self, on: bool) -> None:
+        """Build the cell grid with the counting sort (:func:`~stainbake.kernels.cells.count_cells`
+        and the passes after it: on CUDA, the default at small counts) or with the radix sort;
+        before the first chunk (a captured graph keeps the sort it was captured with)."""
+        c, zeros = self.cells, self.sim.zeros
+        size = c.free_key + 1 + self.n if on else 1
+        c.counts = zeros("cell_counts", size, int)
+        c.offsets = zeros("cell_offsets", size, int)
+        c.rank = zeros("cell_rank", self.n if on else 1, int)
+        scan_bytes = wp.utils.array_scan_temp_storage_size(size, wp.int32, self.device) if on else 0
+        self.scan_storage = zeros("cell_scan_storage", max(1, scan_bytes), wp.uint8)
+        self.count_sort = bool(on)
 
     def make_rows(self, on: bool) -> sph.RowSums:
         """The row-lane path's arrays (:class:`~stainbake.kernels.sph.RowSums`; ``on`` False:
@@ -121,13 +122,12 @@ class Particles:
         ``cells.order`` and record each cell's run of sorted positions; ``pack``: and the
         positions in sorted order into ``pos4`` (its w component left 0)."""
         c, n, sim = self.cells, self.n, self.sim
-        if self.block_tile:
-            tile = self.block_tile
-            sim.launch(cell_grid.cell_keys_block, tile, [c, self.x, self.alive, n])
-            kernel = cell_grid.block_sort_kernel(tile)
-            wp.launch_tiled(kernel, dim=[1], inputs=[c, c.packed, n, self.x, int(pack), self.pos4],
-                            block_dim=cell_grid.block_sort_threads(tile), device=self.device)
-            sim.launches["sort_cells_in_block"] += 1
+        if self.count_sort:
+            sim.launch(cell_grid.count_cells, n, [c, self.x, self.alive, n])
+            wp.utils.array_scan(c.counts, c.offsets, inclusive=False, temp_storage=self.scan_storage)
+            sim.launches["cell_scan"] += 1
+            sim.launch(cell_grid.scatter_by_cell, n, [c, n])
+            sim.launch(cell_grid.place_by_cell, n, [c, n, self.x, int(pack), self.pos4])
             return
         sim.launch(cell_grid.cell_keys, n, [c, self.x, self.alive])
         wp.utils.radix_sort_pairs(c.keys, c.order, n, 0, c.free_key.bit_length())

@@ -21,6 +21,7 @@ import warp as wp
 
 from stainbake.effects import enabled, in_stage
 from stainbake.grid import GridSpec
+from stainbake.kernels import cells as cell_grid
 from stainbake.kernels import clock as clk
 from stainbake.kernels import sph
 from stainbake.sdf import SdfGrid
@@ -40,10 +41,11 @@ DT_LOG_SIZE = 4096
 #: On CUDA, runs of at most this many particle slots take the row-lane path (sph.RowSums: 9
 #: threads a particle for the neighbour walks; measured faster there, BENCHMARKS.md).
 ROW_LANES_MAX_SLOTS = 32768
-#: On CUDA, sort the cell grid in one thread block where the slots fit its tile
-#: (Particles.use_block_sort).  Off until it has been timed and tested on a GPU: it was written
-#: and tested on the CPU in a stop whose device leases did not come (BENCHMARKS.md, log 28).
-BLOCK_SORT_ON_CUDA = False
+#: On CUDA, build the cell grid with the counting sort (Particles.use_count_sort) up to
+#: cells.COUNT_SORT_MAX_SLOTS slots.  Off until a GPU has timed it and run its tests: written
+#: and tested on the CPU (where it is slower than the radix sort) in a stop whose device leases
+#: did not come (BENCHMARKS.md, log 30).
+COUNT_SORT_ON_CUDA = False
 #: Spin-up: the water on the wall is compared between successive intervals of this length (s).
 STEADY_INTERVAL = 0.2
 
@@ -84,7 +86,7 @@ class Solver:
         self.n = settings.max_particles
         self.particles = Particles(self.n, model, self, settings.hash_grid_dim)
         if wp.get_device(device).is_cuda:
-            self.particles.use_block_sort(BLOCK_SORT_ON_CUDA)    # where the slots fit one block's tile
+            self.particles.use_count_sort(COUNT_SORT_ON_CUDA and self.n <= cell_grid.COUNT_SORT_MAX_SLOTS)
             if self.n <= ROW_LANES_MAX_SLOTS:
                 self.use_row_lanes(True)
         #: the neighbour passes on the CPU run on all cores (threads.py); CUDA launches whole
