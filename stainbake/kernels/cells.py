@@ -24,8 +24,8 @@ measured: no faster on the CPU or an H100, where the threads of a cell then walk
 (Constant loops over the rows would be unrolled 18 times by Warp: measured 1.7x slower forces
 on an H100, whose code then carried 18 copies of its rare fallback walk.)
 
-At small counts (``Particles.use_count_sort``, CUDA's default up to
-:data:`COUNT_SORT_MAX_SLOTS` slots) a counting sort takes the radix sort's place: where the
+At small counts (``Particles.use_count_sort``, meant for CUDA up to
+:data:`COUNT_SORT_MAX_SLOTS` slots; ``solver.COUNT_SORT_ON_CUDA``) a counting sort takes the radix sort's place: where the
 radix sort's launches are each latency-bound (a quarter of an 8k substep), a count per cell,
 one scan and two scatters build the same grid to the bit (:func:`count_cells`,
 :func:`scatter_by_cell`, :func:`place_by_cell`).  BENCHMARKS.md, optimisation logs 28 and 30.
@@ -43,8 +43,10 @@ class Cells:
     dim: int                          # cells per axis before the indices wrap
     free_key: int                     # dim^3: the key of a free slot (sorts last)
     segments: int                     # runs a walk visits: 18 (9 rows, each in up to 2 runs)
-    keys: wp.array(dtype=int)         # (2 n,) each sorted position's cell key (radix scratch beyond n)
-    order: wp.array(dtype=int)        # (2 n,) the slot at each sorted position (radix scratch beyond n)
+    keys: wp.array(dtype=int)         # (2 n,) each sorted position's cell key; beyond n the radix
+                                      # sort's scratch, or the counting sort's key of each slot
+    order: wp.array(dtype=int)        # (2 n,) the slot at each sorted position; beyond n the radix
+                                      # sort's scratch, or the counting sort's unordered runs
     start: wp.array(dtype=int)        # (dim^3,) first sorted position of each cell, -1: empty
     end: wp.array(dtype=int)          # (dim^3,) one past its last (valid where start >= 0)
     counts: wp.array(dtype=int)       # (F + n,) the counting sort's: a count per key, then a
