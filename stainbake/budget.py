@@ -108,14 +108,15 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
     cells = acc.resolution ** 3
     texels = bake.texture_size ** 2
     on_cuda = device is None or str(device).startswith("cuda")
-    hash_cells = sim.hash_grid_dim ** 3 * 8                  # cell grid's start/end i32
+    hash_keys = sim.hash_grid_dim ** 3
+    hash_cells = hash_keys * 8                               # cell grid's start/end i32
     parts = [
         Part(f"voxelize.resolution={vox.resolution}", sdf_voxels * 16 + table,
              sdf_voxels * (SDF_BYTES_PER_VOXEL - 16) + table),
         Part(f"simulate.max_particles={sim.max_particles}", 0.0,
              sim.max_particles * particle_bytes + hash_cells
              + (sim.max_particles * ROW_LANE_BYTES if on_cuda and sim.max_particles <= ROW_LANES_MAX_SLOTS else 0)
-             + (sim.max_particles * COUNT_SORT_PARTICLE_BYTES + sim.hash_grid_dim ** 3 * COUNT_SORT_CELL_BYTES
+             + (sim.max_particles * COUNT_SORT_PARTICLE_BYTES + hash_keys * COUNT_SORT_CELL_BYTES
                 if on_cuda and COUNT_SORT_ON_CUDA and sim.max_particles <= COUNT_SORT_MAX_SLOTS else 0)),
         Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES,
              cells * (cell_bytes + (BLUR_DEVICE_BYTES if on_cuda else 0))),

@@ -24,8 +24,8 @@ measured: no faster on the CPU or an H100, where the threads of a cell then walk
 (Constant loops over the rows would be unrolled 18 times by Warp: measured 1.7x slower forces
 on an H100, whose code then carried 18 copies of its rare fallback walk.)
 
-At small counts (``Particles.use_count_sort``, meant for CUDA up to
-:data:`COUNT_SORT_MAX_SLOTS` slots; ``solver.COUNT_SORT_ON_CUDA``) a counting sort takes the radix sort's place: where the
+At small counts (``Particles.use_count_sort``, meant for CUDA up to :data:`COUNT_SORT_MAX_SLOTS`
+slots; ``solver.COUNT_SORT_ON_CUDA``) a counting sort takes the radix sort's place: where the
 radix sort's launches are each latency-bound (a quarter of an 8k substep), a count per cell,
 one scan and two scatters build the same grid to the bit (:func:`count_cells`,
 :func:`scatter_by_cell`, :func:`place_by_cell`).  BENCHMARKS.md, optimisation logs 28 and 30.
@@ -114,6 +114,13 @@ def cell_bounds(cells: Cells, n: int):
         cells.end[key] = k + 1
 
 
+@wp.func
+def free_flag(cells: Cells, s: int) -> int:
+    """Index of slot s's free flag in the counting sort's counts / offsets (after the dim^3 + 1
+    cell counts)."""
+    return cells.free_key + 1 + s
+
+
 @wp.kernel(enable_backward=False)
 def count_cells(cells: Cells, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=int), n: int):
     """The counting sort's first pass, one thread a slot s: keys[n + s] = its key
@@ -129,10 +136,9 @@ def count_cells(cells: Cells, x: wp.array(dtype=wp.vec3), alive: wp.array(dtype=
     key = slot_key(cells, x, alive, s)
     cells.keys[n + s] = key
     if key == cells.free_key:
-        cells.counts[cells.free_key + 1 + s] = 1
-        cells.rank[s] = 0
+        cells.counts[free_flag(cells, s)] = 1
     else:
-        cells.counts[cells.free_key + 1 + s] = 0
+        cells.counts[free_flag(cells, s)] = 0
         cells.rank[s] = wp.atomic_add(cells.counts, key, 1)
 
 
@@ -160,7 +166,7 @@ def place_by_cell(cells: Cells, n: int, x: wp.array(dtype=wp.vec3), pack: int,
     key = cells.keys[n + s]
     k = int(0)
     if key == cells.free_key:
-        k = cells.offsets[cells.free_key + 1 + s]
+        k = cells.offsets[free_flag(cells, s)]
     else:
         first = cells.offsets[key]
         last = cells.offsets[key + 1]          # key + 1 <= free_key, whose offset is the live count
