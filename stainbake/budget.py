@@ -40,7 +40,7 @@ PARTICLE_BYTES = 4 * 12 + 3 * 16 + 8 + 3 * 4 + 4 * 4 + 4 * 4 + 8 + 49 * 4
 #: Per particle on the row-lane path (CUDA, at most solver.ROW_LANES_MAX_SLOTS slots): 9 rows of
 #: a W sum, a count, a found count (3 x 4), three pair sums (3 x 12) and a list of 16 (16 x 4).
 ROW_LANE_BYTES = 9 * (3 * 4 + 3 * 12 + 16 * 4)
-#: On the counting sort's path (CUDA, at most cells.COUNT_SORT_MAX_SLOTS slots): per particle a
+#: On the counting sort's path (CUDA, grids of at most cells.COUNT_SORT_MAX_CELLS): per particle a
 #: free flag and its scan, and its rank in its cell (3 x i32); per hash cell a count and its
 #: scan (2 x i32).
 COUNT_SORT_PARTICLE_BYTES = 3 * 4
@@ -95,8 +95,7 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
     enabled ``effects`` ({name: Params}; None: every registered effect, an upper bound) on
     ``device`` (the accumulate blur's buffers exist on a CUDA device only; None: counted)."""
     from stainbake.effects import REGISTRY
-    from stainbake.kernels.cells import COUNT_SORT_MAX_SLOTS
-    from stainbake.sim.solver import COUNT_SORT_ON_CUDA, ROW_LANES_MAX_SLOTS
+    from stainbake.sim.solver import ROW_LANES_MAX_SLOTS, counting_sort_on
 
     vox, sim, acc, bake = preset.voxelize, preset.simulate, preset.accumulate, preset.bake
     active = [e for name, e in REGISTRY.items() if effects is None or name in effects]
@@ -117,7 +116,7 @@ def estimate_memory(preset, effects: dict | None = None, device: str | None = No
              sim.max_particles * particle_bytes + hash_cells
              + (sim.max_particles * ROW_LANE_BYTES if on_cuda and sim.max_particles <= ROW_LANES_MAX_SLOTS else 0)
              + (sim.max_particles * COUNT_SORT_PARTICLE_BYTES + hash_keys * COUNT_SORT_CELL_BYTES
-                if on_cuda and COUNT_SORT_ON_CUDA and sim.max_particles <= COUNT_SORT_MAX_SLOTS else 0)),
+                if on_cuda and counting_sort_on(sim.hash_grid_dim) else 0)),
         Part(f"accumulate.resolution={acc.resolution}", cells * STAIN_HOST_BYTES,
              cells * (cell_bytes + (BLUR_DEVICE_BYTES if on_cuda else 0))),
         Part(f"bake.texture_size={bake.texture_size}", texels * TEXEL_HOST_BYTES, texels * TEXEL_DEVICE_BYTES),

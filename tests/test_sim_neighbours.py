@@ -83,3 +83,27 @@ def test_the_counting_sort_builds_the_radix_sorts_cell_grid(device, n):
         for radix, counted in zip(builds[False, dim], builds[True, dim]):
             for a, b in zip(radix, counted):
                 assert np.array_equal(a, b, equal_nan=True), (dim, a, b)
+
+
+def test_cuda_takes_the_counting_sort_on_grids_up_to_128_cubed_and_the_budget_counts_it():
+    """Expected: CUDA builds the cell grid by the counting sort on a bake's default grid (dim 128,
+    the largest timed) and by the radix sort on a larger one (dim 129); the simulate term's
+    CUDA-over-CPU excess then grows by exactly the counting sort's arrays at dim 128 (12 B a
+    slot, 8 B a cell) and not at dim 129."""
+    import dataclasses
+
+    from stainbake.budget import COUNT_SORT_CELL_BYTES, COUNT_SORT_PARTICLE_BYTES, estimate_memory
+    from stainbake.config import load_preset
+    from stainbake.sim.solver import counting_sort_on
+
+    assert counting_sort_on(128) and not counting_sort_on(129)
+    preset = load_preset("final")
+    n = preset.simulate.max_particles
+
+    def cuda_excess(dim):
+        p = dataclasses.replace(preset, simulate=dataclasses.replace(preset.simulate, hash_grid_dim=dim))
+        sim = {d: next(x.device_bytes for x in estimate_memory(p, None, d) if x.setting.startswith("simulate"))
+               for d in ("cuda:0", "cpu")}
+        return sim["cuda:0"] - sim["cpu"]
+
+    assert cuda_excess(128) - cuda_excess(129) == n * COUNT_SORT_PARTICLE_BYTES + 128 ** 3 * COUNT_SORT_CELL_BYTES

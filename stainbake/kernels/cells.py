@@ -24,11 +24,12 @@ measured: no faster on the CPU or an H100, where the threads of a cell then walk
 (Constant loops over the rows would be unrolled 18 times by Warp: measured 1.7x slower forces
 on an H100, whose code then carried 18 copies of its rare fallback walk.)
 
-At small counts (``Particles.use_count_sort``, meant for CUDA up to :data:`COUNT_SORT_MAX_SLOTS`
-slots; ``solver.COUNT_SORT_ON_CUDA``) a counting sort takes the radix sort's place: where the
-radix sort's launches are each latency-bound (a quarter of an 8k substep), a count per cell,
+On CUDA (``Particles.use_count_sort``; grids of at most :data:`COUNT_SORT_MAX_CELLS` cells,
+``solver.counting_sort_on``) a counting sort takes the radix sort's place: a count per cell,
 one scan and two scatters build the same grid to the bit (:func:`count_cells`,
-:func:`scatter_by_cell`, :func:`place_by_cell`).  BENCHMARKS.md, optimisation logs 28 and 30.
+:func:`scatter_by_cell`, :func:`place_by_cell`) in fewer launches than the radix sort's passes
+over the keys' bits, each of which is latency-bound at small counts (a quarter of an 8k
+substep).  Measured faster on an H100 from 8k to 1.1 M slots.  BENCHMARKS.md, logs 28 and 30.
 """
 
 import warp as wp
@@ -55,8 +56,10 @@ class Cells:
     rank: wp.array(dtype=int)         # (n,) each live slot's place in its cell's run; (1,) unused
 
 
-#: On CUDA, the counting sort (:func:`count_cells`) replaces the radix sort up to this many slots.
-COUNT_SORT_MAX_SLOTS = 32768
+#: On CUDA, the counting sort (:func:`count_cells`) replaces the radix sort on grids of at most
+#: this many cells (its scan reads and writes every cell each build, the radix path only clears
+#: them): 128^3, a bake's default ``hash_grid_dim`` and the largest grid timed (BENCHMARKS.md, log 30).
+COUNT_SORT_MAX_CELLS = 128 ** 3
 
 
 @wp.func

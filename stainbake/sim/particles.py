@@ -89,9 +89,9 @@ class Particles:
 
     def use_count_sort(self, on: bool) -> None:
         """Build the cell grid with the counting sort (:func:`~stainbake.kernels.cells.count_cells`
-        and the passes after it; meant for CUDA's small counts, ``solver.COUNT_SORT_ON_CUDA``) or
-        with the radix sort; before the first chunk (a captured graph keeps the sort it was
-        captured with).  The same grid either way, to the bit."""
+        and the passes after it; CUDA's, ``solver.counting_sort_on``) or with the radix sort;
+        before the first chunk (a captured graph keeps the sort it was captured with).  The same
+        grid either way, to the bit."""
         c, zeros = self.cells, self.sim.zeros
         size = c.free_key + 1 + self.n if on else 1
         c.counts = zeros("cell_counts", size, int)

@@ -41,13 +41,19 @@ DT_LOG_SIZE = 4096
 #: On CUDA, runs of at most this many particle slots take the row-lane path (sph.RowSums: 9
 #: threads a particle for the neighbour walks; measured faster there, BENCHMARKS.md).
 ROW_LANES_MAX_SLOTS = 32768
-#: On CUDA, build the cell grid with the counting sort (Particles.use_count_sort) up to
-#: cells.COUNT_SORT_MAX_SLOTS slots.  Off until a GPU has timed it and run its tests: written
-#: and tested on the CPU (where it is slower than the radix sort) in a stop whose device leases
-#: did not come (BENCHMARKS.md, log 30).
-COUNT_SORT_ON_CUDA = False
+#: On CUDA, build the cell grid with the counting sort (Particles.use_count_sort) on grids of at
+#: most cells.COUNT_SORT_MAX_CELLS cells: on an H100 the same grid to the bit, and 8k slots
+#: 0.116 -> 0.087 ms per substep, 1.1 M 1.71 -> 1.67 ms (BENCHMARKS.md, log 30).  The CPU keeps
+#: the radix sort (faster there).
+COUNT_SORT_ON_CUDA = True
 #: Spin-up: the water on the wall is compared between successive intervals of this length (s).
 STEADY_INTERVAL = 0.2
+
+
+def counting_sort_on(hash_grid_dim: int) -> bool:
+    """Whether a CUDA solver builds its cell grid of ``hash_grid_dim``^3 cells with the counting
+    sort (else the radix sort); the CPU always takes the radix sort."""
+    return COUNT_SORT_ON_CUDA and hash_grid_dim ** 3 <= cell_grid.COUNT_SORT_MAX_CELLS
 
 
 class Solver:
@@ -86,7 +92,7 @@ class Solver:
         self.n = settings.max_particles
         self.particles = Particles(self.n, model, self, settings.hash_grid_dim)
         if wp.get_device(device).is_cuda:
-            self.particles.use_count_sort(COUNT_SORT_ON_CUDA and self.n <= cell_grid.COUNT_SORT_MAX_SLOTS)
+            self.particles.use_count_sort(counting_sort_on(settings.hash_grid_dim))
             if self.n <= ROW_LANES_MAX_SLOTS:
                 self.use_row_lanes(True)
         #: the neighbour passes on the CPU run on all cores (threads.py); CUDA launches whole
