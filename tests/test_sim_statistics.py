@@ -92,3 +92,23 @@ def test_a_thin_slab_keeps_its_wet_top_apart_from_its_dry_underside(thin_slab_ru
         under, top = wet[0][middle].sum(), wet[1][middle].sum()
         holds = top > 0.8 * wet[:, middle].sum() > 0 and under < 0.05 * top
         assert holds == (rate > 0), (rate, top, under)
+
+
+@pytest.mark.parametrize("rate", [60.0, 0.0])
+def test_the_spin_ups_wall_water_is_the_surfaces_wetness(rate):
+    """The spin-up's measure (water in contact x time, kg s, float64, summed over the book's
+    stripes) against the surface statistics' wetness (the same water x time per cell, float32)
+    over a run on the ledge: expected equal to 1e-4 and positive with rain; the control, rain
+    off: both zero."""
+    from stainbake.sim.solver import Solver
+
+    wall, spec = ledge_scene(0.04)
+    effects = parse_effects({"rain": {"rate": rate}, "adhesion": {}}, "effects")
+    solver = Solver(wall, spec, SETTINGS, effects, 1, "cpu")
+    solver.run(0.3)
+    wetness = float(solver.model.surf.wetness.numpy().astype(np.float64).sum())
+    if rate:
+        assert wetness > 0
+    else:
+        assert wetness == 0
+    assert solver.wall_water_seconds() == pytest.approx(wetness, rel=1e-4, abs=1e-30)

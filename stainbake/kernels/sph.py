@@ -116,8 +116,12 @@ class Rain:
 BOOK_WATER_RAIN = wp.constant(0)
 BOOK_WATER_SURFACE = wp.constant(1)
 BOOK_WATER_LOST = wp.constant(2)
-BOOK_WATER_CONTACT = wp.constant(3)    # water in contact x time, kg s (the spin-up's measure)
-BOOK_SIZE = 4
+#: Water in contact x time (kg s, the spin-up's measure): CONTACT_STRIPES slots from this one,
+#: particle i adding to slot BOOK_WATER_CONTACT + i % CONTACT_STRIPES, so that the ~10^5 particles
+#: in contact at 1 M do not all add to one address each substep; its value is their sum.
+BOOK_WATER_CONTACT = wp.constant(3)
+CONTACT_STRIPES = wp.constant(128)
+BOOK_SIZE = BOOK_WATER_CONTACT + CONTACT_STRIPES
 
 # Integer counters (diagnostics)
 COUNT_NAN = wp.constant(0)
@@ -807,7 +811,7 @@ def make_kernels(module: str, Fx, hooks: dict):
             wf = float(w)
             wp.atomic_add(surf.wetness, c, wf * dt)
             wp.atomic_add(surf.flow, c, wf * wp.length(v[i]) * dt)
-            wp.atomic_add(book, BOOK_WATER_CONTACT, wp.float64(wf * dt))
+            wp.atomic_add(book, BOOK_WATER_CONTACT + i % CONTACT_STRIPES, wp.float64(wf * dt))
         if status == 1:
             record_contact(surf, i, c, float(w), dx, dt, clock.count[COUNT_STEPS], last_cell)
         dead = status == 2

@@ -355,8 +355,10 @@ class Solver:
             progress(1.0)
 
     def wall_water_seconds(self) -> float:
-        """Water in contact with the wall x time since the start (kg s)."""
-        return float(self.particles.book.numpy()[sph.BOOK_WATER_CONTACT])
+        """Water in contact with the wall x time since the start (kg s): the sum of the book's
+        sph.CONTACT_STRIPES slots."""
+        stripes = self.particles.book.numpy()[sph.BOOK_WATER_CONTACT:]
+        return float(stripes.sum())
 
     def spin_up(self, progress=None) -> dict:
         """Rain until the water on the wall is steady: its mean over an interval of
