@@ -24,7 +24,8 @@ def test_density_and_counts_match_brute_force(n, extent, ratio, dim, corner, row
     """dim 3 and 4: cells 3-4 apart share keys on every axis (the walk's rows wrap); corner:
     the particles sit around the domain's lower corner (negative cell indices too); rows: the
     row-lane path (9 threads a particle, CUDA's for small counts); count_sort: the cell grid
-    built by the counting sort (Particles.use_count_sort, CUDA's for small counts)."""
+    built by the counting sort (Particles.use_count_sort, CUDA's on grids of at most 128^3
+    cells)."""
     rng = np.random.default_rng(seed)
     x = rng.uniform(-extent / 2, extent / 2, size=(n, 3)) + (np.array(WALL.origin) if corner else 0.0)
     s = SimSettings(particle_spacing=0.02, smoothing_ratio=ratio, max_particles=n + 7, hash_grid_dim=dim)

@@ -357,8 +357,7 @@ class Solver:
     def wall_water_seconds(self) -> float:
         """Water in contact with the wall x time since the start (kg s): the sum of the book's
         sph.CONTACT_STRIPES slots."""
-        stripes = self.particles.book.numpy()[sph.BOOK_WATER_CONTACT:]
-        return float(stripes.sum())
+        return float(self.particles.book.numpy()[sph.BOOK_WATER_CONTACT:].sum())
 
     def spin_up(self, progress=None) -> dict:
         """Rain until the water on the wall is steady: its mean over an interval of
